@@ -1,0 +1,175 @@
+"""``lockstep``: an in-process CAN bus that queues frames and stamps virtual time.
+
+python-can's ``virtual`` interface deep-copies every frame for every receiver, which costs
+more than the whole control cycle. This bus appends the sender's :class:`can.Message` object to
+each receiver's queue instead: frames are shared, not copied, so receivers must treat them as
+read-only (every part of this project does).
+
+Every bus opened on a channel shares that channel's :class:`~transports.clock.VirtualClock`;
+whoever drives the lockstep run advances it, and each frame is stamped with the virtual time at
+which it was sent. Everything runs in one thread, so a receive never waits: an empty queue
+answers at once, and a blocking ``recv()`` (no timeout) on an empty queue raises instead of
+hanging forever.
+
+Open it like any other bus::
+
+    bus = can.Bus(interface="lockstep", channel="bench-1")
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import can
+
+from transports.clock import NS_PER_S, VirtualClock
+
+DEFAULT_MAX_QUEUE_FRAMES = 1_000_000
+
+
+class LockstepError(can.CanOperationError):
+    """A lockstep bus was used in a way that cannot work in one thread."""
+
+
+class _Channel:
+    """The shared medium of one lockstep channel: its buses and its virtual clock."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.clock = VirtualClock()
+        self.buses: list[LockstepBus] = []
+        self.frames_sent = 0
+
+
+_channels: dict[str, _Channel] = {}
+
+
+def channel_clock(channel: str) -> VirtualClock:
+    """Return the virtual clock of an open lockstep channel.
+
+    Raises:
+        LockstepError: no bus is open on ``channel``.
+    """
+    try:
+        return _channels[channel].clock
+    except KeyError:
+        raise LockstepError(f"no lockstep bus is open on channel {channel!r}") from None
+
+
+def free_channel(base: str) -> str:
+    """``base`` if no lockstep bus uses it, else the first free ``base-2``, ``base-3``, ...
+
+    Names picked this way are the same from run to run, so logs that record the channel
+    stay byte-identical.
+    """
+    if base not in _channels:
+        return base
+    number = 2
+    while f"{base}-{number}" in _channels:
+        number += 1
+    return f"{base}-{number}"
+
+
+class LockstepBus(can.BusABC):
+    """A python-can bus whose frames go to the other buses of the same channel in process."""
+
+    def __init__(
+        self,
+        channel: Any = "lockstep",
+        can_filters: can.typechecking.CanFilters | None = None,
+        receive_own_messages: bool = False,
+        max_queue_frames: int = DEFAULT_MAX_QUEUE_FRAMES,
+        **kwargs: object,
+    ) -> None:
+        """Open a bus on ``channel`` (any non-empty string names a channel).
+
+        Args:
+            channel: channel name; buses with the same name see each other's frames.
+            can_filters: python-can filters, applied in software.
+            receive_own_messages: also queue this bus's own frames to itself.
+            max_queue_frames: frames kept for a receiver that does not read; more are
+                counted in :attr:`frames_dropped` and discarded.
+            **kwargs: other python-can configuration (bitrate, ...), accepted and ignored.
+        """
+        if not isinstance(channel, str) or not channel:
+            raise ValueError(f"lockstep channel must be a non-empty string, got {channel!r}")
+        if max_queue_frames < 1:
+            raise ValueError(f"max_queue_frames must be >= 1, got {max_queue_frames}")
+        self.channel_info = f"lockstep channel {channel!r}"
+        self._channel_name = channel
+        medium = _channels.get(channel)
+        if medium is None:
+            medium = _channels[channel] = _Channel(channel)
+        self._medium: _Channel = medium
+        self._queue: deque[can.Message] = deque()
+        self._receive_own = receive_own_messages
+        self._max_queue = max_queue_frames
+        self.frames_dropped = 0
+        self._medium.buses.append(self)
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    @property
+    def clock(self) -> VirtualClock:
+        """The channel's virtual clock (shared by every bus on the channel)."""
+        return self._medium.clock
+
+    @property
+    def pending(self) -> int:
+        """Frames queued for this bus and not yet received."""
+        return len(self._queue)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Stamp ``msg`` with the channel's virtual time and queue it to every other bus."""
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        medium = self._medium
+        msg.timestamp = medium.clock._now_ns / NS_PER_S
+        msg.channel = self._channel_name
+        medium.frames_sent += 1
+        for bus in medium.buses:
+            if bus is self and not self._receive_own:
+                continue
+            queue = bus._queue
+            if len(queue) < bus._max_queue:
+                queue.append(msg)
+            else:
+                bus.frames_dropped += 1
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Return the next queued frame that passes the filters, or None at once.
+
+        Same contract as :meth:`can.BusABC.recv`, without its wall-clock bookkeeping (no
+        receive here ever waits): a ``timeout`` of None on an empty queue raises
+        :class:`LockstepError`, since nothing else can run while this thread waits.
+        """
+        msg, _ = self._recv_internal(timeout)
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        queue = self._queue
+        while queue:
+            msg = queue.popleft()
+            if self._filters is None or self._matches_filters(msg):
+                return msg, True
+        if timeout is None:
+            raise LockstepError(
+                f"blocking recv() on empty {self.channel_info}: nothing else runs while this "
+                "thread waits; pass a timeout"
+            )
+        return None, False
+
+    def shutdown(self) -> None:
+        """Leave the channel; the channel disappears with its last bus."""
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        medium = self._medium
+        medium.buses.remove(self)
+        if not medium.buses and _channels.get(medium.name) is medium:
+            del _channels[medium.name]
+        self._queue.clear()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        return [{"interface": "lockstep", "channel": name} for name in _channels]
