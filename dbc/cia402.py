@@ -1,0 +1,101 @@
+"""CiA 402 statusword and controlword semantics, shared by the drive and the master."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+# Statusword bits (6041h).
+SW_READY_TO_SWITCH_ON = 1 << 0
+SW_SWITCHED_ON = 1 << 1
+SW_OPERATION_ENABLED = 1 << 2
+SW_FAULT = 1 << 3
+SW_VOLTAGE_ENABLED = 1 << 4
+SW_QUICK_STOP = 1 << 5
+SW_SWITCH_ON_DISABLED = 1 << 6
+SW_WARNING = 1 << 7
+SW_REMOTE = 1 << 9
+SW_TARGET_REACHED = 1 << 10
+SW_INTERNAL_LIMIT = 1 << 11
+SW_OP_MODE_12 = 1 << 12
+SW_OP_MODE_13 = 1 << 13
+
+# Controlword bits (6040h) and the device-control commands built from them.
+CW_SWITCH_ON = 1 << 0
+CW_ENABLE_VOLTAGE = 1 << 1
+CW_QUICK_STOP = 1 << 2
+CW_ENABLE_OPERATION = 1 << 3
+CW_FAULT_RESET = 1 << 7
+CW_HALT = 1 << 8
+CMD_SHUTDOWN = 0x0006
+CMD_SWITCH_ON = 0x0007
+CMD_ENABLE_OPERATION = 0x000F
+CMD_DISABLE_VOLTAGE = 0x0000
+CMD_QUICK_STOP = 0x0002
+CMD_FAULT_RESET = 0x0080
+
+# Modes of operation (6060h).
+MODE_HOMING = 6
+MODE_CSP = 8
+MODE_CSV = 9
+MODE_CST = 10
+
+
+class PowerState(Enum):
+    """The eight states of the CiA 402 power state machine."""
+
+    NOT_READY_TO_SWITCH_ON = "not ready to switch on"
+    SWITCH_ON_DISABLED = "switch on disabled"
+    READY_TO_SWITCH_ON = "ready to switch on"
+    SWITCHED_ON = "switched on"
+    OPERATION_ENABLED = "operation enabled"
+    QUICK_STOP_ACTIVE = "quick stop active"
+    FAULT_REACTION_ACTIVE = "fault reaction active"
+    FAULT = "fault"
+
+
+STATE_BITS: dict[PowerState, int] = {
+    PowerState.NOT_READY_TO_SWITCH_ON: 0,
+    PowerState.SWITCH_ON_DISABLED: SW_SWITCH_ON_DISABLED,
+    PowerState.READY_TO_SWITCH_ON: SW_READY_TO_SWITCH_ON | SW_QUICK_STOP | SW_VOLTAGE_ENABLED,
+    PowerState.SWITCHED_ON: SW_READY_TO_SWITCH_ON
+    | SW_SWITCHED_ON
+    | SW_QUICK_STOP
+    | SW_VOLTAGE_ENABLED,
+    PowerState.OPERATION_ENABLED: SW_READY_TO_SWITCH_ON
+    | SW_SWITCHED_ON
+    | SW_OPERATION_ENABLED
+    | SW_QUICK_STOP
+    | SW_VOLTAGE_ENABLED,
+    PowerState.QUICK_STOP_ACTIVE: SW_READY_TO_SWITCH_ON
+    | SW_SWITCHED_ON
+    | SW_OPERATION_ENABLED
+    | SW_VOLTAGE_ENABLED,
+    PowerState.FAULT_REACTION_ACTIVE: SW_READY_TO_SWITCH_ON
+    | SW_SWITCHED_ON
+    | SW_OPERATION_ENABLED
+    | SW_FAULT
+    | SW_VOLTAGE_ENABLED,
+    PowerState.FAULT: SW_FAULT,
+}
+"""Statusword bits 0-6 of each state (bit 4, voltage enabled, as the power stage has it)."""
+
+
+def state_from_statusword(statusword: int) -> PowerState:
+    """Decode the power state from a statusword (CiA 402 table 30, bit 4 ignored)."""
+    low = statusword & 0x4F
+    quick_stop = statusword & SW_QUICK_STOP
+    if low & 0x4F == 0x08:
+        return PowerState.FAULT
+    if low & 0x4F == 0x0F:
+        return PowerState.FAULT_REACTION_ACTIVE
+    if low & 0x4F == 0x40:
+        return PowerState.SWITCH_ON_DISABLED
+    if low & 0x4F == 0x00:
+        return PowerState.NOT_READY_TO_SWITCH_ON
+    if low == 0x01 and quick_stop:
+        return PowerState.READY_TO_SWITCH_ON
+    if low == 0x03 and quick_stop:
+        return PowerState.SWITCHED_ON
+    if low == 0x07:
+        return PowerState.OPERATION_ENABLED if quick_stop else PowerState.QUICK_STOP_ACTIVE
+    return PowerState.NOT_READY_TO_SWITCH_ON
