@@ -1,0 +1,40 @@
+"""Reduced-order plant of the broaching machine (DESIGN §5): pure functions and parameters.
+
+No CAN and no CiA 402 here: the drive emulator feeds torque commands in and reads the
+mechanical state out.
+"""
+
+from drive_emulator.plant.axis import MAX_SUBSTEP_S, AxisModel
+from drive_emulator.plant.cutting import (
+    CuttingLoad,
+    cutting_force_n,
+    nominal_tooth_forces_n,
+    tooth_forces_n,
+)
+from drive_emulator.plant.params import (
+    AxisParams,
+    BroachParams,
+    MotorParams,
+    PlantError,
+    PlantParameterError,
+    WorkpieceParams,
+    lift_axis_params,
+    main_axis_params,
+)
+
+__all__ = [
+    "MAX_SUBSTEP_S",
+    "AxisModel",
+    "AxisParams",
+    "BroachParams",
+    "CuttingLoad",
+    "MotorParams",
+    "PlantError",
+    "PlantParameterError",
+    "WorkpieceParams",
+    "cutting_force_n",
+    "lift_axis_params",
+    "main_axis_params",
+    "nominal_tooth_forces_n",
+    "tooth_forces_n",
+]
