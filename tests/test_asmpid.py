@@ -1,0 +1,132 @@
+"""ASMPID: the paper's law, its practical options, and closed-loop behaviour."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from controller_fw.control.asmpid import Asmpid, AsmpidParams
+from controller_fw.control.base import Setpoint
+from controller_fw.errors import ConfigError
+
+DT_S = 1e-3
+
+
+def _hold(position_mm: float = 0.0) -> Setpoint:
+    return Setpoint(position_mm, 0.0, 0.0)
+
+
+def test_sliding_surface_and_output_follow_equations_11_and_14() -> None:
+    params = AsmpidParams.paper(gamma_p=0.0, gamma_i=0.0, gamma_d=0.0)
+    ctl = Asmpid(params)
+    out = ctl.update(Setpoint(1.0, 2.0, 0.0), position_mm=0.5, velocity_mm_s=1.0, dt_s=DT_S)
+    e, de = 0.5, 1.0
+    s = de + params.lambda_1_s * e
+    expected = params.kp0 * s + params.ki0 * s * DT_S + params.eta_permille * 1.0
+    # First update: no previous s, so ds/dt = 0.
+    assert out.torque_permille == pytest.approx(expected)
+    assert out.error_mm == pytest.approx(e)
+    assert ctl.internals()["s_mm_s"] == pytest.approx(s)
+
+
+def test_plain_law_only_ever_grows_kp() -> None:
+    ctl = Asmpid(AsmpidParams.paper())
+    previous = ctl.kp
+    for k in range(200):
+        ctl.update(_hold(math.sin(k / 10)), position_mm=0.0, velocity_mm_s=0.0, dt_s=DT_S)
+        assert ctl.kp >= previous
+        previous = ctl.kp
+    assert ctl.kp > AsmpidParams().kp0
+
+
+def test_adaptive_laws_match_equation_18() -> None:
+    params = AsmpidParams(gamma_p=2.0, gamma_i=50.0, gamma_d=0.1, derivative_filter_hz=None,
+                          boundary_layer_mm_s=None)
+    ctl = Asmpid(params)
+    ctl.update(_hold(0.01), 0.0, 0.0, DT_S)
+    s1, int1 = ctl.s_mm_s, ctl.s_integral_mm
+    kp1, ki1, kd1 = ctl.kp, ctl.ki, ctl.kd
+    ctl.update(_hold(0.02), 0.0, 0.0, DT_S)
+    s2, int2, ds2 = ctl.s_mm_s, ctl.s_integral_mm, ctl.ds_dt_mm_s2
+    assert ds2 == pytest.approx((s2 - s1) / DT_S)
+    assert ctl.kp - kp1 == pytest.approx(2.0 * s2 * s2 * DT_S)
+    assert ctl.ki - ki1 == pytest.approx(50.0 * s2 * int2 * DT_S)
+    assert ctl.kd - kd1 == pytest.approx(0.1 * s2 * ds2 * DT_S)
+    assert int2 == pytest.approx(int1 + s2 * DT_S)
+
+
+def test_boundary_layer_replaces_sign_inside_phi() -> None:
+    inside = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0))
+    out = inside.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s < Φ = 1.6
+    assert out.torque_permille == pytest.approx(150.0 * 0.4 / 1.6)
+    sign = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0,
+                               boundary_layer_mm_s=None))
+    assert sign.update(_hold(0.01), 0.0, 0.0, DT_S).torque_permille == pytest.approx(150.0)
+
+
+def test_saturation_holds_the_integral_and_the_gains() -> None:
+    ctl = Asmpid(AsmpidParams(torque_limit_permille=100.0))
+    for _ in range(50):
+        out = ctl.update(_hold(10.0), 0.0, 0.0, DT_S)
+        assert out.saturated
+        assert out.torque_permille == pytest.approx(100.0)
+    assert ctl.s_integral_mm == 0.0
+    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 930.0, 0.058)
+
+
+def test_gain_bounds_project() -> None:
+    ctl = Asmpid(AsmpidParams(gamma_p=1e6, kp_bounds=(0.0, 120.0)))
+    for _ in range(20):
+        ctl.update(_hold(0.05), 0.0, 0.0, DT_S)
+    assert ctl.kp == 120.0
+
+
+def test_dead_zone_stops_adaptation_for_small_s() -> None:
+    ctl = Asmpid(AsmpidParams(adaptation_dead_zone_mm_s=1.0))
+    for _ in range(100):
+        ctl.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s
+    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 930.0, 0.058)
+
+
+def test_sigma_modification_pulls_gains_back() -> None:
+    ctl = Asmpid(AsmpidParams(sigma_1_s=5.0))
+    ctl.kp = 200.0
+    ctl.update(_hold(0.0), 0.0, 0.0, DT_S)  # s = 0: only the leak acts
+    assert ctl.kp == pytest.approx(200.0 - 5.0 * DT_S * (200.0 - 93.0))
+
+
+def test_reset_restores_initial_gains() -> None:
+    ctl = Asmpid()
+    for _ in range(10):
+        ctl.update(_hold(1.0), 0.0, 0.0, DT_S)
+    ctl.reset(0.0)
+    assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (93.0, 930.0, 0.058, 0.0)
+
+
+def test_closed_loop_holds_a_mass_against_a_constant_load() -> None:
+    """A rigid axis (J reflected to mm) with gravity: the error settles to near zero."""
+    ctl = Asmpid()
+    # 1 per-mille (0.075 N·m) accelerates J1 = 0.0291 kg·m² at 2.58 rad/s², 2.05 mm/s² of ram.
+    mass_permille_per_mm_s2 = 0.49
+    load_permille = 114.0  # gravity of the ram on the main motor
+    x, v = 0.0, 0.0
+    peak = 0.0
+    for k in range(3000):
+        out = ctl.update(_hold(0.0), x, v, DT_S)
+        a = (out.torque_permille - load_permille) / mass_permille_per_mm_s2
+        v += a * DT_S
+        x += v * DT_S
+        if k > 1500:
+            peak = max(peak, abs(x))
+    assert peak < 1e-3
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("lambda_1_s", 0.0), ("eta_permille", -1.0), ("boundary_layer_mm_s", 0.0),
+     ("kp_bounds", (100.0, 200.0))],
+)
+def test_bad_parameters_name_the_field(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        AsmpidParams(**{field: value})  # type: ignore[arg-type]
