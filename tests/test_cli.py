@@ -1,0 +1,55 @@
+"""The ``broach`` command line: help, bad options, the bench run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tools.cli import main
+
+
+def test_help_lists_the_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    assert "bench" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["bench", "--seed", "x"], "seed must be an integer"),
+        (["bench", "--stroke-mm", "2000"], "stroke-mm must be > 0 and at most 1235"),
+        (["bench", "--cut-speed", "-5"], "cut-speed must be > 0"),
+        (["bench", "--duration", "nan"], "duration must be > 0"),
+        (["bench", "--log-format", "csv"], "invalid choice"),
+        (["bench", "--bogus"], "unrecognized arguments"),
+        ([], "required"),
+    ],
+)
+def test_bad_options_exit_2_with_a_message_naming_them(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bench_prints_the_table_and_writes_the_folder(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "bench", "--out", str(out), "--stroke-mm", "80",
+         "--log-format", "both"],
+        capture_output=True, text=True, timeout=600, check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "cut speed mean" in done.stdout
+    assert "lockstep speed" in done.stdout
+    assert json.loads((out / "summary.json").read_text())["faults"] == []
+    assert (out / "can.log").stat().st_size > 0
+    assert (out / "can.blf").stat().st_size > 0

@@ -1,0 +1,35 @@
+"""Argument types shared by the ``broach`` subcommands: each names what was wrong."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+
+def positive_float(name: str, high: float | None = None) -> Callable[[str], float]:
+    """A parser of a finite number > 0 (and <= ``high``), named ``name`` in errors."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value <= 0 or (high is not None and value > high):
+            bound = f" and at most {high:g}" if high is not None else ""
+            raise argparse.ArgumentTypeError(f"{name} must be > 0{bound}, got {text}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def seed(text: str) -> int:
+    """A seed: an integer in 0..2**63-1 (decimal or 0x hex)."""
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"seed must be in 0..2**63-1, got {text}")
+    return value

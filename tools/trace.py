@@ -1,0 +1,84 @@
+"""Per-cycle trace of a bench run: what the firmware saw and what the plant really did."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from controller_fw.firmware import Firmware
+from drive_emulator.drive import ServoDrive
+
+Array = npt.NDArray[np.float64]
+
+PHASE_CODES = {"": 0, "settle": 1, "cut": 2, "top_dwell": 3, "return": 4, "bottom_dwell": 5}
+
+COLUMNS = (
+    "t_s",
+    "phase",
+    "ref_position_mm",
+    "ref_velocity_mm_s",
+    "position_mm",
+    "error_mm",
+    "torque_command_permille",
+    "ram_position_mm",
+    "ram_velocity_mm_s",
+    "cutting_force_n",
+    "motor_torque_nm",
+    "motor_speed_rad_s",
+    "s_mm_s",
+    "kp",
+    "ki",
+    "kd",
+)
+
+
+@dataclass
+class Trace:
+    """Columns of equal length, one row per control cycle."""
+
+    capacity: int
+    data: Array = field(init=False)
+    rows: int = 0
+
+    def __post_init__(self) -> None:
+        self.data = np.zeros((len(COLUMNS), self.capacity))
+
+    def column(self, name: str) -> Array:
+        """One column, trimmed to the rows recorded."""
+        return self.data[COLUMNS.index(name), : self.rows]
+
+    def record(self, t_s: float, firmware: Firmware, drive: ServoDrive) -> None:
+        """Append the state at the end of one cycle."""
+        if self.rows >= self.capacity:
+            return
+        sample = firmware.sample
+        model = drive.model
+        internals = firmware.controller.internals()
+        row = self.data[:, self.rows]
+        row[:] = (
+            t_s,
+            PHASE_CODES.get(sample.phase, 0) if sample else 0,
+            sample.position_m * 1e3 if sample else 0.0,
+            sample.velocity_m_s * 1e3 if sample else 0.0,
+            firmware.position_mm,
+            firmware.output.error_mm,
+            firmware.output.torque_permille,
+            model.position_m * 1e3,
+            model.velocity_m_s * 1e3,
+            model.peak_cutting_force_n,
+            model.motor_torque_nm,
+            model.motor_speed_rad_s,
+            internals.get("s_mm_s", 0.0),
+            internals.get("kp", 0.0),
+            internals.get("ki", 0.0),
+            internals.get("kd", 0.0),
+        )
+        self.rows += 1
+
+    def save_npz(self, path: str) -> None:
+        """Write the trace as a compressed numpy archive, one array per column."""
+        columns: dict[str, Any] = {name: self.column(name) for name in COLUMNS}
+        np.savez_compressed(path, **columns)
