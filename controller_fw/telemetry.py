@@ -6,13 +6,17 @@ from typing import TYPE_CHECKING
 
 import can
 
+from controller_fw.status import Phase
 from dbc import Contract
 
 if TYPE_CHECKING:
     from controller_fw.firmware import Firmware
 
-CYCLE_STEPS = {"cut": 5, "return": 7, "top_dwell": 6, "settle": 0, "bottom_dwell": 0}
-STEP_FAULT = 10
+CYCLE_STEPS = {
+    "clamp": 2, "lift_down": 3, "engage": 4, "cut": 5, "retrieve": 6, "return": 7,
+    "unclamp": 8, "lift_up": 9, "settle": 4, "top_dwell": 6, "bottom_dwell": 8,
+}
+STEP_HOMING, STEP_FAULT, STEP_PAUSED, STEP_ESTOP = 1, 10, 11, 12
 
 
 def _fit(value: float, low: float, high: float) -> float:
@@ -33,11 +37,9 @@ class Telemetry:
         """Send the frames due in this cycle."""
         fw = self.firmware
         if cycle % self.status_every == 0:
-            step = STEP_FAULT if fw.status.fault else (
-                CYCLE_STEPS.get(fw.sample.phase, 0) if fw.sample else 0
-            )
             data = self.status_codec.encode((
-                step, 0, _fit(round(fw.output.error_mm, 4), -3.2768, 3.2767),
+                self.cycle_step(), fw.sequencer.cycles_completed % 65536,
+                _fit(round(fw.output.error_mm, 4), -3.2768, 3.2767),
                 _fit(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
             ))
             self._send(self.status_codec.frame_id, data)
@@ -50,6 +52,22 @@ class Telemetry:
                 _fit(round(internals.get("kd", 0.0), 4), 0.0, 6.5535),
             ))
             self._send(self.asmpid_codec.frame_id, data)
+
+    def cycle_step(self) -> int:
+        """The CTRL_STATUS CycleStep code of the present state."""
+        fw = self.firmware
+        phase = fw.status.phase
+        if phase is Phase.FAULT:
+            return STEP_FAULT
+        if phase is Phase.ESTOP:
+            return STEP_ESTOP
+        if phase is Phase.HOMING:
+            return STEP_HOMING
+        if phase is not Phase.RUN:
+            return 0
+        if fw.sequencer.feed_rate == 0.0:
+            return STEP_PAUSED
+        return CYCLE_STEPS.get(fw.sequencer.step.name, 0)
 
     def _send(self, cob_id: int, data: bytes) -> None:
         self.firmware.bus.send(can.Message(arbitration_id=cob_id, data=data,

@@ -44,6 +44,7 @@ def test_bench_prints_the_table_and_writes_the_folder(tmp_path: Path) -> None:
     out = tmp_path / "run"
     done = subprocess.run(
         [sys.executable, "-m", "tools.cli", "bench", "--out", str(out), "--stroke-mm", "80",
+         "--stroke-only",
          "--log-format", "both"],
         capture_output=True, text=True, timeout=600, check=False,
     )

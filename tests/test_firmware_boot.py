@@ -8,8 +8,13 @@ from dataclasses import replace
 
 import pytest
 
-from controller_fw.config import FirmwareConfig, SdoWrite, default_main_writes
-from controller_fw.firmware import Phase
+from controller_fw.config import (
+    FirmwareConfig,
+    SdoWrite,
+    default_main_axis,
+    default_main_writes,
+)
+from controller_fw.status import Phase
 from dbc import load_contract
 from dbc.cia402 import PowerState, state_from_statusword
 from tools.bench import BenchOptions, LockstepBench
@@ -45,7 +50,8 @@ def test_enable_sequence_on_the_bus_is_shutdown_switch_on_enable() -> None:
         states = [state_from_statusword(int(TPDO1.decode(m.data)[0]))
                   for m in world.frames if m.arbitration_id == 0x181]
     distinct_commands = [c for i, c in enumerate(commands) if i == 0 or commands[i - 1] != c]
-    assert distinct_commands[:3] == [0x06, 0x07, 0x0F]
+    # Disable voltage (0) until the first TPDO1 after NMT start, then the enable sequence.
+    assert distinct_commands[:4] == [0x00, 0x06, 0x07, 0x0F]
     distinct_states = [s for i, s in enumerate(states) if i == 0 or states[i - 1] != s]
     assert distinct_states == [PowerState.SWITCH_ON_DISABLED, PowerState.READY_TO_SWITCH_ON,
                                PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED]
@@ -60,9 +66,8 @@ def test_boot_resets_communication_and_waits_for_the_boot_up() -> None:
 
 
 def _nothing_moved(world: LockstepBench) -> None:
-    enabled = [m for m in world.frames
-               if m.arbitration_id == 0x201 and RPDO1.decode(m.data) != (0x02, 0)]
-    assert enabled == []
+    commands = [RPDO1.decode(m.data) for m in world.frames if m.arbitration_id == 0x201]
+    assert all(int(cw) & 0x0F != 0x0F and torque == 0 for cw, torque in commands)
     if world.drive is not None:
         assert world.drive.device.state is PowerState.SWITCH_ON_DISABLED
         assert abs(world.drive.model.velocity_m_s) < 1e-6
@@ -80,7 +85,8 @@ def test_missing_node_is_named_and_nothing_moves() -> None:
 
 
 def test_wrong_identity_is_refused_and_nothing_moves() -> None:
-    with bench(FirmwareConfig(main_product_code=0x1234)) as world:
+    main = replace(default_main_axis(), product_code=0x1234)
+    with bench(FirmwareConfig(main=main)) as world:
         _run_until(world, Phase.RUN, 300)
         assert world.firmware.status.phase is Phase.FAULT
         assert world.firmware.status.fault == (
@@ -100,7 +106,8 @@ def test_wrong_identity_is_refused_and_nothing_moves() -> None:
 def test_sdo_abort_during_configuration_is_refused_with_the_code(
     write: SdoWrite, code: str
 ) -> None:
-    config = FirmwareConfig(main_writes=(*default_main_writes(), write))
+    main = replace(default_main_axis(), writes=(*default_main_writes(), write))
+    config = FirmwareConfig(main=main)
     with bench(config) as world:
         _run_until(world, Phase.RUN, 300)
         status = world.firmware.status

@@ -1,32 +1,45 @@
-"""``broach bench``: the broaching stroke in lockstep, every frame over CAN.
+"""``broach bench``: the machine in lockstep, every frame over CAN.
 
-Controller, drive and plant step one period at a time in one thread on a ``lockstep`` bus;
-every frame goes through ``can.BusABC`` and the contract's codec, and a logger on the same bus
-writes the CAN log with python-can's writers. The same seed gives the same log, byte for byte.
+Controller, both drives and their plants step one period at a time in one thread on a
+``lockstep`` bus; every frame goes through ``can.BusABC`` and the contract's codec, and a
+logger on the same bus writes the CAN log with python-can's writers. The same seed gives the
+same log, byte for byte.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections import defaultdict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from controller_fw.config import FirmwareConfig
-from controller_fw.firmware import Firmware, Phase
-from controller_fw.trajectory import StrokeSpec
-from drive_emulator.config import main_drive_config
+from controller_fw.control.asmpid import Asmpid
+from controller_fw.control.base import PositionController
+from controller_fw.firmware import Firmware
+from controller_fw.status import Phase
+from drive_emulator.config import lift_drive_config, main_drive_config
 from drive_emulator.drive import ERROR_CODES, ServoDrive
 from drive_emulator.plant import BroachParams, CuttingLoad, WorkpieceParams
-from tools.summary import stroke_summary
+from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
 
 PERIOD_NS = 1_000_000
-BOOT_ALLOWANCE_S = 3.0
+BOOT_ALLOWANCE_S = 5.0
+CONTROLLERS = ("asmpid",)
+
+
+def make_controller(name: str, config: FirmwareConfig) -> PositionController:
+    """The main-axis controller called ``name``, parameterised from ``config``."""
+    if name == "asmpid":
+        return Asmpid(config.asmpid)
+    raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
 
 
 @dataclass(frozen=True)
@@ -41,17 +54,22 @@ class BenchOptions:
     duration_s: float | None = None
     out_dir: Path | None = None
     log_formats: tuple[str, ...] = (".log",)
+    controller: str = "asmpid"
+    cycles: int = 1
+    machine_cycle: bool = False
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
 
-    def stroke(self) -> StrokeSpec:
-        """The stroke these options describe."""
-        base = self.firmware.stroke
-        return replace(
-            base,
+    def firmware_config(self) -> FirmwareConfig:
+        """The firmware configuration these options describe."""
+        base = self.firmware
+        stroke = replace(
+            base.stroke,
             stroke_m=self.stroke_mm / 1e3,
-            cut=replace(base.cut, velocity_m_s=self.cut_speed_mm_s / 1e3),
-            ret=replace(base.ret, velocity_m_s=self.return_speed_mm_s / 1e3),
+            cut=replace(base.stroke.cut, velocity_m_s=self.cut_speed_mm_s / 1e3),
+            ret=replace(base.stroke.ret, velocity_m_s=self.return_speed_mm_s / 1e3),
         )
+        lift = base.lift if self.machine_cycle else None
+        return replace(base, stroke=stroke, cycles=self.cycles, lift=lift)
 
 
 @dataclass
@@ -61,15 +79,21 @@ class BenchResult:
     summary: dict[str, Any]
     trace: Trace
     firmware: Firmware
-    drive: ServoDrive
+    drives: list[ServoDrive]
     out_dir: Path | None
+
+    @property
+    def drive(self) -> ServoDrive:
+        """The main drive."""
+        return self.drives[0]
 
 
 class LockstepBench:
-    """Firmware, one main drive and a logger on one lockstep channel."""
+    """Firmware, the drives and a logger on one lockstep channel."""
 
     def __init__(self, options: BenchOptions, with_drive: bool = True) -> None:
         self.options = options
+        config = options.firmware_config()
         self.channel = free_channel("bench")
         self.fw_bus = LockstepBus(channel=self.channel)
         self.log_bus = LockstepBus(channel=self.channel)
@@ -79,22 +103,33 @@ class LockstepBench:
             BroachParams(), WorkpieceParams(material_factor=options.material_factor),
             seed=options.seed,
         )
-        self.drive: ServoDrive | None = None
+        self.drives: list[ServoDrive] = []
         if with_drive:
-            drive_bus = LockstepBus(channel=self.channel)
-            self.buses.append(drive_bus)
-            self.drive = ServoDrive(drive_bus, self.clock, main_drive_config(cutting))
-        stroke = options.stroke()
-        self.firmware = Firmware(self.fw_bus, self.clock,
-                                 replace(options.firmware, stroke=stroke))
+            self.drives.append(self._drive(main_drive_config(cutting)))
+            if config.lift is not None:
+                lift = replace(lift_drive_config(), start_position_m=config.cycle.lift_park_m)
+                self.drives.append(self._drive(lift))
+        self.firmware = Firmware(self.fw_bus, self.clock, config,
+                                 controller=make_controller(options.controller, config))
         duration_s = options.duration_s
         if duration_s is None:
-            duration_s = self.firmware.plan.duration_s + BOOT_ALLOWANCE_S
+            cycles = max(config.cycles, 1)
+            duration_s = self.firmware.sequencer.planned_cycle_s * 1.2 * cycles + BOOT_ALLOWANCE_S
         self.max_cycles = round(duration_s * 1e9 / PERIOD_NS)
         self.trace = Trace(self.max_cycles)
         self.cycles = 0
         self.keep_frames = False
         self.frames: list[can.Message] = []
+
+    def _drive(self, config: Any) -> ServoDrive:
+        bus = LockstepBus(channel=self.channel)
+        self.buses.append(bus)
+        return ServoDrive(bus, self.clock, config)
+
+    @property
+    def drive(self) -> ServoDrive | None:
+        """The main drive, if present."""
+        return self.drives[0] if self.drives else None
 
     def close(self) -> None:
         """Leave the lockstep channel."""
@@ -107,8 +142,8 @@ class LockstepBench:
         self.cycles += 1
         fw = self.firmware
         fw.sync()
-        if self.drive is not None:
-            self.drive.service()
+        for drive in self.drives:
+            drive.service()
         fw.cycle()
         log_bus = self.log_bus
         while (msg := log_bus.recv(0.0)) is not None:
@@ -119,23 +154,25 @@ class LockstepBench:
         return now_ns
 
     def run(self, writers: list[can.Listener]) -> float:
-        """Run until the stroke is done, a fault, or the duration; return wall seconds."""
-        fw, drive, trace = self.firmware, self.drive, self.trace
-        if drive is None:
-            raise ValueError("a bench run needs its drive (with_drive=True)")
+        """Run until the cycles are done, a fault, or the duration; return wall seconds."""
+        fw, trace = self.firmware, self.trace
+        if not self.drives:
+            raise ValueError("a bench run needs its drives (with_drive=True)")
+        main = self.drives[0]
+        lift = self.drives[1] if len(self.drives) > 1 else None
         status = fw.status
         started = time.perf_counter()
         while self.cycles < self.max_cycles:
             now_ns = self.step(writers)
             if status.phase is Phase.RUN or status.phase is Phase.DONE:
-                trace.record(now_ns / 1e9, fw, drive)
-            if status.phase is Phase.DONE or status.phase is Phase.FAULT:
+                trace.record(now_ns / 1e9, fw, main, lift)
+            if status.phase in (Phase.DONE, Phase.FAULT, Phase.ESTOP):
                 break
         return time.perf_counter() - started
 
 
 def run_bench(options: BenchOptions) -> BenchResult:
-    """Run one lockstep stroke; write its folder when ``options.out_dir`` is set."""
+    """Run the bench; write its folder when ``options.out_dir`` is set."""
     bench = LockstepBench(options)
     writers: list[can.Listener] = []
     out_dir = options.out_dir
@@ -148,32 +185,51 @@ def run_bench(options: BenchOptions) -> BenchResult:
         for writer in writers:
             writer.stop()
         bench.close()
-    fw, drive = bench.firmware, bench.drive
-    assert drive is not None
-    status = fw.status
-    simulated_s = fw.status.cycle * PERIOD_NS / 1e9
+    summary = _summary(bench, wall_s)
+    if out_dir is not None:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        bench.trace.save_npz(str(out_dir / "trace.npz"))
+    return BenchResult(summary, bench.trace, bench.firmware, bench.drives, out_dir)
+
+
+def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
+    fw = bench.firmware
+    status, seq = fw.status, fw.sequencer
+    simulated_s = status.cycle * PERIOD_NS / 1e9
     faults = [status.fault] if status.fault else []
-    faults += [f"node {drive.node_id} EMCY 0x{code:04X} {ERROR_CODES.get(code, ('',))[0]}"
-               for _, code in drive.emcy_log if code]
+    for drive in bench.drives:
+        faults += [f"node {drive.node_id} EMCY 0x{code:04X} "
+                   f"{ERROR_CODES.get(code, ('',))[0]}".rstrip()
+                   for _, code in drive.emcy_log if code]
     if status.phase is not Phase.DONE and not faults:
-        faults.append(f"stroke not finished within {bench.max_cycles * PERIOD_NS / 1e9:g} s")
+        faults.append(f"not finished within {bench.max_cycles * PERIOD_NS / 1e9:g} s")
     summary = stroke_summary(bench.trace)
-    cycle_time_s = ((status.done_ns - status.run_start_ns) / 1e9
-                    if status.done_ns is not None and status.run_start_ns is not None
-                    else float("nan"))
+    summary.update(stroke_end_metrics(bench.trace))
+    run_s = ((status.done_ns - status.run_start_ns) / 1e9
+             if status.done_ns is not None and status.run_start_ns is not None
+             else float("nan"))
+    step_s: dict[str, list[float]] = defaultdict(list)
+    for _, name, seconds in seq.step_durations_s:
+        step_s[name].append(seconds)
     summary.update({
-        "cycle_time_s": cycle_time_s,
-        "planned_cycle_time_s": fw.plan.duration_s,
+        "cycle_time_s": run_s / max(seq.cycles_completed, 1),
+        "planned_cycle_time_s": seq.planned_cycle_s,
+        "cycles_completed": seq.cycles_completed,
+        "phase_durations_s": {name: float(np.mean(v)) for name, v in step_s.items()},
+        "energy_per_cycle_kj": _energy_kj(bench.trace) / max(seq.cycles_completed, 1),
         "boot_time_s": (status.run_start_ns or 0) / 1e9,
         "simulated_s": simulated_s,
         "wall_s": wall_s,
         "realtime_factor": simulated_s / wall_s if wall_s > 0 else float("inf"),
         "us_per_cycle": wall_s / max(status.cycle, 1) * 1e6,
-        "seed": options.seed,
+        "controller": fw.controller.name,
+        "seed": bench.options.seed,
         "faults": faults,
     })
-    if out_dir is not None:
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        bench.trace.save_npz(str(out_dir / "trace.npz"))
-    return BenchResult(summary, bench.trace, fw, drive, out_dir)
+    return summary
 
+
+def _energy_kj(trace: Trace) -> float:
+    """Mechanical energy the main motor delivered (motoring only, no regeneration), kJ."""
+    power_w = trace.column("motor_torque_nm") * trace.column("motor_speed_rad_s")
+    return float(np.sum(np.clip(power_w, 0.0, None))) * 1e-3 / 1e3

@@ -15,6 +15,7 @@ from rich.console import Console
 
 COMMAND_MODULES = (
     "tools.bench_cmd",
+    "tools.compare_cmd",
 )
 
 

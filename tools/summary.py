@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.trace import PHASE_CODES, Trace
+from tools.trace import STEP_CODES, Trace
 
 RETURN_PLATEAU_TOLERANCE_MM_S = 0.01
 
@@ -24,8 +24,8 @@ def stroke_summary(trace: Trace) -> dict[str, Any]:
     force_n = trace.column("cutting_force_n")
     ram_v = trace.column("ram_velocity_mm_s")
     ref_v = trace.column("ref_velocity_mm_s")
-    cut = (phase == PHASE_CODES["cut"]) & (force_n > 0)
-    ret = phase == PHASE_CODES["return"]
+    cut = (phase == STEP_CODES["cut"]) & (force_n > 0)
+    ret = phase == STEP_CODES["return"]
     if ret.any():
         return_speed = float(np.min(ref_v[ret]))
         ret &= np.abs(ref_v - return_speed) < RETURN_PLATEAU_TOLERANCE_MM_S
@@ -55,9 +55,65 @@ def stroke_summary(trace: Trace) -> dict[str, Any]:
         "motor_torque_peak_nm": float(np.max(np.abs(torque))) if torque.size else 0.0,
         "motor_power_peak_kw": float(np.max(power_kw)) if power_kw.size else 0.0,
         "cut_duration_s": float(np.count_nonzero(cut)) * _period_s(trace),
+        **_lift_summary(trace),
+    }
+
+
+def _lift_summary(trace: Trace) -> dict[str, Any]:
+    """Peak speed, peak tracking error (reference minus true position) and torque of the lift."""
+    position = trace.column("lift_position_mm")
+    if not position.size or not np.any(position):
+        return {}
+    ref = trace.column("lift_ref_position_mm")
+    return {
+        "lift_speed_peak_mm_s": float(np.max(np.abs(trace.column("lift_velocity_mm_s")))),
+        "lift_tracking_error_peak_mm": float(np.max(np.abs(ref - position))),
+        "lift_motor_torque_peak_nm": float(np.max(np.abs(trace.column("lift_motor_torque_nm")))),
     }
 
 
 def _period_s(trace: Trace) -> float:
     t = trace.column("t_s")
     return float(t[1] - t[0]) if t.size > 1 else 0.0
+
+
+SETTLING_BAND_MM = 0.01
+
+
+def stroke_end_metrics(trace: Trace) -> dict[str, float]:
+    """Overshoot and settling of the main axis at the top and bottom of each stroke.
+
+    At the end of a cut (top) and of a return (bottom): overshoot is how far the measured
+    position went past the target in the direction of motion, settling the time after the
+    move ended until the error stays inside ±10 µm (NaN if it never does in the trace).
+    The worst over all strokes is reported.
+    """
+    phase = trace.column("phase")
+    error = trace.column("error_mm")
+    t = trace.column("t_s")
+    results: dict[str, list[float]] = {"top": [], "bottom": [], "top_s": [], "bottom_s": []}
+    for name, where, sign in (("cut", "top", 1.0), ("return", "bottom", -1.0)):
+        in_move = phase == STEP_CODES[name]
+        ends = np.flatnonzero(in_move[:-1] & ~in_move[1:]) + 1
+        for end in ends:
+            window = slice(end, min(end + 2000, error.size))
+            # error = ref - measured; past the target means measured beyond ref.
+            beyond = -sign * error[window]
+            results[where].append(max(float(np.max(beyond)), 0.0) if beyond.size else 0.0)
+            outside = np.flatnonzero(np.abs(error[window]) > SETTLING_BAND_MM)
+            if outside.size == 0:
+                results[f"{where}_s"].append(0.0)
+            elif outside[-1] + 1 < beyond.size:
+                results[f"{where}_s"].append(float(t[end + outside[-1] + 1] - t[end]))
+            else:
+                results[f"{where}_s"].append(float("nan"))
+
+    def worst(values: list[float]) -> float:
+        return max(values) if values else float("nan")
+
+    return {
+        "overshoot_top_mm": worst(results["top"]),
+        "overshoot_bottom_mm": worst(results["bottom"]),
+        "settling_top_s": worst(results["top_s"]),
+        "settling_bottom_s": worst(results["bottom_s"]),
+    }

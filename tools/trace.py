@@ -13,7 +13,11 @@ from drive_emulator.drive import ServoDrive
 
 Array = npt.NDArray[np.float64]
 
-PHASE_CODES = {"": 0, "settle": 1, "cut": 2, "top_dwell": 3, "return": 4, "bottom_dwell": 5}
+STEP_CODES = {
+    "": 0, "settle": 1, "cut": 2, "top_dwell": 3, "return": 4, "bottom_dwell": 5, "clamp": 6,
+    "lift_down": 7, "engage": 8, "retrieve": 9, "unclamp": 10, "lift_up": 11,
+}
+"""Codes of the sequencer's step names in the ``phase`` column."""
 
 COLUMNS = (
     "t_s",
@@ -32,6 +36,11 @@ COLUMNS = (
     "kp",
     "ki",
     "kd",
+    "lift_ref_position_mm",
+    "lift_position_mm",
+    "lift_velocity_mm_s",
+    "lift_motor_torque_nm",
+    "cycle_index",
 )
 
 
@@ -50,19 +59,22 @@ class Trace:
         """One column, trimmed to the rows recorded."""
         return self.data[COLUMNS.index(name), : self.rows]
 
-    def record(self, t_s: float, firmware: Firmware, drive: ServoDrive) -> None:
+    def record(self, t_s: float, firmware: Firmware, main: ServoDrive,
+               lift: ServoDrive | None) -> None:
         """Append the state at the end of one cycle."""
         if self.rows >= self.capacity:
             return
-        sample = firmware.sample
-        model = drive.model
+        seq = firmware.sequencer
+        ref = seq.main
+        model = main.model
         internals = firmware.controller.internals()
+        lift_model = lift.model if lift is not None else None
         row = self.data[:, self.rows]
         row[:] = (
             t_s,
-            PHASE_CODES.get(sample.phase, 0) if sample else 0,
-            sample.position_m * 1e3 if sample else 0.0,
-            sample.velocity_m_s * 1e3 if sample else 0.0,
+            STEP_CODES.get(seq.step.name, 0),
+            ref.position_m * 1e3,
+            ref.velocity_m_s * 1e3,
             firmware.position_mm,
             firmware.output.error_mm,
             firmware.output.torque_permille,
@@ -75,6 +87,11 @@ class Trace:
             internals.get("kp", 0.0),
             internals.get("ki", 0.0),
             internals.get("kd", 0.0),
+            seq.lift.position_m * 1e3 if lift_model is not None else 0.0,
+            lift_model.position_m * 1e3 if lift_model is not None else 0.0,
+            lift_model.velocity_m_s * 1e3 if lift_model is not None else 0.0,
+            lift_model.motor_torque_nm if lift_model is not None else 0.0,
+            seq.cycles_completed,
         )
         self.rows += 1
 

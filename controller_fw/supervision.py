@@ -1,0 +1,98 @@
+"""What the firmware watches every cycle while the machine runs, and why it stops.
+
+Each check returns the reason to stop, or None. The reaction is always the same and leaves a
+defined safe state: quick stop commanded to every drive that can still hear, so each ramps to
+standstill on its own quick-stop deceleration and engages its brake, and the reason kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controller_fw.config import FirmwareConfig
+from controller_fw.node import RemoteDrive
+from dbc.cia402 import PowerState, state_from_statusword
+
+EMCY_MEANINGS = {
+    0x2310: "continuous over-current (I²t)",
+    0x4210: "excess temperature device",
+    0x4310: "excess temperature drive",
+    0x7320: "position sensor",
+    0x8130: "heartbeat of the NMT master lost",
+    0x8140: "recovered from bus-off",
+    0x8210: "PDO length error",
+    0x8250: "RPDO timeout / SYNC lost",
+    0x8400: "over-speed",
+    0x8611: "following error",
+    0xFF01: "end stop hit",
+}
+
+
+def describe_emcy(code: int) -> str:
+    """``0x8611 following error``; unknown codes are shown by number."""
+    return f"0x{code:04X} {EMCY_MEANINGS.get(code, 'error')}".rstrip()
+
+
+@dataclass
+class AxisWatch:
+    """Counters of one axis between cycles."""
+
+    following_error_cycles: int = 0
+
+
+class Supervisor:
+    """Per-cycle checks of the drives and the main-axis control loop."""
+
+    def __init__(self, config: FirmwareConfig) -> None:
+        self.config = config
+        self.watch: dict[int, AxisWatch] = {a.node_id: AxisWatch() for a in config.axes}
+        self.saturated_cycles = 0
+
+    def drive_state(self, drive: RemoteDrive, now_ns: int) -> str | None:
+        """Heartbeat, TPDO loss, drive fault or a drive that left operation enabled."""
+        sup = self.config.supervision
+        if drive.last_heartbeat_ns is not None:
+            silent_ms = (now_ns - drive.last_heartbeat_ns) / 1e6
+            if silent_ms > sup.heartbeat_timeout_ms:
+                return f"{drive.label} heartbeat lost (none for {silent_ms:.0f} ms)"
+        if drive.feedback.consecutive_missed >= sup.feedback_loss_cycles:
+            return f"{drive.label}: no TPDO1 for {drive.feedback.consecutive_missed} cycles"
+        state = state_from_statusword(drive.feedback.statusword)
+        if state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
+            cause = f": EMCY {describe_emcy(drive.emcy[-1][0])}" if drive.emcy else ""
+            return f"{drive.label} fault{cause}"
+        if state is not PowerState.OPERATION_ENABLED:
+            return f"{drive.label} left operation enabled ({state.value})"
+        return None
+
+    def motion(self, drive: RemoteDrive, position_m: float, velocity_m_s: float,
+               error_m: float) -> str | None:
+        """Soft limits, speed and following error of one axis."""
+        axis = self.config.axes[0] if drive.node_id == self.config.main.node_id else (
+            self.config.lift or self.config.main
+        )
+        low, high = axis.soft_limits_m
+        if not low <= position_m <= high:
+            return (f"{drive.label} at {position_m * 1e3:.2f} mm, outside its soft limits "
+                    f"{low * 1e3:g}..{high * 1e3:g} mm")
+        if abs(velocity_m_s) > axis.max_speed_m_s:
+            return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
+                    f"{axis.max_speed_m_s * 1e3:g} mm/s limit")
+        watch = self.watch[drive.node_id]
+        if abs(error_m) > axis.following_error_limit_m:
+            watch.following_error_cycles += 1
+            if watch.following_error_cycles >= self.config.supervision.following_error_cycles:
+                return (f"{drive.label} following error {error_m * 1e3:.3f} mm above "
+                        f"{axis.following_error_limit_m * 1e3:g} mm for "
+                        f"{watch.following_error_cycles} cycles")
+        else:
+            watch.following_error_cycles = 0
+        return None
+
+    def torque(self, saturated: bool) -> str | None:
+        """The main torque command saturated for too long (jam or overload)."""
+        self.saturated_cycles = self.saturated_cycles + 1 if saturated else 0
+        limit_s = self.config.supervision.torque_saturation_s
+        if self.saturated_cycles * self.config.period_s >= limit_s:
+            return f"main torque command saturated for {limit_s:g} s (tool jam or overload)"
+        return None
