@@ -72,7 +72,7 @@ def test_saturation_holds_the_integral_and_the_gains() -> None:
         assert out.saturated
         assert out.torque_permille == pytest.approx(100.0)
     assert ctl.s_integral_mm == 0.0
-    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 930.0, 0.058)
+    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 3000.0, 0.058)
 
 
 def test_gain_bounds_project() -> None:
@@ -86,7 +86,7 @@ def test_dead_zone_stops_adaptation_for_small_s() -> None:
     ctl = Asmpid(AsmpidParams(adaptation_dead_zone_mm_s=1.0))
     for _ in range(100):
         ctl.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s
-    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 930.0, 0.058)
+    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 3000.0, 0.058)
 
 
 def test_sigma_modification_pulls_gains_back() -> None:
@@ -101,7 +101,7 @@ def test_reset_restores_initial_gains() -> None:
     for _ in range(10):
         ctl.update(_hold(1.0), 0.0, 0.0, DT_S)
     ctl.reset(0.0)
-    assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (93.0, 930.0, 0.058, 0.0)
+    assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (93.0, 3000.0, 0.058, 0.0)
 
 
 def test_closed_loop_holds_a_mass_against_a_constant_load() -> None:

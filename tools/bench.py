@@ -25,7 +25,7 @@ from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 from drive_emulator.config import lift_drive_config, main_drive_config
 from drive_emulator.drive import ERROR_CODES, ServoDrive
-from drive_emulator.plant import BroachParams, CuttingLoad, WorkpieceParams
+from drive_emulator.plant import AxisParams, BroachParams, CuttingLoad, WorkpieceParams
 from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
@@ -43,6 +43,44 @@ def make_controller(name: str, config: FirmwareConfig) -> PositionController:
 
 
 @dataclass(frozen=True)
+class PlantVariation:
+    """Scale factors on the main axis's plant, for robustness runs (1.0 = nominal).
+
+    Attributes:
+        mass: moving mass of the ram, tool and workpiece.
+        friction: every friction term (motor Coulomb, static, viscous; guide).
+        stiffness: axial stiffness of the screw (damping scaled to keep ζ).
+        tooth_scatter: relative standard deviation of the per-tooth force (absolute, not a
+            factor; None keeps the workpiece default).
+    """
+
+    mass: float = 1.0
+    friction: float = 1.0
+    stiffness: float = 1.0
+    tooth_scatter: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "friction", "stiffness"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"plant variation {name} must be > 0, got {getattr(self, name)}")
+
+    def apply(self, axis: AxisParams) -> AxisParams:
+        """The axis with these factors applied."""
+        f = self.friction
+        return replace(
+            axis,
+            moving_mass_kg=axis.moving_mass_kg * self.mass,
+            stiffness_n_m=axis.stiffness_n_m * self.stiffness,
+            damping_n_s_m=axis.damping_n_s_m * (self.stiffness * self.mass) ** 0.5,
+            coulomb_torque_nm=axis.coulomb_torque_nm * f,
+            static_torque_nm=axis.static_torque_nm * f,
+            viscous_nm_s_rad=axis.viscous_nm_s_rad * f,
+            guide_friction_coefficient=axis.guide_friction_coefficient * f,
+            guide_friction_offset_n=axis.guide_friction_offset_n * f,
+        )
+
+
+@dataclass(frozen=True)
 class BenchOptions:
     """What a bench run does; every field has the default of ``broach bench``."""
 
@@ -57,6 +95,7 @@ class BenchOptions:
     controller: str = "asmpid"
     cycles: int = 1
     machine_cycle: bool = False
+    plant: PlantVariation = field(default_factory=PlantVariation)
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
 
     def firmware_config(self) -> FirmwareConfig:
@@ -99,13 +138,16 @@ class LockstepBench:
         self.log_bus = LockstepBus(channel=self.channel)
         self.buses = [self.fw_bus, self.log_bus]
         self.clock = self.fw_bus.clock
-        cutting = CuttingLoad(
-            BroachParams(), WorkpieceParams(material_factor=options.material_factor),
-            seed=options.seed,
-        )
+        plant = options.plant
+        workpiece = WorkpieceParams(material_factor=options.material_factor)
+        if plant.tooth_scatter is not None:
+            workpiece = replace(workpiece, tooth_scatter=plant.tooth_scatter)
+        cutting = CuttingLoad(BroachParams(), workpiece, seed=options.seed)
         self.drives: list[ServoDrive] = []
         if with_drive:
-            self.drives.append(self._drive(main_drive_config(cutting)))
+            main = main_drive_config(cutting)
+            main = replace(main, axis=plant.apply(main.axis))
+            self.drives.append(self._drive(main))
             if config.lift is not None:
                 lift = replace(lift_drive_config(), start_position_m=config.cycle.lift_park_m)
                 self.drives.append(self._drive(lift))

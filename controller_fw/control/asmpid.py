@@ -36,11 +36,17 @@ Bounds = tuple[float, float]
 
 @dataclass(frozen=True)
 class AsmpidParams:
-    """ASMPID parameters; defaults are the design's starting point (DESIGN §6, tag E)."""
+    """ASMPID parameters: the design's starting point (DESIGN §6, tag E), K̂I0 raised.
+
+    K̂I0 is 3000 instead of the design's 930: on the machine model the peak tracking error
+    in the cut falls from 0.047 mm to 0.018 mm (each tooth's 13 kN arrives as a step the
+    integral has to take up) with the same peak torque and speed ripple; 2000 gave 0.024 mm,
+    4000 gave 0.015 mm (``broach bench --stroke-only``, seed 1).
+    """
 
     lambda_1_s: float = 40.0
     kp0: float = 93.0
-    ki0: float = 930.0
+    ki0: float = 3000.0
     kd0: float = 0.058
     eta_permille: float = 150.0
     boundary_layer_mm_s: float | None = 1.6
