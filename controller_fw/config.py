@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from controller_fw.control import ControllerConfig
 from controller_fw.control.asmpid import AsmpidParams
 from controller_fw.errors import ConfigError
 from controller_fw.trajectory import MotionLimits, StrokeSpec
@@ -186,7 +187,7 @@ class FirmwareConfig:
         cycle: the machine cycle around it.
         cycles: machine cycles to run after start-up (0 = until stopped).
         supervision: what is watched and when it stops the machine.
-        asmpid: ASMPID parameters of the main axis.
+        controller: the main axis's position controller and the parameters of each one.
     """
 
     period_ns: int = 1_000_000
@@ -206,7 +207,7 @@ class FirmwareConfig:
     cycle: MachineCycleConfig = field(default_factory=MachineCycleConfig)
     cycles: int = 1
     supervision: SupervisionConfig = field(default_factory=SupervisionConfig)
-    asmpid: AsmpidParams = field(default_factory=AsmpidParams)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
 
     def __post_init__(self) -> None:
         if self.period_ns <= 0:
@@ -219,6 +220,11 @@ class FirmwareConfig:
             raise ConfigError(f"cycles must be >= 0, got {self.cycles}")
         if self.lift is not None and self.lift.node_id == self.main.node_id:
             raise ConfigError(f"lift.node_id {self.lift.node_id} is the main axis's node-ID")
+
+    @property
+    def asmpid(self) -> AsmpidParams:
+        """ASMPID parameters of the main axis (``controller.asmpid``)."""
+        return self.controller.asmpid
 
     @property
     def period_s(self) -> float:

@@ -1,0 +1,157 @@
+"""The industrial cascade, the second baseline against ASMPID.
+
+Per cycle of length dt (positions mm, velocities mm/s, u in per-mille of rated torque)::
+
+    e     = x_d - x                                    position loop (P)
+    v_ref = kv·e + g_v·v_d                             velocity feed-forward g_v
+    e_v   = v_ref - v_f                                v_f: measured velocity, optionally filtered
+    u_fb  = KVP·e_v + KVI·∫e_v dt                      velocity loop (PI)
+    u_ff  = J·a_d + u_load                             acceleration and static-load feed-forward
+    u     = clamp(u_fb + u_ff, ±torque_limit)
+
+J is the inertia estimate in ‰ per mm/s² of ram acceleration, ``u_load`` the static load
+(gravity of the ram, up positive). Anti-windup is conditional integration: while the command
+is saturated and e_v pushes further into the limit, ∫e_v is held.
+
+The feedback part is a PID on e with P = KVP·kv + KVI, D = KVP and I = KVI·kv; the cascade adds
+the feed-forwards, which is what makes it the standard of machine-tool axes.
+
+Default gains: the same rule as the PID (smallest error after a 160 ‰ load step on the DESIGN
+§5 loop with its delays, at Ms ≤ 1.8 and Mt ≤ 1.5): velocity loop 112 ‰ per mm/s with
+Tn = KVP/KVI = 23 ms, position loop kv = 42 1/s; 39 Hz crossover, 40° phase margin, 9 dB gain
+margin. Feed-forwards from the plant data: J = (J1 + m·r²/η)·(10⁻³ m/mm)/(r·0.075 N·m) =
+(0.0291 + 936.6·(7.958e-4)²/0.855)/(7.958e-4 · 75) ≈ 0.50 ‰ per mm/s², and the ram's weight
+m·g·r/η = 936.6·9.81·7.958e-4/0.855 N·m ≈ 114 ‰.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from controller_fw.control.base import ControlOutput, Setpoint, clamp
+from controller_fw.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class CascadeParams:
+    """Position P / velocity PI cascade with feed-forward.
+
+    Attributes:
+        kv_1_s: position-loop gain kv: mm/s of velocity reference per mm of error.
+        velocity_feedforward_gain: share g_v of the setpoint velocity added to the velocity
+            reference (1 = full feed-forward, 0 = none).
+        kvp_permille_s_per_mm: velocity-loop proportional gain KVP on e_v.
+        kvi_permille_per_mm: velocity-loop integral gain KVI on ∫e_v (0 = P only; the
+            integral time is Tn = KVP/KVI).
+        velocity_filter_hz: corner of a first-order low-pass on the measured velocity, None
+            for no filter.
+        inertia_permille_per_mm_s2: inertia estimate J for the acceleration feed-forward
+            (0 = none).
+        static_load_permille: constant feed-forward for the static load (the ram's gravity,
+            up positive).
+        torque_limit_permille: saturation of the command.
+        anti_windup: hold ∫e_v while saturated (conditional integration).
+    """
+
+    kv_1_s: float = 42.0
+    velocity_feedforward_gain: float = 1.0
+    kvp_permille_s_per_mm: float = 112.0
+    kvi_permille_per_mm: float = 4800.0
+    velocity_filter_hz: float | None = None
+    inertia_permille_per_mm_s2: float = 0.5
+    static_load_permille: float = 114.0
+    torque_limit_permille: float = 2800.0
+    anti_windup: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("kv_1_s", "velocity_feedforward_gain", "kvi_permille_per_mm",
+                     "inertia_permille_per_mm_s2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"cascade.{name} must be >= 0 and finite, got {value!r}")
+        for name in ("kvp_permille_s_per_mm", "torque_limit_permille"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"cascade.{name} must be > 0 and finite, got {value!r}")
+        filter_hz = self.velocity_filter_hz
+        if filter_hz is not None and not filter_hz > 0:
+            raise ConfigError(f"cascade.velocity_filter_hz must be > 0 or none, got {filter_hz!r}")
+        if not abs(self.static_load_permille) <= self.torque_limit_permille:
+            raise ConfigError(
+                f"cascade.static_load_permille must be within ±torque_limit_permille "
+                f"({self.torque_limit_permille:g}), got {self.static_load_permille!r}"
+            )
+
+
+class Cascade:
+    """The position-P / velocity-PI cascade; see the module docstring for the law."""
+
+    name = "cascade"
+
+    def __init__(self, params: CascadeParams | None = None) -> None:
+        self.params = params or CascadeParams()
+        self.velocity_ref_mm_s = 0.0
+        self.velocity_filtered_mm_s = 0.0
+        self.velocity_error_mm_s = 0.0
+        self.velocity_integral_mm = 0.0
+        self.u_p_permille = 0.0
+        self.u_i_permille = 0.0
+        self.u_ff_permille = 0.0
+        self.u_permille = 0.0
+        self._fresh = True
+
+    def reset(self, position_mm: float) -> None:
+        """Clear ∫e_v and the velocity filter (it restarts from the next measurement)."""
+        self.velocity_ref_mm_s = self.velocity_filtered_mm_s = self.velocity_error_mm_s = 0.0
+        self.velocity_integral_mm = 0.0
+        self.u_p_permille = self.u_i_permille = self.u_ff_permille = self.u_permille = 0.0
+        self._fresh = True
+
+    def update(
+        self, setpoint: Setpoint, position_mm: float, velocity_mm_s: float, dt_s: float
+    ) -> ControlOutput:
+        """One cycle of the law; ``dt_s`` must be > 0."""
+        p = self.params
+        error_mm = setpoint.position_mm - position_mm
+        velocity_ref = p.kv_1_s * error_mm + p.velocity_feedforward_gain * setpoint.velocity_mm_s
+        if p.velocity_filter_hz is None or self._fresh:
+            velocity = velocity_mm_s
+        else:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * p.velocity_filter_hz * dt_s)
+            velocity = self.velocity_filtered_mm_s + alpha * (
+                velocity_mm_s - self.velocity_filtered_mm_s)
+        self._fresh = False
+        velocity_error = velocity_ref - velocity
+        integral = self.velocity_integral_mm + velocity_error * dt_s
+
+        u_p = p.kvp_permille_s_per_mm * velocity_error
+        u_ff = (p.inertia_permille_per_mm_s2 * setpoint.acceleration_mm_s2
+                + p.static_load_permille)
+        u = u_p + p.kvi_permille_per_mm * integral + u_ff
+        limit = p.torque_limit_permille
+        saturated = abs(u) > limit
+        if saturated and p.anti_windup and velocity_error * u > 0:
+            # Conditional integration: ∫e_v does not grow further into the saturation.
+            integral = self.velocity_integral_mm
+            u = u_p + p.kvi_permille_per_mm * integral + u_ff
+
+        self.velocity_ref_mm_s, self.velocity_filtered_mm_s = velocity_ref, velocity
+        self.velocity_error_mm_s, self.velocity_integral_mm = velocity_error, integral
+        self.u_p_permille, self.u_ff_permille = u_p, u_ff
+        self.u_i_permille = p.kvi_permille_per_mm * integral
+        self.u_permille = u
+        return ControlOutput(clamp(u, -limit, limit), saturated, error_mm)
+
+    def internals(self) -> dict[str, float]:
+        """Velocity reference, filtered velocity, e_v, ∫e_v and the parts of u."""
+        return {
+            "velocity_ref_mm_s": self.velocity_ref_mm_s,
+            "velocity_filtered_mm_s": self.velocity_filtered_mm_s,
+            "velocity_error_mm_s": self.velocity_error_mm_s,
+            "velocity_integral_mm": self.velocity_integral_mm,
+            "u_p_permille": self.u_p_permille,
+            "u_i_permille": self.u_i_permille,
+            "u_ff_permille": self.u_ff_permille,
+            "u_permille": self.u_permille,
+        }
