@@ -15,7 +15,6 @@ from __future__ import annotations
 import can
 
 from controller_fw.config import FirmwareConfig
-from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import ControlOutput, PositionController, Setpoint
 from controller_fw.master import Bringup, Step
 from controller_fw.node import DI_CLAMP_CLOSED, DO_CLAMP_VALVE, RemoteDrive
@@ -52,7 +51,7 @@ class Firmware:
         self.clock = clock
         self.config = config or FirmwareConfig()
         self.contract = contract or load_contract()
-        self.controller: PositionController = controller or Asmpid(self.config.asmpid)
+        self.controller: PositionController = controller or self.config.controller.make()
         cfg = self.config
         self.main = RemoteDrive(cfg.main, self.contract, cfg.sdo_timeout_cycles)
         self.lift = (None if cfg.lift is None
@@ -75,6 +74,7 @@ class Firmware:
         self.velocity_mm_s = 0.0
         self.lift_error_m = 0.0
         self._prev_position_mm: float | None = None
+        self._prev_sample_ns = self.now_ns
         self._lift_target_inc: int | None = None
         self._outputs_sent: int | None = None
         self._next_heartbeat_ns = self.now_ns
@@ -197,10 +197,12 @@ class Firmware:
     def _read_main(self) -> None:
         self.position_mm = self.main.position_m() * 1e3
         prev = self._prev_position_mm
-        self.velocity_mm_s = 0.0 if prev is None else (
-            (self.position_mm - prev) / self.config.period_s
+        dt_s = (self.now_ns - self._prev_sample_ns) / 1e9  # > 1 period after a lost TPDO/SYNC
+        self.velocity_mm_s = 0.0 if prev is None or dt_s <= 0 else (
+            (self.position_mm - prev) / dt_s
         )
         self._prev_position_mm = self.position_mm
+        self._prev_sample_ns = self.now_ns
 
     def _run(self) -> None:
         sup, seq, main, lift = self.supervisor, self.sequencer, self.main, self.lift

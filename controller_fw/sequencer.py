@@ -15,6 +15,7 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.trajectory import Move, Segment
 
 FEED_RAMP_S = 0.2
+START_TOLERANCE_M = 0.0005
 
 
 @dataclass(frozen=True)
@@ -100,10 +101,24 @@ class Sequencer:
         return self.steps[self.index]
 
     def start_at(self, main_m: float, lift_m: float | None) -> None:
-        """Begin from the axes' measured positions (holding them until their first move)."""
-        self.main = Reference(main_m, 0.0, 0.0)
+        """Begin from the axes' measured positions.
+
+        An axis within ``START_TOLERANCE_M`` of where the cycle starts is held there (the
+        first moves start exactly at the planned positions); an axis further away is first
+        brought there by a ``prepare`` step at the return-stroke and lift limits.
+        """
+        main_start = self.config.stroke.bottom_m
+        lift_start = self.config.cycle.lift_park_m
+        prepare_main = prepare_lift = None
+        if abs(main_m - main_start) > START_TOLERANCE_M:
+            prepare_main = Move("prepare", main_m, main_start, self.config.stroke.ret)
+        if lift_m is not None and abs(lift_m - lift_start) > START_TOLERANCE_M:
+            prepare_lift = Move("prepare", lift_m, lift_start, self.config.cycle.lift)
+        self.main = Reference(main_m if prepare_main else main_start, 0.0, 0.0)
         if lift_m is not None:
-            self.lift = Reference(lift_m, 0.0, 0.0)
+            self.lift = Reference(lift_m if prepare_lift else lift_start, 0.0, 0.0)
+        if prepare_main or prepare_lift:
+            self.steps = [Step("prepare", main=prepare_main, lift=prepare_lift), *self.steps]
 
     def pause(self) -> None:
         """Feed hold: slow the axes to a stop along their paths."""
@@ -162,6 +177,9 @@ class Sequencer:
         self.step_durations_s.append((self.cycles_completed, self.step.name,
                                       self.step_elapsed_s))
         self.step_time_s = self.step_elapsed_s = 0.0
+        if self.steps[0].name == "prepare":
+            self.steps = self.steps[1:]
+            return
         self.index += 1
         if self.index < len(self.steps):
             return

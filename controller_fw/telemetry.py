@@ -43,7 +43,7 @@ class Telemetry:
                 _fit(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
             ))
             self._send(self.status_codec.frame_id, data)
-        if cycle % self.asmpid_every == 0:
+        if cycle % self.asmpid_every == 0 and fw.controller.name == "asmpid":
             internals = fw.controller.internals()
             data = self.asmpid_codec.encode((
                 _fit(round(internals.get("s_mm_s", 0.0), 2), -327.68, 327.67),

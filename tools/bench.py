@@ -19,8 +19,7 @@ import can
 import numpy as np
 
 from controller_fw.config import FirmwareConfig
-from controller_fw.control.asmpid import Asmpid
-from controller_fw.control.base import PositionController
+from controller_fw.control import CONTROLLER_NAMES
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 from drive_emulator.config import lift_drive_config, main_drive_config
@@ -32,14 +31,7 @@ from transports.lockstep import LockstepBus, free_channel
 
 PERIOD_NS = 1_000_000
 BOOT_ALLOWANCE_S = 5.0
-CONTROLLERS = ("asmpid",)
-
-
-def make_controller(name: str, config: FirmwareConfig) -> PositionController:
-    """The main-axis controller called ``name``, parameterised from ``config``."""
-    if name == "asmpid":
-        return Asmpid(config.asmpid)
-    raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+CONTROLLERS = CONTROLLER_NAMES
 
 
 @dataclass(frozen=True)
@@ -108,7 +100,9 @@ class BenchOptions:
             ret=replace(base.stroke.ret, velocity_m_s=self.return_speed_mm_s / 1e3),
         )
         lift = base.lift if self.machine_cycle else None
-        return replace(base, stroke=stroke, cycles=self.cycles, lift=lift)
+        controller = replace(base.controller, type=self.controller)
+        return replace(base, stroke=stroke, cycles=self.cycles, lift=lift,
+                       controller=controller)
 
 
 @dataclass
@@ -151,8 +145,7 @@ class LockstepBench:
             if config.lift is not None:
                 lift = replace(lift_drive_config(), start_position_m=config.cycle.lift_park_m)
                 self.drives.append(self._drive(lift))
-        self.firmware = Firmware(self.fw_bus, self.clock, config,
-                                 controller=make_controller(options.controller, config))
+        self.firmware = Firmware(self.fw_bus, self.clock, config)
         duration_s = options.duration_s
         if duration_s is None:
             cycles = max(config.cycles, 1)
