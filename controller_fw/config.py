@@ -46,13 +46,20 @@ def _common_writes(quick_stop_decel_inc_s2: int) -> tuple[SdoWrite, ...]:
 
 
 def default_main_writes() -> tuple[SdoWrite, ...]:
-    """Main drive: cycle period, heartbeats, quick stop at 1 m/s² of ram (2e8 inc/s²)."""
-    return _common_writes(200_000_000)
+    """Main drive: cycle period, heartbeats, quick stop at 1 m/s² of ram (2e8 inc/s²).
+
+    Home offset 0x607C: the home switch's edge is 10 mm above the bottom of the stroke
+    (2,000,000 inc of 5 nm), so after homing the position reads machine coordinates.
+    """
+    return (*_common_writes(200_000_000), SdoWrite(0x607C, 0, 2_000_000, 4))
 
 
 def default_lift_writes() -> tuple[SdoWrite, ...]:
-    """Lift drive: as the main drive, quick stop at 2 m/s² of lift (1e8 inc/s²)."""
-    return _common_writes(100_000_000)
+    """Lift drive: as the main drive, quick stop at 2 m/s² of lift (1e8 inc/s²).
+
+    Home offset 0x607C: the lift's home switch's edge is at 690 mm (34,500,000 inc of 20 nm).
+    """
+    return (*_common_writes(100_000_000), SdoWrite(0x607C, 0, 34_500_000, 4))
 
 
 @dataclass(frozen=True)
@@ -66,7 +73,8 @@ class AxisConfig:
         mode: operating mode after homing (10 CST for the main axis, 8 CSP for the lift).
         writes: SDO configuration written at boot.
         homing_method: CiA 402 homing method run at start-up (0x6098), None for an axis whose
-            absolute position is already known (no homing).
+            absolute position is already known (no homing). Default 21: the main axis's home
+            switch, active below its edge; the lift's default is 19 (active above).
         soft_limits_m: commanded and measured positions must stay inside, m.
         max_speed_m_s: measured speed above this stops the machine, m/s.
         following_error_limit_m: tracking error above this for ``following_error_cycles``
@@ -78,7 +86,7 @@ class AxisConfig:
     mode: int
     product_code: int | None = None
     writes: tuple[SdoWrite, ...] = ()
-    homing_method: int | None = None
+    homing_method: int | None = 21
     soft_limits_m: tuple[float, float] = (-0.003, 1.238)
     max_speed_m_s: float = 0.25
     following_error_limit_m: float = 0.001
@@ -104,7 +112,7 @@ def default_main_axis() -> AxisConfig:
 def default_lift_axis() -> AxisConfig:
     """The lift axis: CSP with the drive's own loops, 700 mm stroke."""
     return AxisConfig(
-        name="lift", node_id=2, mode=MODE_CSP, writes=default_lift_writes(),
+        name="lift", node_id=2, mode=MODE_CSP, writes=default_lift_writes(), homing_method=19,
         soft_limits_m=(-0.003, 0.703), max_speed_m_s=0.6, following_error_limit_m=0.002,
     )
 

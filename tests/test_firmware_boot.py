@@ -44,7 +44,7 @@ def _run_until(world: LockstepBench, phase: Phase, max_cycles: int) -> None:
 
 def test_enable_sequence_on_the_bus_is_shutdown_switch_on_enable() -> None:
     with bench() as world:
-        _run_until(world, Phase.RUN, 200)
+        _run_until(world, Phase.RUN, 3000)  # homing takes about 0.7 s
         assert world.firmware.status.phase is Phase.RUN
         commands = [RPDO1.decode(m.data)[0] for m in world.frames if m.arbitration_id == 0x201]
         states = [state_from_statusword(int(TPDO1.decode(m.data)[0]))

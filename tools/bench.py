@@ -30,6 +30,9 @@ from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
 
 PERIOD_NS = 1_000_000
+COMPUTE_OFFSET_NS = 600_000
+"""The firmware computes this long after SYNC (as the real-time runner waits for TPDOs), so
+frames delayed by less than this still make the cycle."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
 
@@ -87,6 +90,7 @@ class BenchOptions:
     controller: str = "asmpid"
     cycles: int = 1
     machine_cycle: bool = False
+    trace: bool = True
     plant: PlantVariation = field(default_factory=PlantVariation)
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
 
@@ -151,7 +155,7 @@ class LockstepBench:
             cycles = max(config.cycles, 1)
             duration_s = self.firmware.sequencer.planned_cycle_s * 1.2 * cycles + BOOT_ALLOWANCE_S
         self.max_cycles = round(duration_s * 1e9 / PERIOD_NS)
-        self.trace = Trace(self.max_cycles)
+        self.trace = Trace(self.max_cycles if options.trace else 0)
         self.cycles = 0
         self.keep_frames = False
         self.frames: list[can.Message] = []
@@ -177,7 +181,11 @@ class LockstepBench:
         self.cycles += 1
         fw = self.firmware
         fw.sync()
-        for drive in self.drives:
+        drives = self.drives
+        for drive in drives:
+            drive.service()
+        self.clock.advance_to_ns(now_ns + COMPUTE_OFFSET_NS)
+        for drive in drives:
             drive.service()
         fw.cycle()
         log_bus = self.log_bus
@@ -246,8 +254,9 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
     step_s: dict[str, list[float]] = defaultdict(list)
     for _, name, seconds in seq.step_durations_s:
         step_s[name].append(seconds)
+    cycle_s = sum(seconds for _, name, seconds in seq.step_durations_s if name != "prepare")
     summary.update({
-        "cycle_time_s": run_s / max(seq.cycles_completed, 1),
+        "cycle_time_s": cycle_s / seq.cycles_completed if seq.cycles_completed else run_s,
         "planned_cycle_time_s": seq.planned_cycle_s,
         "cycles_completed": seq.cycles_completed,
         "phase_durations_s": {name: float(np.mean(v)) for name, v in step_s.items()},
