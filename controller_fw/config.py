@@ -17,6 +17,9 @@ from controller_fw.trajectory import MotionLimits, StrokeSpec
 DEVICE_TYPE_SERVO = 0x00020192
 VENDOR_ID = 0x42524348
 MODE_HOMING, MODE_CSP, MODE_CST = 6, 8, 10
+RPDO_DEADLINE_MS = 10
+"""RPDO deadline monitoring (0x14xx:5) of each drive's cyclic command: a drive that misses
+its command for this long faults and stops on its own, even if the controller cannot reach it."""
 
 
 @dataclass(frozen=True)
@@ -50,8 +53,10 @@ def default_main_writes() -> tuple[SdoWrite, ...]:
 
     Home offset 0x607C: the home switch's edge is 10 mm above the bottom of the stroke
     (2,000,000 inc of 5 nm), so after homing the position reads machine coordinates.
+    RPDO1 (the cyclic torque command) under deadline monitoring.
     """
-    return (*_common_writes(200_000_000), SdoWrite(0x607C, 0, 2_000_000, 4))
+    return (*_common_writes(200_000_000), SdoWrite(0x607C, 0, 2_000_000, 4),
+            SdoWrite(0x1400, 5, RPDO_DEADLINE_MS, 2))
 
 
 def default_lift_writes() -> tuple[SdoWrite, ...]:
@@ -59,7 +64,8 @@ def default_lift_writes() -> tuple[SdoWrite, ...]:
 
     Home offset 0x607C: the lift's home switch's edge is at 690 mm (34,500,000 inc of 20 nm).
     """
-    return (*_common_writes(100_000_000), SdoWrite(0x607C, 0, 34_500_000, 4))
+    return (*_common_writes(100_000_000), SdoWrite(0x607C, 0, 34_500_000, 4),
+            SdoWrite(0x1401, 5, RPDO_DEADLINE_MS, 2))
 
 
 @dataclass(frozen=True)
@@ -189,6 +195,7 @@ class FirmwareConfig:
         telemetry: publish CTRL_STATUS / CTRL_ASMPID frames.
         drive_efficiency: gear and screw efficiency for the force estimate (0.95·0.9).
         moving_mass_kg: ram, tool and workpiece, for the force estimate.
+        friction_torque_nm: the main motor's Coulomb friction, taken off the force estimate.
         main: the main axis.
         lift: the lift axis; None runs the main stroke alone (no lift, no clamp).
         stroke: the main stroke.
@@ -209,6 +216,7 @@ class FirmwareConfig:
     telemetry: bool = True
     drive_efficiency: float = 0.855
     moving_mass_kg: float = 936.6
+    friction_torque_nm: float = 1.5
     main: AxisConfig = field(default_factory=default_main_axis)
     lift: AxisConfig | None = field(default_factory=default_lift_axis)
     stroke: StrokeSpec = field(default_factory=StrokeSpec)

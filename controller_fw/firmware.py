@@ -28,6 +28,7 @@ from transports.clock import Clock
 
 COB_SYNC = 0x080
 GRAVITY_M_S2 = 9.80665
+FORCE_FILTER_ALPHA = 1.0 - 2.718281828459045 ** (-1.0 / 20.0)  # 20 ms at 1 kHz
 
 
 _BRINGUP_PHASES = {
@@ -75,7 +76,9 @@ class Firmware:
         self.lift_error_m = 0.0
         self._prev_position_mm: float | None = None
         self._prev_sample_ns = self.now_ns
+        self.sample_dt_s = self.config.period_s  # time since the previous sample used
         self._lift_target_inc: int | None = None
+        self._force_estimate_n = 0.0
         self._outputs_sent: int | None = None
         self._next_heartbeat_ns = self.now_ns
         self._sync_msg = can.Message(arbitration_id=COB_SYNC, data=b"", is_extended_id=False,
@@ -201,6 +204,7 @@ class Firmware:
         self.velocity_mm_s = 0.0 if prev is None or dt_s <= 0 else (
             (self.position_mm - prev) / dt_s
         )
+        self.sample_dt_s = dt_s if prev is not None and dt_s > 0 else self.config.period_s
         self._prev_position_mm = self.position_mm
         self._prev_sample_ns = self.now_ns
 
@@ -217,10 +221,11 @@ class Firmware:
                 self._send(*lift.command(CMD_ENABLE_OPERATION, self._hold_target(lift)))
             return
         self._read_main()
+        self._update_force_estimate()
         clamp = None
         if lift is not None and self.config.cycle.clamp_sensor:
             clamp = bool(main.feedback.digital_inputs & DI_CLAMP_CLOSED)
-        seq.tick(clamp)
+        seq.tick(clamp, self.sample_dt_s)
         if seq.error is not None:
             self.fail(seq.error)
             return
@@ -228,7 +233,7 @@ class Firmware:
         setpoint = Setpoint(ref.position_m * 1e3, ref.velocity_m_s * 1e3,
                             ref.acceleration_m_s2 * 1e3)
         self.output = self.controller.update(setpoint, self.position_mm, self.velocity_mm_s,
-                                             self.config.period_s)
+                                             self.sample_dt_s)
         reason = sup.motion(main, self.position_mm / 1e3, self.velocity_mm_s / 1e3,
                             self.output.error_mm / 1e3) or sup.torque(self.output.saturated)
         if reason is None and lift is not None:
@@ -255,13 +260,24 @@ class Firmware:
                 self._outputs_sent = outputs
 
     def cutting_force_estimate_kn(self) -> float:
-        """Cutting force estimated from the main motor's torque (static, gravity removed)."""
+        """Cutting force estimated from the main motor's torque, kN.
+
+        Static: the motor's torque less its Coulomb friction, through the drive's efficiency
+        and screw ratio, less the ram's weight; low-passed over 20 ms (the force is published
+        every 10 ms, its tooth ripple is at 10 Hz). Updated once per cycle by :meth:`cycle`.
+        """
+        return self._force_estimate_n / 1e3
+
+    def _update_force_estimate(self) -> None:
         scaling = self.main.scaling
         if scaling is None:
-            return 0.0
+            return
+        cfg = self.config
         torque_nm = scaling.permille_to_nm(self.main.feedback.torque_permille)
-        screw_force_n = torque_nm * self.config.drive_efficiency / scaling.metres_per_motor_radian
-        return max(screw_force_n - self.config.moving_mass_kg * GRAVITY_M_S2, 0.0) / 1e3
+        torque_nm -= cfg.friction_torque_nm if torque_nm > 0 else -cfg.friction_torque_nm
+        screw_force_n = torque_nm * cfg.drive_efficiency / scaling.metres_per_motor_radian
+        force_n = max(screw_force_n - cfg.moving_mass_kg * GRAVITY_M_S2, 0.0)
+        self._force_estimate_n += FORCE_FILTER_ALPHA * (force_n - self._force_estimate_n)
 
     def _send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False,

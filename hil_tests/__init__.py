@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop suite: talks only CAN, runs against emulated or real drives."""

@@ -1,0 +1,296 @@
+"""The rig a HIL test runs on: a machine on a CAN bus, and a listener that decodes it.
+
+Every target exposes the same things to a test: :meth:`Rig.run_until` (let the machine run
+until a condition on what the bus shows holds), :meth:`Rig.snapshot` (the decoded state of
+both drives, the machine and the bus, from the frames alone), the last frames for failure
+reports, and the firmware's commands. Targets:
+
+- ``lockstep``: firmware, emulated drives and plants in this process, one period at a time in
+  virtual time; deterministic; fault injection and plant access available.
+- ``realtime``: ``broach bench --realtime`` — emulator and firmware as separate processes at
+  1 kHz on vcan0 or the cross-process ``unixcan`` bus; this process only listens.
+- ``external``: an existing bus with real or externally emulated drives; the firmware runs here
+  in real time against it; no fault injection, no plant access.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import can
+
+from controller_fw.firmware import Firmware
+from controller_fw.status import Phase
+from dbc import load_contract
+from drive_emulator.drive import ServoDrive
+from drive_emulator.faults import Fault, FaultInjector
+from tools.bench import BenchOptions, LockstepBench
+from tools.dashboard_model import BusModel
+from tools.dashboard_types import DriveView, Snapshot
+
+TARGETS = ("lockstep", "realtime", "external")
+FRAMES_KEPT = 300
+FIRST_FRAMES_KEPT = 20_000
+CHECK_EVERY_CYCLES = 10
+
+
+class RigUnsupported(Exception):  # noqa: N818 - a reason to skip, not an error
+    """The target cannot do what the test needs (the message says why)."""
+
+
+@dataclass(frozen=True)
+class RigSpec:
+    """Which target, and for ``external`` (or a chosen ``realtime`` bus) which bus."""
+
+    target: str = "lockstep"
+    interface: str | None = None
+    channel: str | None = None
+    out_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"rig target must be one of {', '.join(TARGETS)}, "
+                             f"got {self.target!r}")
+        if self.target == "external" and (self.interface is None or self.channel is None):
+            raise ValueError("the external rig needs --rig-interface and --rig-channel")
+
+
+class Rig(can.Listener):
+    """What every target offers a test (and a python-can listener of its bus)."""
+
+    target = "abstract"
+    injection = False
+    physics = False
+
+    def __init__(self, options: BenchOptions) -> None:
+        self.options = options
+        self.model = BusModel()
+        self.frames: deque[can.Message] = deque(maxlen=FRAMES_KEPT)
+        self.contract = load_contract()
+        self.listeners: list[can.Listener] = []
+        self.first_frames: list[can.Message] = []
+
+    def add_listener(self, listener: can.Listener) -> None:
+        """Also give every frame from now on to ``listener`` (a meter, a logger)."""
+        self.listeners.append(listener)
+
+    # a python-can Listener, so the target can hand frames straight to the rig
+    def on_message_received(self, msg: can.Message) -> None:
+        """Take one frame into the decoded model and the last-frames buffer."""
+        self.frames.append(msg)
+        if len(self.first_frames) < FIRST_FRAMES_KEPT:
+            self.first_frames.append(msg)
+        self.model.feed(msg)
+        for listener in self.listeners:
+            listener.on_message_received(msg)
+
+    def snapshot(self) -> Snapshot:
+        """The decoded state of drives, machine and bus, from the frames alone."""
+        return self.model.snapshot()
+
+    def drive(self, node_id: int) -> DriveView:
+        """One drive as the bus shows it."""
+        return self.snapshot().drive(node_id)
+
+    def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
+        """Run until ``predicate(rig)`` holds (True) or ``timeout_s`` of machine time passes."""
+        raise NotImplementedError
+
+    def now_s(self) -> float:
+        """The rig's clock (virtual in lockstep, wall otherwise), s."""
+        raise NotImplementedError
+
+    def ram_position_mm(self) -> float:
+        """The ram's position: the plant's truth where the rig has it, else the bus's."""
+        return self.drive(1).position_mm or 0.0
+
+    def drive_state(self, node_id: int) -> str | None:
+        """A drive's CiA 402 state: the drive's own where the rig has it, else the bus's."""
+        return self.drive(node_id).state
+
+    @property
+    def firmware(self) -> Firmware:
+        """The firmware under test, for its commands (pause, stop, ...)."""
+        raise RigUnsupported(f"the {self.target} rig runs the firmware in another process")
+
+    @property
+    def drives(self) -> list[ServoDrive]:
+        """The emulated drives, for plant access."""
+        raise RigUnsupported(f"the {self.target} rig has no access to the drives' physics")
+
+    def inject(self, fault: Fault, node_id: int) -> None:
+        """Inject ``fault`` into drive ``node_id`` now."""
+        raise RigUnsupported(f"the {self.target} rig cannot inject faults")
+
+    def close(self) -> dict[str, Any]:
+        """Stop the machine and release the bus; what the target reports."""
+        return {}
+
+    def describe(self, frames: int = 40) -> str:
+        """The last frames decoded and the decoded state of both drives, for a failed test."""
+        lines = [f"rig target: {self.target}", "last frames:"]
+        for msg in list(self.frames)[-frames:]:
+            codec = self.contract.codec_for_id(msg.arbitration_id)
+            decoded = ""
+            if codec is not None and len(msg.data) >= codec.length:
+                try:
+                    decoded = " ".join(f"{k}={v}" for k, v in codec.decode_dict(msg.data).items())
+                except ValueError:
+                    decoded = "(undecodable)"
+            name = codec.name if codec else "?"
+            lines.append(f"  {msg.timestamp:10.4f} {msg.arbitration_id:03X} {name:14s} "
+                         f"{bytes(msg.data).hex(' ')}  {decoded}")
+        snap = self.snapshot()
+        lines.append("drives:")
+        for view in snap.drives:
+            lines.append(
+                f"  node {view.node_id} ({view.axis}): nmt {view.nmt} state {view.state} "
+                f"mode {view.mode} pos {view.position_mm} mm vel {view.velocity_mm_s} mm/s "
+                f"torque {view.torque_nm} N·m error 0x{view.error_code or 0:04X} "
+                f"emcy {[f'0x{e.code:04X}' for e in view.emcy_history[:4]]}"
+            )
+        m = snap.machine
+        lines.append(f"machine: step {m.step_name} cycles {m.cycle_count} "
+                     f"tracking error {m.tracking_error_mm} mm force {m.force_kn} kN")
+        return "\n".join(lines)
+
+
+class LockstepRig(Rig):
+    """Firmware, drives and plants in this process, stepped in virtual time."""
+
+    target = "lockstep"
+    injection = True
+    physics = True
+
+    def __init__(self, options: BenchOptions) -> None:
+        super().__init__(options)
+        self.world = LockstepBench(options)
+        self.injectors: dict[int, FaultInjector] = {}
+
+    @property
+    def firmware(self) -> Firmware:
+        """The firmware object (same code as on the controller)."""
+        return self.world.firmware
+
+    @property
+    def drives(self) -> list[ServoDrive]:
+        """The emulated drives, main first."""
+        return self.world.drives
+
+    def now_s(self) -> float:
+        """Virtual time, s."""
+        return self.world.clock.now_ns() / 1e9
+
+    def ram_position_mm(self) -> float:
+        """The plant's ram position (no sensor glitch, no stale frame)."""
+        return self.world.drives[0].model.position_m * 1e3
+
+    def drive_state(self, node_id: int) -> str | None:
+        """The drive's own power state (seen even when it cannot transmit)."""
+        drive = next((d for d in self.world.drives if d.node_id == node_id), None)
+        return None if drive is None else drive.device.state.value
+
+    def step(self) -> None:
+        """One control period."""
+        self.world.step([self])
+
+    def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
+        """Step until the predicate holds (checked every 10 ms) or the machine time is up."""
+        end_ns = self.world.clock.now_ns() + round(timeout_s * 1e9)
+        world = self.world
+        while world.clock.now_ns() < end_ns:
+            for _ in range(CHECK_EVERY_CYCLES):
+                world.step([self])
+            if predicate(self):
+                return True
+        return False
+
+    def inject(self, fault: Fault, node_id: int) -> None:
+        """Arm ``fault`` on drive ``node_id`` from now."""
+        injector = self.injectors.get(node_id)
+        if injector is None:
+            drive = next(d for d in self.world.drives if d.node_id == node_id)
+            injector = self.injectors[node_id] = FaultInjector(drive, seed=self.options.seed)
+        injector.inject(fault)
+
+    def close(self) -> dict[str, Any]:
+        """Release the lockstep channel."""
+        self.world.close()
+        return {"cycles": self.world.cycles}
+
+
+class ListeningRig(Rig):
+    """A rig whose machine runs on a real clock; a bus listener feeds the model."""
+
+    def __init__(self, options: BenchOptions) -> None:
+        super().__init__(options)
+        self._changed = threading.Condition()
+        self._frames_seen = 0
+        self._listen_bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+
+    def _listen(self, bus: can.BusABC) -> None:
+        self._listen_bus = bus
+        self._notifier = can.Notifier(bus, [self], timeout=0.05)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Take the frame and wake a waiting test every 10 frames."""
+        with self._changed:
+            super().on_message_received(msg)
+            self._frames_seen += 1
+            if self._frames_seen % CHECK_EVERY_CYCLES == 0:
+                self._changed.notify_all()
+
+    def snapshot(self) -> Snapshot:
+        """The decoded state (taken under the listener's lock)."""
+        with self._changed:
+            return self.model.snapshot()
+
+    def now_s(self) -> float:
+        """Monotonic wall time, s."""
+        return time.monotonic()
+
+    def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
+        """Wait, woken by frames, until the predicate holds or the wall time is up."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while True:
+                if predicate(self):
+                    return True
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._changed.wait(min(remaining, 0.1))
+
+    def _stop_listening(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop()
+        if self._listen_bus is not None:
+            self._listen_bus.shutdown()
+
+
+def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:
+    """The rig of ``spec.target`` running ``options``."""
+    if spec.target == "lockstep":
+        return LockstepRig(options)
+    from hil_tests.rig_live import ExternalRig, RealtimeRig
+
+    if spec.target == "realtime":
+        return RealtimeRig(options, spec)
+    return ExternalRig(options, spec)
+
+
+def phase_is(*phases: Phase) -> Callable[[Rig], bool]:
+    """Predicate: the firmware (lockstep/external) is in one of ``phases``."""
+    return lambda rig: rig.firmware.status.phase in phases
+
+
+def with_options(options: BenchOptions, **changes: Any) -> BenchOptions:
+    """``options`` with fields replaced (a shorthand for scenarios)."""
+    return replace(options, **changes)

@@ -1,0 +1,68 @@
+"""Acceptance against the paper's Table 4 over whole machine cycles, from the bus alone."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pytest
+
+from hil_tests.measure import STEP_CUT, STEP_RETURN, CycleMeter
+from hil_tests.rig import Rig
+from hil_tests.summary import HilSummary
+from tools.bench import BenchOptions
+
+CYCLES = 2
+FORCE_KN = (75.0, 85.0)
+TRACKING_BOUND_MM = 0.05
+
+
+@pytest.fixture(scope="module")
+def cycles_meter() -> dict[str, CycleMeter]:
+    return {}
+
+
+@pytest.fixture
+def meter(open_rig: Callable[..., Rig], cycles_meter: dict[str, CycleMeter]) -> CycleMeter:
+    if "meter" not in cycles_meter:
+        rig = open_rig(BenchOptions(machine_cycle=True, cycles=CYCLES, seed=4))
+        meter = CycleMeter()
+        rig.add_listener(meter)
+        done = rig.run_until(lambda r: len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= CYCLES
+                             and meter.step_counts().get(9, 0) >= CYCLES, timeout_s=80.0)
+        assert done, "the machine cycles did not complete"
+        cycles_meter["meter"] = meter
+    return cycles_meter["meter"]
+
+
+def test_cut_speed_is_100_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary) -> None:
+    speeds = meter.plateau_speeds_mm_s(STEP_CUT)
+    assert len(speeds) == CYCLES
+    for speed in speeds:
+        assert speed == pytest.approx(100.0, rel=0.01)
+    hil.figure("cut speed (worst cycle)", max(speeds, key=lambda v: abs(v - 100)), "mm/s")
+
+
+def test_return_speed_is_200_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary) -> None:
+    speeds = meter.plateau_speeds_mm_s(STEP_RETURN)
+    assert len(speeds) == CYCLES
+    for speed in speeds:
+        assert speed == pytest.approx(200.0, rel=0.01)
+    hil.figure("return speed (worst cycle)", max(speeds, key=lambda v: abs(v - 200)), "mm/s")
+
+
+def test_broaching_force_is_near_80_kn(meter: CycleMeter, hil: HilSummary) -> None:
+    force = meter.peak(STEP_CUT, "force_peak_kn")
+    assert FORCE_KN[0] <= force <= FORCE_KN[1]
+    hil.figure("broaching force estimate, peak", force, "kN")
+
+
+def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: HilSummary) -> None:
+    error = meter.peak(STEP_CUT, "error_peak_mm")
+    assert error <= TRACKING_BOUND_MM
+    hil.figure("tracking error in the cut, peak", error, "mm")
+
+
+def test_every_step_ran_once_per_cycle(meter: CycleMeter) -> None:
+    counts = meter.step_counts()
+    for step in (2, 3, 4, 5, 6, 7, 8, 9):
+        assert counts.get(step, 0) >= CYCLES, f"step {step} ran {counts.get(step, 0)} times"
