@@ -35,6 +35,21 @@ FACTOR_GROUP = ((0x608F, 1), (0x608F, 2), (0x6091, 1), (0x6091, 2), (0x6092, 1),
                 (0x6076, 0))
 
 
+def enable_command(state: PowerState, reset_phase: bool) -> int:
+    """The controlword that moves a drive one transition closer to operation enabled.
+
+    In fault, the fault-reset bit alternates (``reset_phase``) so that every second cycle
+    carries a rising edge.
+    """
+    if state is PowerState.FAULT:
+        return CMD_FAULT_RESET if reset_phase else 0
+    if state is PowerState.READY_TO_SWITCH_ON:
+        return CMD_SWITCH_ON
+    if state in (PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED):
+        return CMD_ENABLE_OPERATION
+    return CMD_SHUTDOWN
+
+
 class Step(Enum):
     """Where bring-up is."""
 
@@ -190,15 +205,7 @@ class Bringup:
                 self._fail(f"{drive.label} did not reach operation enabled "
                            f"(stuck in {state.value})")
                 return
-            if state is PowerState.FAULT:
-                command = CMD_FAULT_RESET if self._elapsed() % 2 else 0
-            elif state is PowerState.READY_TO_SWITCH_ON:
-                command = CMD_SWITCH_ON
-            elif state is PowerState.SWITCHED_ON:
-                command = CMD_ENABLE_OPERATION
-            else:
-                command = CMD_SHUTDOWN
-            self._commands[drive.node_id] = command
+            self._commands[drive.node_id] = enable_command(state, self._elapsed() % 2 == 1)
         if ready:
             self._enter(Step.HOMING)
 
