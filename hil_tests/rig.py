@@ -128,6 +128,10 @@ class Rig(can.Listener):
         """Inject ``fault`` into drive ``node_id`` now."""
         raise RigUnsupported(f"the {self.target} rig cannot inject faults")
 
+    def injected(self) -> int:
+        """How many times the injected faults acted (frames dropped, delayed, ...)."""
+        raise RigUnsupported(f"the {self.target} rig cannot inject faults")
+
     def close(self) -> dict[str, Any]:
         """Stop the machine and release the bus; what the target reports."""
         return {}
@@ -218,6 +222,10 @@ class LockstepRig(Rig):
             drive = next(d for d in self.world.drives if d.node_id == node_id)
             injector = self.injectors[node_id] = FaultInjector(drive, seed=self.options.seed)
         injector.inject(fault)
+
+    def injected(self) -> int:
+        """How many times the injected faults acted, over every drive."""
+        return sum(sum(i.counts.values()) for i in self.injectors.values())
 
     def close(self) -> dict[str, Any]:
         """Release the lockstep channel."""

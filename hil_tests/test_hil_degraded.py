@@ -42,7 +42,7 @@ def test_cycle_completes_in_spec_on_a_degraded_bus(
     assert ret[0] == pytest.approx(200.0, rel=0.01)
     assert meter.peak(STEP_CUT, "error_peak_mm") <= 0.05
     # The counters say what happened.
-    injected = sum(sum(i.counts.values()) for i in rig.injectors.values())
+    injected = rig.injected()
     assert injected > 0
     missed = sum(d.feedback.missed_cycles for d in rig.firmware.drives)
     bus = rig.snapshot().bus
