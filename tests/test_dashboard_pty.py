@@ -1,0 +1,276 @@
+"""``broach dashboard`` in a real terminal (a pty), fed by ``broach replay`` over ``unixcan``."""
+
+from __future__ import annotations
+
+import codecs
+import contextlib
+import fcntl
+import os
+import pty
+import re
+import select
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import termios
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from tools.bench import BenchOptions, run_bench
+from tools.log_io import load_log
+
+ROWS, COLUMNS = 30, 100
+ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b\][^\x07]*\x07|\x1b[()][A-Za-z0-9]|\x1b[=>]")
+HOME = "\x1b[H"
+LEAVE_ALTERNATE_SCREEN = "\x1b[?1049l"
+SHOW_CURSOR = "\x1b[?25h"
+TAIL_CHARS = 1 << 16
+
+
+REFERENCE_RECEIVER = """
+import sys, time, can
+bus = can.Bus(interface="unixcan", channel=sys.argv[1])
+print("ready", flush=True)
+count, last_s = 0, None
+while last_s is None or time.monotonic() - last_s < 1.0:
+    if bus.recv(0.1) is not None:
+        count, last_s = count + 1, time.monotonic()
+print(count, bus.stats.receive_gaps, flush=True)
+bus.shutdown()
+"""
+
+
+def _force_kn(screen: str) -> float:
+    found = re.findall(r"force\s+(-?\d+\.\d+) kN", screen)
+    return float(found[0]) if found else float("nan")
+
+
+class Terminal:
+    """A child process on a pty of fixed size, and what it has written."""
+
+    def __init__(self, argv: list[str], env: dict[str, str]) -> None:
+        pid, fd = pty.fork()
+        if pid == 0:  # the child: size its terminal and become the program
+            try:
+                fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", ROWS, COLUMNS, 0, 0))
+                os.execve(sys.executable, [sys.executable, *argv], env)
+            finally:
+                os._exit(127)
+        self.pid, self.fd = pid, fd
+        self._chunks: list[str] = []
+        self._tail = ""  # the last few screens, where screen() looks
+        self._decoder = codecs.getincrementaldecoder("utf-8")("ignore")
+        self.exit_code: int | None = None
+
+    @property
+    def output(self) -> str:
+        """Everything the child wrote so far."""
+        return "".join(self._chunks)
+
+    def pump(self, timeout_s: float) -> None:
+        """Read what the child wrote within ``timeout_s``."""
+        readable, _, _ = select.select([self.fd], [], [], timeout_s)
+        if not readable:
+            return
+        try:
+            data = os.read(self.fd, 1 << 16)
+        except OSError:  # the child closed the terminal
+            data = b""
+        text = self._decoder.decode(data)
+        self._chunks.append(text)
+        self._tail = (self._tail + text)[-TAIL_CHARS:]
+
+    def screen(self) -> str:
+        """The last complete screen (between the last two cursor-home), without escapes."""
+        tail = self._tail
+        last = tail.rfind(HOME)
+        previous = tail.rfind(HOME, 0, last) if last > 0 else -1
+        if previous < 0:
+            return ANSI.sub("", tail[last + 1:] if last >= 0 else tail)
+        return ANSI.sub("", tail[previous + len(HOME):last])
+
+    def wait_for(self, check: Callable[[str], bool], timeout_s: float, what: str) -> str:
+        """Pump until ``check(screen)`` holds; fail naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.pump(0.05)
+            screen = self.screen()
+            if check(screen):
+                return screen
+            if self.poll() is not None:
+                break
+        raise AssertionError(f"{what} not seen within {timeout_s} s; last screen:\n"
+                             f"{self.screen()}\nexit code {self.exit_code}")
+
+    def send(self, keys: bytes) -> None:
+        """Type keys."""
+        os.write(self.fd, keys)
+
+    def poll(self) -> int | None:
+        """The exit code once the child has ended."""
+        if self.exit_code is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid == self.pid:
+                self.exit_code = os.waitstatus_to_exitcode(status)
+        return self.exit_code
+
+    def wait_exit(self, timeout_s: float) -> int:
+        """Pump until the child ends; its exit code."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.pump(0.05)
+            code = self.poll()
+            if code is not None:
+                self.pump(0.0)
+                return code
+        raise AssertionError(f"still running after {timeout_s} s; screen:\n{self.screen()}")
+
+    def close(self) -> None:
+        """Kill the child if it still runs and close the terminal."""
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        os.close(self.fd)
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("pty") / "run"
+    run_bench(BenchOptions(out_dir=out, stroke_mm=300, duration_s=4.0))
+    return out / "can.log"
+
+
+@pytest.fixture
+def env() -> Iterator[dict[str, str]]:
+    environment = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    # a short directory: AF_UNIX socket paths are limited to 107 bytes
+    with tempfile.TemporaryDirectory(prefix="ucan-") as directory:
+        environment.update(UNIXCAN_DIR=directory, TERM="xterm-256color")
+        yield environment
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"dash-{uuid.uuid4().hex[:8]}"
+
+
+@contextlib.contextmanager
+def dashboard(env: dict[str, str], channel: str) -> Iterator[Terminal]:
+    terminal = Terminal(["-m", "tools.cli", "dashboard", "-i", "unixcan", "-c", channel], env)
+    try:
+        yield terminal
+    finally:
+        terminal.close()
+
+
+def test_dashboard_shows_a_replayed_run_and_quits_on_q(log: Path, env: dict[str, str],
+                                                       channel: str) -> None:
+    frames = len(load_log(log))
+    with dashboard(env, channel) as term:
+        term.wait_for(lambda s: "BUS SILENT: no frame received yet" in s, 60, "the empty view")
+        reference = subprocess.Popen([sys.executable, "-c", REFERENCE_RECEIVER, channel],
+                                     env=env, stdout=subprocess.PIPE, text=True)
+        assert reference.stdout is not None
+        assert select.select([reference.stdout], [], [], 60)[0], "reference receiver not ready"
+        assert reference.stdout.readline() == "ready\n"
+        replay = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "replay", str(log), "-i", "unixcan",
+             "-c", channel], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            live = term.wait_for(
+                lambda s: "step 5 cut" in s and "· live" in s and _force_kn(s) > 10.0
+                and re.search(r"load\s+[1-9]\d\.\d % worst", s) is not None, 60,
+                "the cut, live, with its force and bus load")
+            deadline = time.monotonic() + 60
+            while replay.poll() is None and time.monotonic() < deadline:
+                term.pump(0.05)  # keep reading: a terminal nobody reads blocks the view
+        finally:
+            if replay.poll() is None:
+                replay.kill()
+            replay.wait()
+        assert replay.returncode == 0
+        assert "node 1 · main" in live and "node 2 · lift" in live
+        assert "NMT operational · CST" in live
+        assert "operation enabled" in live
+        assert "absent: no frame from this node" in live  # no lift on this bench
+        load = float(re.findall(r"load\s+(\d+\.\d) % worst", live)[0])
+        assert 25.0 < load < 60.0
+        assert 10.0 < _force_kn(live) < 90.0
+        assert re.search(r"pos\s+\d+\.\d{3} mm", live)
+        assert re.search(r"trq\s+-?\d+\.\d{2} N·m", live)
+        assert re.search(r"KP \d+\.\d{2} KI \d+\.\d KD \d\.\d{4}", live)
+        assert re.search(r"\b1000 frames|\d{4} frames/s", live)
+        assert "181 TPDO1_N1" in live and "080 SYNC" in live
+        done = term.wait_for(lambda s: "BUS SILENT: no frame for" in s, 30, "the silence")
+        for line in done.splitlines():
+            assert len(line) <= COLUMNS
+        # every frame that reached the dashboard's socket is in the model; what the transport
+        # dropped before it (a busy machine, a 10-frame socket queue) is counted and shown
+        shown = int(re.findall(r"total (\d+) ·", done)[0])
+        lost = int(re.findall(r"lost (\d+)", done)[0])
+        reference_out, _ = reference.communicate(timeout=30)
+        reference_got, reference_lost = map(int, reference_out.split())
+        print(f"dashboard: {shown} of {frames} frames, {lost} lost by the transport; "
+              f"a bare receiver: {reference_got}, {reference_lost} lost")
+        assert frames - 3 <= shown + lost <= frames
+        # the dashboard keeps up about as well as a receiver that does nothing else (on a quiet
+        # machine both lose nothing; on a busy one both lose frames from a 10-frame queue)
+        assert lost <= reference_lost + frames // 10, (lost, reference_lost)
+        term.send(b"q")
+        assert term.wait_exit(10) == 0
+        tail = ANSI.sub("", term.output[term.output.rfind(LEAVE_ALTERNATE_SCREEN):])
+        assert SHOW_CURSOR in term.output[term.output.rfind(HOME):]
+        assert f"broach dashboard: {shown} frames from unixcan:{channel}" in tail
+        screens_per_s = float(re.findall(r"(\d+\.\d) screens/s", tail)[0])
+        print(f"dashboard: {screens_per_s} screens/s")
+        assert screens_per_s >= 8.0
+
+
+def test_the_replay_option_shows_a_log_without_a_bus(log: Path, env: dict[str, str]) -> None:
+    frames = len(load_log(log))
+    term = Terminal(["-m", "tools.cli", "dashboard", "--replay", str(log), "--fast"], env)
+    try:
+        screen = term.wait_for(lambda s: f"total {frames} " in s and "step 5 cut" in s, 60,
+                               "the whole log")
+        assert "operation enabled" in screen and str(log) in screen
+        term.send(b"Q")
+        assert term.wait_exit(10) == 0
+    finally:
+        term.close()
+
+
+def test_dashboard_quits_cleanly_on_ctrl_c(env: dict[str, str], channel: str) -> None:
+    with dashboard(env, channel) as term:
+        term.wait_for(lambda s: "BUS SILENT" in s, 60, "the first screen")
+        term.send(b"\x03")
+        assert term.wait_exit(10) == 0
+        assert LEAVE_ALTERNATE_SCREEN in term.output
+        assert "broach dashboard: 0 frames" in ANSI.sub("", term.output)
+
+
+@pytest.mark.parametrize(("bus", "message"), [
+    (["-i", "socketcan", "-c", "vcan-does-not-exist"], "cannot open the CAN bus socketcan:"),
+    (["-i", "unixcan", "-c", "no/such/channel"], "cannot open the CAN bus unixcan:"),
+])
+def test_a_bus_that_cannot_be_opened_exits_2_with_a_message(
+        bus: list[str], message: str, env: dict[str, str]) -> None:
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "dashboard", *bus], env=env,
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_the_replay_option_needs_an_existing_log(env: dict[str, str], tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "dashboard", "--replay", str(tmp_path / "x.log")],
+        env=env, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert "no such log file" in done.stderr

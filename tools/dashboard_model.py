@@ -1,0 +1,392 @@
+"""What the dashboard knows about the bus: a pure model fed one frame at a time.
+
+:meth:`BusModel.feed` is the only thing done per frame, so it stays cheap: a counter, a table
+lookup for the frame's bits, and the frame's own decoder storing raw values. Everything derived
+(SI values, rates, load, jitter, missing frames) is computed by :meth:`BusModel.snapshot`, which
+the view calls a few times a second. All times are the frames' own timestamps, so the model
+gives the same answer fed live, from a replay or straight from a log file.
+
+Threads: one thread feeds, any other may take snapshots without a lock. A snapshot only reads,
+and takes every container it walks (dicts, deques) with one C-level copy first, which the GIL
+makes atomic; so the receiving thread never waits for a snapshot.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import can
+
+from dbc import Contract, frame_bits_nominal, frame_bits_worst_case, load_contract
+from dbc.cia402 import MODE_CSP, MODE_CST, MODE_CSV, MODE_HOMING, state_from_statusword
+from tools.dashboard_emcy import emcy_meaning
+from tools.dashboard_stats import (
+    OPERATIONAL,
+    Expected,
+    SyncStats,
+    expected_frames,
+    frame_rows,
+    sync_view,
+)
+from tools.dashboard_types import (
+    BusView,
+    DriveView,
+    EmcyEvent,
+    FrameRow,
+    MachineView,
+    Snapshot,
+    Trends,
+)
+from tools.decode import AXIS_SCALES
+
+DI_BITS = ((0x1, "-limit"), (0x2, "+limit"), (0x4, "home"), (0x8, "interlock"),
+           (1 << 16, "clamp"))  # 0x60FD; bit 16 is the clamp-closed sensor of the main drive
+DO_BITS = ((0x1, "brake"), (1 << 16, "clamp valve"))
+MACHINE_FLAG_BITS = ((0x1, "homed"), (0x2, "clamped"), (0x4, "drives enabled"),
+                     (0x8, "warning"), (0x10, "fault"))
+BOOT_UP = 0
+NMT_NAMES = {BOOT_UP: "boot-up", 4: "stopped", OPERATIONAL: "operational", 127: "pre-operational"}
+MODE_NAMES = {MODE_HOMING: "homing", MODE_CSP: "CSP", MODE_CSV: "CSV", MODE_CST: "CST"}
+EMCY_HISTORY = 8
+EXTENDED_KEY = 1 << 31  # extended IDs are counted apart from 11-bit ones
+_WORST_BITS = tuple(frame_bits_worst_case(n) for n in range(9))
+_NOMINAL_BITS = tuple(frame_bits_nominal(n) for n in range(9))
+
+Handler = Callable[[bytes | bytearray, float], None]
+Decode = Callable[[bytes | bytearray], tuple[Any, ...]]  # raw ints of integer signals
+
+
+def _names(bits: Iterable[tuple[int, str]], word: int | None) -> tuple[str, ...]:
+    return () if word is None else tuple(name for bit, name in bits if word & bit)
+
+
+def _decoded(method: Callable[[tuple[Any, ...], float], None], decode: Decode) -> Handler:
+    """A handler that decodes the data and passes the values to ``method``."""
+
+    def handle(data: bytes | bytearray, t: float) -> None:
+        method(decode(data), t)
+
+    return handle
+
+
+class _Drive:
+    """Raw values of one drive as they last arrived."""
+
+    def __init__(self, node_id: int) -> None:
+        self.node_id = node_id
+        self.nmt: int | None = None
+        self.statusword: int | None = None
+        self.position_inc: int | None = None
+        self.torque_permille: int | None = None
+        self.velocity_inc_s: int | None = None
+        self.digital_inputs: int | None = None
+        self.digital_outputs: int | None = None
+        self.error_code: int | None = None
+        self.following_error_inc: int | None = None
+        self.mode: int | None = None
+        self.thermal_pct: int | None = None
+        self.emcy: deque[EmcyEvent] = deque(maxlen=EMCY_HISTORY)
+        self.emcy_count = 0
+        self.last_frame_s: float | None = None
+
+
+class BusModel:
+    """Per drive, machine and bus state, fed with :meth:`feed`; read with :meth:`snapshot`."""
+
+    def __init__(self, contract: Contract | None = None, bitrate_bit_s: int = 1_000_000,
+                 window_s: float = 1.0, trend_s: float = 10.0) -> None:
+        self.contract = contract or load_contract()
+        self.bitrate_bit_s = bitrate_bit_s
+        self.window_s = window_s
+        self.trend_s = trend_s
+        c = self.contract
+        self.sync_period_s = max(c.cycle_time_ms("SYNC"), 1) / 1e3
+        self.drives = {node: _Drive(node) for node in AXIS_SCALES}
+        status = c.db.get_message_by_name("CTRL_STATUS").get_signal_by_name("CycleStep")
+        self.step_names = {int(raw): str(name) for raw, name in (status.choices or {}).items()}
+        self.frames_total = 0
+        self.error_frames = 0
+        self.last_error_frame_s: float | None = None
+        self.first_frame_s: float | None = None
+        self.last_frame_s: float | None = None
+        self.totals: dict[int, int] = {}
+        self.dlc: dict[int, int] = {}
+        self.malformed: dict[int, int] = {}
+        self._window_start_s = 0.0
+        self._window_end_s = -1.0  # the first frame opens the first window
+        self._window_totals: dict[int, int] = {}
+        self._window_bits_worst = self._window_bits_nominal = 0
+        self.rates: dict[int, float] = {}
+        self.load_worst_pct = self.load_nominal_pct = 0.0
+        self.sync = SyncStats(self.sync_period_s)
+        self.expected = expected_frames(c, self.sync_period_s)
+        self._per_sync = [e for e in self.expected.values() if e.every_n_syncs == 1]
+        self._timed = {e.key: e for e in self.expected.values() if e.every_n_syncs is None}
+        self.step: int | None = None
+        self.cycle_count: int | None = None
+        self.tracking_error_mm: float | None = None
+        self.force_kn: float | None = None
+        self.machine_flags: int | None = None
+        self.asmpid: tuple[float, float, float, float] | None = None
+        self.timing: tuple[int, int, int, int] | None = None
+        self.controller_nmt: int | None = None
+        self.last_nmt_command: tuple[int, int] | None = None
+        maxlen = max(int(trend_s * 200), 10)
+        self.trend_error: deque[tuple[float, float]] = deque(maxlen=maxlen)
+        self.trend_force: deque[tuple[float, float]] = deque(maxlen=maxlen)
+        self.trend_speed: deque[tuple[float, float]] = deque(maxlen=maxlen)
+        self._handlers = self._build_handlers()
+
+    # ----------------------------------------------------------------------------- per frame
+    def feed(self, msg: can.Message) -> None:
+        """Take one frame into the model."""
+        t = msg.timestamp
+        if t >= self._window_end_s:
+            self._rotate(t)
+        self.last_frame_s = t
+        self.frames_total += 1
+        if msg.is_error_frame:
+            self.error_frames += 1
+            self.last_error_frame_s = t
+            return
+        key = msg.arbitration_id
+        if msg.is_extended_id:
+            key |= EXTENDED_KEY
+        totals = self.totals
+        count = totals.get(key, 0)
+        totals[key] = count + 1
+        dlc = msg.dlc
+        if dlc <= 8:
+            self._window_bits_worst += _WORST_BITS[dlc]
+            self._window_bits_nominal += _NOMINAL_BITS[dlc]
+        if key not in self.dlc:
+            self._first_seen(key, dlc, count, t)
+        timed = self._timed.get(key)
+        if timed is not None:
+            timed.last_time_s = t
+        handler = self._handlers.get(key)
+        if handler is not None and not msg.is_remote_frame:
+            try:
+                handler(msg.data, t)
+            except Exception:  # a malformed frame is counted, never a crash
+                self.malformed[key] = self.malformed.get(key, 0) + 1
+
+    def feed_all(self, frames: Iterable[can.Message]) -> int:
+        """Feed every frame of an iterable; return how many."""
+        count = 0
+        for msg in frames:
+            self.feed(msg)
+            count += 1
+        return count
+
+    def _first_seen(self, key: int, dlc: int, count_before: int, t: float) -> None:
+        self.dlc[key] = dlc
+        if self.first_frame_s is None:
+            self.first_frame_s = t
+        expected = self.expected.get(key)
+        if expected is not None:
+            expected.activate(self.sync.count, t, count_before)
+
+    def _rotate(self, t: float) -> None:
+        """Close the rate window (frame time) and open the one holding ``t``."""
+        if self._window_end_s >= 0:
+            span_s = self.window_s
+            before = self._window_totals
+            self.rates = {key: (n - before.get(key, 0)) / span_s
+                          for key, n in self.totals.items()}
+            self.load_worst_pct = 100.0 * self._window_bits_worst / span_s / self.bitrate_bit_s
+            self.load_nominal_pct = (100.0 * self._window_bits_nominal / span_s
+                                     / self.bitrate_bit_s)
+        self._window_totals = dict(self.totals)
+        self._window_bits_worst = self._window_bits_nominal = 0
+        self._window_start_s = t
+        self._window_end_s = t + self.window_s
+
+    def _build_handlers(self) -> dict[int, Handler]:
+        c = self.contract
+        handlers: dict[int, Handler] = {c.codec("SYNC").frame_id: self._on_sync,
+                                        c.codec("NMT").frame_id: self._on_nmt}
+        for node_id, drive in self.drives.items():
+            for kind, make in (("TPDO1", self._tpdo1), ("TPDO2", self._tpdo2),
+                               ("TPDO3", self._tpdo3), ("EMCY", self._emcy),
+                               ("HEARTBEAT", self._heartbeat), ("RPDO4", self._rpdo4)):
+                codec = c.pdo(kind, node_id)
+                handlers[codec.frame_id] = make(drive, codec.decode)
+        for name, method in (("CTRL_STATUS", self._on_status), ("CTRL_ASMPID", self._on_asmpid),
+                             ("CTRL_TIMING", self._on_timing),
+                             ("HEARTBEAT_CTRL", self._on_controller_heartbeat)):
+            codec = c.codec(name)
+            handlers[codec.frame_id] = _decoded(method, codec.decode)
+        return handlers
+
+    # ------------------------------------------------------------------------------ handlers
+    def _on_sync(self, data: bytes | bytearray, t: float) -> None:
+        self.sync.on_sync(t)
+        totals = self.totals
+        for expected in self._per_sync:
+            if expected.active:
+                expected.on_sync(totals.get(expected.key, 0))
+
+    def _on_nmt(self, data: bytes | bytearray, t: float) -> None:
+        self.last_nmt_command = (data[0], data[1])
+
+    def _tpdo1(self, drive: _Drive, decode: Decode) -> Handler:
+        def handle(data: bytes | bytearray, t: float) -> None:
+            drive.statusword, drive.position_inc, drive.torque_permille = decode(data)
+            drive.last_frame_s = t
+        return handle
+
+    def _tpdo2(self, drive: _Drive, decode: Decode) -> Handler:
+        trend = self.trend_speed if drive.node_id == 1 else None
+        metre_per_inc = AXIS_SCALES[drive.node_id].metre_per_inc
+
+        def handle(data: bytes | bytearray, t: float) -> None:
+            velocity, drive.digital_inputs = decode(data)
+            drive.velocity_inc_s = velocity
+            drive.last_frame_s = t
+            if trend is not None:
+                trend.append((t, velocity * metre_per_inc * 1e3))
+        return handle
+
+    def _tpdo3(self, drive: _Drive, decode: Decode) -> Handler:
+        def handle(data: bytes | bytearray, t: float) -> None:
+            (drive.error_code, drive.following_error_inc, drive.mode,
+             drive.thermal_pct) = decode(data)
+            drive.last_frame_s = t
+        return handle
+
+    def _emcy(self, drive: _Drive, decode: Decode) -> Handler:
+        def handle(data: bytes | bytearray, t: float) -> None:
+            code, register, manufacturer = decode(data)
+            drive.emcy.append(EmcyEvent(t, drive.node_id, code, register, manufacturer,
+                                        emcy_meaning(code)))
+            drive.emcy_count += 1
+            drive.last_frame_s = t
+        return handle
+
+    def _heartbeat(self, drive: _Drive, decode: Decode) -> Handler:
+        def handle(data: bytes | bytearray, t: float) -> None:
+            (state,) = decode(data)
+            if state != drive.nmt:
+                self._node_state_changed(drive.node_id, state, t)
+            drive.nmt = state
+            drive.last_frame_s = t
+        return handle
+
+    def _rpdo4(self, drive: _Drive, decode: Decode) -> Handler:
+        def handle(data: bytes | bytearray, t: float) -> None:
+            (drive.digital_outputs,) = decode(data)
+        return handle
+
+    def _node_state_changed(self, node_id: int, state: int, t: float) -> None:
+        """A drive left (or entered) operational: its PDOs start over; boot-up restarts all."""
+        for expected in self.expected.values():
+            if expected.node_id != node_id:
+                continue
+            if (state == BOOT_UP if expected.is_heartbeat else state != OPERATIONAL):
+                expected.deactivate(self.totals.get(expected.key, 0), self.sync.count, t)
+                self.dlc.pop(expected.key, None)
+
+    def _on_status(self, values: tuple[float, ...], t: float) -> None:
+        step, count, error_mm, force_kn, flags = values
+        self.step, self.cycle_count, self.machine_flags = int(step), int(count), int(flags)
+        self.tracking_error_mm, self.force_kn = error_mm, force_kn
+        self.trend_error.append((t, error_mm))
+        self.trend_force.append((t, force_kn))
+
+    def _on_asmpid(self, values: tuple[float, ...], t: float) -> None:
+        s, kp, ki, kd = values
+        self.asmpid = (s, kp, ki, kd)
+
+    def _on_timing(self, values: tuple[float, ...], t: float) -> None:
+        p99, worst, overruns, missed = values
+        self.timing = (int(p99), int(worst), int(overruns), int(missed))
+
+    def _on_controller_heartbeat(self, values: tuple[float, ...], t: float) -> None:
+        self.controller_nmt = int(values[0])
+
+    # ------------------------------------------------------------------------------ snapshot
+    def snapshot(self, now_s: float | None = None) -> Snapshot:
+        """Everything the view shows, in SI, at frame time ``now_s`` (default: the last frame).
+
+        Rates and load are those of the last complete window; a window that should have closed
+        by ``now_s`` without frames reads as silence (0 frames/s).
+        """
+        now = self.last_frame_s if now_s is None else now_s
+        stale = now is not None and now >= self._window_end_s + self.window_s
+        rates = {} if stale else self.rates
+        rows = frame_rows(self, rates, self.last_frame_s)  # silence is shown, not "missing"
+        sync = sync_view(self.sync)
+        return Snapshot(
+            time_s=now,
+            drives=tuple(self._drive_view(d, now) for d in self.drives.values()),
+            machine=self._machine_view(),
+            bus=BusView(
+                frames_total=self.frames_total,
+                frames_per_s=sum(rates.values()),
+                load_worst_pct=0.0 if stale else self.load_worst_pct,
+                load_nominal_pct=0.0 if stale else self.load_nominal_pct,
+                bitrate_bit_s=self.bitrate_bit_s,
+                sync=sync,
+                error_frames=self.error_frames,
+                missing=sum(row.missing for row in rows),
+                late=sum(row.late for row in rows),
+                malformed=sum(self.malformed.values()),
+                rows=rows,
+                first_frame_s=self.first_frame_s,
+                last_frame_s=self.last_frame_s,
+            ),
+            trends=self._trends(now),
+        )
+
+    def _drive_view(self, d: _Drive, now: float | None) -> DriveView:
+        scale = AXIS_SCALES[d.node_id]
+        mm = scale.metre_per_inc * 1e3
+        return DriveView(
+            node_id=d.node_id,
+            axis=scale.axis,
+            present=d.last_frame_s is not None,
+            nmt=None if d.nmt is None else NMT_NAMES.get(d.nmt, f"0x{d.nmt:02X}"),
+            state=None if d.statusword is None else state_from_statusword(d.statusword).value,
+            statusword=d.statusword,
+            mode=None if d.mode is None else MODE_NAMES.get(d.mode, str(d.mode)),
+            position_mm=None if d.position_inc is None else d.position_inc * mm,
+            velocity_mm_s=None if d.velocity_inc_s is None else d.velocity_inc_s * mm,
+            torque_nm=(None if d.torque_permille is None
+                       else d.torque_permille * scale.nm_per_permille),
+            following_error_mm=(None if d.following_error_inc is None
+                                else d.following_error_inc * mm),
+            i2t_pct=d.thermal_pct,
+            error_code=d.error_code,
+            inputs=_names(DI_BITS, d.digital_inputs),
+            outputs=_names(DO_BITS, d.digital_outputs),
+            emcy_history=tuple(reversed(d.emcy)),
+            emcy_count=d.emcy_count,
+            age_s=None if d.last_frame_s is None or now is None else now - d.last_frame_s,
+        )
+
+    def _machine_view(self) -> MachineView:
+        step_name = None if self.step is None else self.step_names.get(self.step, str(self.step))
+        s, kp, ki, kd = self.asmpid if self.asmpid else (None, None, None, None)
+        return MachineView(
+            step=self.step, step_name=step_name, cycle_count=self.cycle_count,
+            tracking_error_mm=self.tracking_error_mm, force_kn=self.force_kn,
+            flags=_names(MACHINE_FLAG_BITS, self.machine_flags),
+            sliding_surface_mm_s=s, kp=kp, ki=ki, kd=kd,
+            controller_timing=self.timing, controller_nmt=self.controller_nmt,
+        )
+
+    def _trends(self, now: float | None) -> Trends:
+        start = (now or 0.0) - self.trend_s
+
+        def recent(points: deque[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+            copied = tuple(points)  # one C-level copy, before any filtering
+            return tuple(p for p in copied if p[0] >= start)
+
+        return Trends(window_s=self.trend_s, end_s=now, tracking_error_mm=recent(self.trend_error),
+                      force_kn=recent(self.trend_force), speed_mm_s=recent(self.trend_speed))
+
+
+__all__ = ["BusModel", "Expected", "FrameRow"]

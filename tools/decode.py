@@ -1,0 +1,254 @@
+"""``broach decode``: the signals of a CAN log, decoded through the DBC, as CSV.
+
+Two layouts (``--format``):
+
+- ``wide`` (default): one row per frame. Columns ``time_s, id, frame, dlc, data, note``, then
+  one column ``FRAME.Signal`` for every signal of the DBC in DBC order; a row fills the columns of
+  its own frame and leaves the others empty. With ``--si`` every signal that has an SI scaling
+  gets a second column ``FRAME.Signal[unit]`` (m, m/s, N*m, N).
+- ``long``: one row per decoded signal: ``time_s, id, frame, signal, value, unit``; with ``--si``
+  the SI value follows as a row of its own (signal ``Signal[unit]``).
+
+``id`` is hexadecimal, ``data`` the raw bytes in hex. Frames the DBC does not know have an empty
+``frame``; error frames are ``error frame``; a frame shorter than its DBC length is not decoded and
+says so in ``note``. Values are the DBC's physical values (drive units: inc, inc/s, per-mille).
+
+The SI scaling of the drive signals is :data:`AXIS_SCALES` (from the DBC comments of each axis).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Final
+
+import can
+from rich.console import Console
+
+from dbc import CodecError, Contract, ContractError, Number, load_contract
+from tools.log_io import ToolError, read_log
+
+
+@dataclass(frozen=True)
+class AxisScale:
+    """How one axis's drive units map to SI, as the DBC comments state them.
+
+    Attributes:
+        axis: Axis name.
+        metre_per_inc: Ram (or lift) travel per encoder increment, m.
+        rated_torque_nm: Rated torque 0x6076, the base of the per-mille torque values, N·m.
+    """
+
+    axis: str
+    metre_per_inc: float
+    rated_torque_nm: float
+
+    @property
+    def nm_per_permille(self) -> float:
+        """Torque of one per-mille of rated torque, N·m."""
+        return self.rated_torque_nm / 1000.0
+
+
+#: SI scaling per node-ID: main axis 5 mm per motor rev at 1,000,000 inc/rev, 75 N·m rated;
+#: lift 20 mm per rev direct, 22 N·m rated (the DBC comments of TPDO1/TPDO2 of each node).
+AXIS_SCALES: Final[dict[int, AxisScale]] = {
+    1: AxisScale("main", 5e-9, 75.0),
+    2: AxisScale("lift", 2e-8, 22.0),
+}
+
+_POSITION_SIGNALS: Final = ("PositionActual", "TargetPosition", "FollowingErrorActual")
+_VELOCITY_SIGNALS: Final = ("VelocityActual", "TargetVelocity")
+_TORQUE_SIGNALS: Final = ("TorqueActual", "TargetTorque")
+_CONTROLLER_SI: Final[dict[tuple[str, str], tuple[float, str]]] = {
+    ("CTRL_STATUS", "TrackingError"): (1e-3, "m"),
+    ("CTRL_STATUS", "CuttingForceEstimate"): (1e3, "N"),
+}
+
+
+def si_factor(frame: str, signal: str) -> tuple[float, str] | None:
+    """Factor from the DBC's physical value to SI, and the SI unit; None if it has none."""
+    controller = _CONTROLLER_SI.get((frame, signal))
+    if controller is not None:
+        return controller
+    node_id = _node_of(frame)
+    scale = AXIS_SCALES.get(node_id) if node_id is not None else None
+    if scale is None:
+        return None
+    if signal in _POSITION_SIGNALS:
+        return scale.metre_per_inc, "m"
+    if signal in _VELOCITY_SIGNALS:
+        return scale.metre_per_inc, "m/s"
+    if signal in _TORQUE_SIGNALS:
+        return scale.nm_per_permille, "N*m"
+    return None
+
+
+def _node_of(frame: str) -> int | None:
+    head, _, node = frame.rpartition("_N")
+    return int(node) if head and node.isdigit() else None
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """One frame of a log with its signals.
+
+    Attributes:
+        time_s: Timestamp as the log has it, s.
+        frame_id: Arbitration ID.
+        frame: DBC frame name, ``""`` if unknown, ``"error frame"`` for error frames.
+        dlc: Data length code.
+        data: Raw data bytes.
+        signals: Signal name and physical value, in the codec's order; empty if not decoded.
+        note: Why the frame was not decoded, if it was not.
+    """
+
+    time_s: float
+    frame_id: int
+    frame: str
+    dlc: int
+    data: bytes
+    signals: tuple[tuple[str, Number], ...]
+    note: str = ""
+
+
+def decode_frames(frames: Iterable[can.Message], contract: Contract) -> Iterator[DecodedFrame]:
+    """Decode frames through the contract's codecs."""
+    for msg in frames:
+        data = bytes(msg.data)
+        if msg.is_error_frame:
+            yield DecodedFrame(msg.timestamp, msg.arbitration_id, "error frame", msg.dlc, data, ())
+            continue
+        codec = None if msg.is_extended_id else contract.codec_for_id(msg.arbitration_id)
+        if codec is None:
+            yield DecodedFrame(msg.timestamp, msg.arbitration_id, "", msg.dlc, data, (),
+                               "extended ID" if msg.is_extended_id else "not in the DBC")
+            continue
+        if msg.is_remote_frame:
+            yield DecodedFrame(msg.timestamp, msg.arbitration_id, codec.name, msg.dlc, data, (),
+                               "remote frame")
+            continue
+        try:
+            values = codec.decode(data)
+        except CodecError:
+            yield DecodedFrame(msg.timestamp, msg.arbitration_id, codec.name, msg.dlc, data, (),
+                               f"short: {len(data)} of {codec.length} bytes")
+            continue
+        note = f"long: {len(data)} of {codec.length} bytes" if len(data) > codec.length else ""
+        yield DecodedFrame(msg.timestamp, msg.arbitration_id, codec.name, msg.dlc, data,
+                           tuple(zip(codec.signal_names, values, strict=True)), note)
+
+
+def _text(value: Number) -> str:
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def wide_columns(contract: Contract, si: bool) -> list[str]:
+    """The header of the wide layout."""
+    columns = ["time_s", "id", "frame", "dlc", "data", "note"]
+    for codec in contract.codecs:
+        for name in codec.signal_names:
+            columns.append(f"{codec.name}.{name}")
+            factor = si_factor(codec.name, name) if si else None
+            if factor is not None:
+                columns.append(f"{codec.name}.{name}[{factor[1]}]")
+    return columns
+
+
+def write_csv(frames: Iterable[DecodedFrame], out: IO[str], contract: Contract,
+              layout: str = "wide", si: bool = False) -> int:
+    """Write decoded frames as CSV in the ``wide`` or ``long`` layout; return the frame count."""
+    writer = csv.writer(out, lineterminator="\n")
+    count = 0
+    if layout == "wide":
+        columns = wide_columns(contract, si)
+        position = {name: i for i, name in enumerate(columns)}
+        writer.writerow(columns)
+        for frame in frames:
+            row = [repr(frame.time_s), f"{frame.frame_id:03X}", frame.frame, str(frame.dlc),
+                   frame.data.hex().upper(), frame.note] + [""] * (len(columns) - 6)
+            for name, value in frame.signals:
+                row[position[f"{frame.frame}.{name}"]] = _text(value)
+                factor = si_factor(frame.frame, name) if si else None
+                if factor is not None:
+                    row[position[f"{frame.frame}.{name}[{factor[1]}]"]] = repr(value * factor[0])
+            writer.writerow(row)
+            count += 1
+        return count
+    units = {(codec.name, name): unit for codec in contract.codecs
+             for name, unit in zip(codec.signal_names, _units(contract, codec.name), strict=True)}
+    writer.writerow(["time_s", "id", "frame", "signal", "value", "unit"])
+    for frame in frames:
+        head = [repr(frame.time_s), f"{frame.frame_id:03X}", frame.frame]
+        if not frame.signals:
+            writer.writerow([*head, "", frame.data.hex().upper(), frame.note or "raw"])
+        for name, value in frame.signals:
+            writer.writerow([*head, name, _text(value), units[(frame.frame, name)]])
+            factor = si_factor(frame.frame, name) if si else None
+            if factor is not None:
+                writer.writerow([*head, f"{name}[{factor[1]}]", repr(value * factor[0]),
+                                 factor[1]])
+        count += 1
+    return count
+
+
+def _units(contract: Contract, frame: str) -> list[str]:
+    message = contract.db.get_message_by_name(frame)
+    by_name = {signal.name: signal.unit or "" for signal in message.signals}
+    return [by_name[name] for name in contract.codec(frame).signal_names]
+
+
+def decode_log(log: Path, out: IO[str], dbc: Path | None = None, layout: str = "wide",
+               si: bool = False) -> int:
+    """Decode a log file into CSV; return the number of frames.
+
+    Raises:
+        LogError: The log cannot be read.
+        ContractError: The DBC cannot be read.
+    """
+    contract = load_contract(dbc)
+    return write_csv(decode_frames(read_log(log), contract), out, contract, layout, si)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``decode`` to the ``broach`` subcommands."""
+    parser = sub.add_parser(
+        "decode", help="decode a CAN log through the DBC into CSV",
+        description="Decode every frame of a CAN log (any python-can format: .log, .blf, .asc, "
+        ".csv, .trc, .db, .mf4, or gzipped) through the DBC into CSV. Wide layout: one row per "
+        "frame, one column FRAME.Signal per DBC signal. Long layout: one row per signal.",
+    )
+    parser.add_argument("log", type=Path, help="the CAN log to decode")
+    parser.add_argument("-o", "--output", type=Path, default=None,
+                        help="CSV file to write (default: standard output)")
+    parser.add_argument("--format", choices=("wide", "long"), default="wide",
+                        help="wide: one row per frame (default); long: one row per signal")
+    parser.add_argument("--si", action="store_true",
+                        help="also give positions, velocities, torques and forces in SI units")
+    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the contract)")
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace, console: Console) -> int:
+    """Decode the log; 2 if the log or the DBC cannot be read."""
+    try:
+        contract = load_contract(args.dbc)
+        frames = decode_frames(read_log(args.log), contract)
+        if args.output is None:
+            count = write_csv(frames, sys.stdout, contract, args.format, args.si)
+        else:
+            with args.output.open("w", newline="") as out:
+                count = write_csv(frames, out, contract, args.format, args.si)
+    except (ToolError, ContractError) as exc:
+        print(f"broach decode: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"broach decode: error: cannot write {args.output}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
+    if args.output is not None:
+        console.print(f"{count} frames decoded into {args.output}")
+    return 0

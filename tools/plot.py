@@ -1,0 +1,278 @@
+"""``broach plot``: PNG figures of a bench run folder, from its ``trace.npz``.
+
+Figures (file name: content):
+
+- ``position_velocity.png``: reference vs ram position and velocity (cf. the paper's Fig. 11);
+- ``force.png``: broaching force over time with the 80 kN design force (cf. Fig. 15);
+- ``torque_power.png``: motor torque (actual and commanded) and mechanical power;
+- ``tracking_error.png``: the firmware's tracking error and the true ram deviation;
+- ``asmpid_gains.png``: sliding surface and adapted KP, KI, KD over the cycle;
+- ``lift.png``: every ``lift_*`` column that is not all zero, when the trace has any.
+
+Columns a trace does not have are left out; a figure with none of its columns is not drawn.
+Figures are drawn with matplotlib's Agg canvas (no display, no global backend switch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from rich.console import Console
+
+from tools.decode import AXIS_SCALES
+from tools.trace import STEP_CODES
+
+Array = npt.NDArray[np.float64]
+Columns = Mapping[str, Array]
+DESIGN_FORCE_KN = 80.0
+FIGSIZE_IN = (10.0, 6.5)
+DPI = 110
+UNIT_SUFFIXES = (("_mm_s", "mm/s"), ("_rad_s", "rad/s"), ("_permille", "‰"), ("_mm", "mm"),
+                 ("_nm", "N·m"), ("_kn", "kN"), ("_n", "N"), ("_kw", "kW"), ("_s", "s"))
+QUANTITIES = {"mm": "position", "mm/s": "velocity", "N·m": "torque", "rad/s": "speed",
+              "‰": "torque", "N": "force", "kN": "force", "kW": "power"}
+SHADED_PHASES = (("cut", "#fde2c8"), ("return", "#d6e6f5"))
+
+
+class PlotError(Exception):
+    """A run folder cannot be plotted; the message names it."""
+
+
+def load_trace(run_dir: Path) -> dict[str, Array]:
+    """The columns of a run folder's ``trace.npz``.
+
+    Raises:
+        PlotError: The folder or its trace is missing or unreadable.
+    """
+    path = Path(run_dir) / "trace.npz"
+    if not path.is_file():
+        raise PlotError(f"{run_dir}: no trace.npz (is it a bench run folder?)")
+    try:
+        with np.load(path) as archive:
+            return {name: np.asarray(archive[name], dtype=float) for name in archive.files}
+    except (OSError, ValueError) as exc:
+        raise PlotError(f"cannot read {path}: {exc}") from exc
+
+
+def _unit_of(column: str) -> str:
+    for suffix, unit in UNIT_SUFFIXES:
+        if column.endswith(suffix):
+            return unit
+    return "1"
+
+
+def _shade_phases(ax: Axes, columns: Columns) -> None:
+    if "phase" not in columns or "t_s" not in columns:
+        return
+    t, phase = columns["t_s"], columns["phase"]
+    for name, colour in SHADED_PHASES:
+        inside = np.flatnonzero(phase == STEP_CODES[name])
+        if inside.size:
+            ax.axvspan(t[inside[0]], t[inside[-1]], color=colour, alpha=0.6, lw=0,
+                       label=f"{name} step", zorder=0)
+
+
+def _lines(ax: Axes, columns: Columns, lines: list[tuple[str, Array | None]], title: str,
+           ylabel: str) -> int:
+    """Draw the lines that have data; title, labels, legend; return how many were drawn."""
+    t = columns.get("t_s")
+    drawn = 0
+    if t is not None:
+        for label, values in lines:
+            if values is not None and len(values) == len(t):
+                ax.plot(t, values, label=label, lw=1.0)
+                drawn += 1
+    ax.set_title(title)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if drawn:
+        _shade_phases(ax, columns)
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "not in this trace", transform=ax.transAxes, ha="center",
+                va="center", color="0.5")
+    return drawn
+
+
+def _figure(title: str, rows: int) -> tuple[Figure, list[Axes]]:
+    width_in, height_in = FIGSIZE_IN
+    fig = Figure(figsize=(width_in, height_in * max(1.0, rows / 2.5)), dpi=DPI,
+                 layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
+    fig.suptitle(title)
+    return fig, axes
+
+
+def position_velocity(c: Columns) -> Figure:
+    """Reference vs ram position and velocity (paper Fig. 11a/b)."""
+    fig, (pos, vel) = _figure("Ram tracking: reference vs ram (cf. paper Fig. 11)", 2)
+    _lines(pos, c, [("reference (REF)", c.get("ref_position_mm")),
+                    ("ram", c.get("ram_position_mm")),
+                    ("motor encoder", c.get("position_mm"))],
+           "a) ram position", "position [mm]")
+    _lines(vel, c, [("reference (REF)", c.get("ref_velocity_mm_s")),
+                    ("ram", c.get("ram_velocity_mm_s"))],
+           "b) ram velocity", "velocity [mm/s]")
+    return fig
+
+
+def force(c: Columns) -> Figure:
+    """Broaching force over time with the design force (paper Fig. 15)."""
+    fig, (ax,) = _figure("Broaching force in processing time (cf. paper Fig. 15)", 1)
+    force_n = c.get("cutting_force_n")
+    _lines(ax, c, [("cutting force", None if force_n is None else force_n / 1e3)],
+           "broaching force", "force [kN]")
+    if force_n is not None:
+        ax.axhline(DESIGN_FORCE_KN, color="0.3", ls="--", lw=0.8,
+                   label=f"design force {DESIGN_FORCE_KN:g} kN")
+        ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def torque_power(c: Columns) -> Figure:
+    """Motor torque (actual, commanded) and mechanical power."""
+    fig, (torque, power) = _figure("Main motor torque and power", 2)
+    command = c.get("torque_command_permille")
+    nm_per_permille = AXIS_SCALES[1].nm_per_permille
+    _lines(torque, c, [("motor torque", c.get("motor_torque_nm")),
+                       ("torque command", None if command is None else command * nm_per_permille)],
+           "a) motor torque", "torque [N·m]")
+    tq, speed = c.get("motor_torque_nm"), c.get("motor_speed_rad_s")
+    power_kw = None if tq is None or speed is None else tq * speed / 1e3
+    _lines(power, c, [("mechanical power T·ω", power_kw)], "b) motor power", "power [kW]")
+    return fig
+
+
+def tracking_error(c: Columns) -> Figure:
+    """The firmware's tracking error and the true ram deviation."""
+    fig, (ax,) = _figure("Tracking error", 1)
+    ref, ram = c.get("ref_position_mm"), c.get("ram_position_mm")
+    _lines(ax, c, [("encoder error x_d − x", c.get("error_mm")),
+                   ("ram deviation (screw compression)",
+                    None if ref is None or ram is None else ref - ram)],
+           "tracking error", "error [mm]")
+    return fig
+
+
+def asmpid_gains(c: Columns) -> Figure:
+    """Sliding surface and adapted gains over the cycle."""
+    fig, axes = _figure("ASMPID: sliding surface and adapted gains", 4)
+    for ax, (column, label, unit) in zip(axes, (
+            ("s_mm_s", "sliding surface s", "s [mm/s]"),
+            ("kp", "K̂P", "K̂P [‰/mm]"),
+            ("ki", "K̂I", "K̂I [‰/(mm·s)]"),
+            ("kd", "K̂D", "K̂D [‰·s/mm]")), strict=True):
+        _lines(ax, c, [(label, c.get(column))], label, unit)
+    return fig
+
+
+def lift(c: Columns) -> Figure | None:
+    """Every ``lift_*`` column, one axis per unit; None without lift columns."""
+    groups: dict[str, list[str]] = {}
+    for name in sorted(c):
+        if name.startswith("lift_") and np.any(c[name] != 0):  # all zero: no lift in the run
+            groups.setdefault(_unit_of(name), []).append(name)
+    if not groups:
+        return None
+    order = list(QUANTITIES)
+    units = sorted(groups, key=lambda unit: order.index(unit) if unit in order else len(order))
+    fig, axes = _figure("Lift axis", len(units))
+    for ax, unit in zip(axes, units, strict=True):
+        quantity = QUANTITIES.get(unit, "value")
+        _lines(ax, c, [(name.removeprefix("lift_"), c[name]) for name in groups[unit]],
+               f"lift {quantity}", f"{quantity} [{unit}]")
+    return fig
+
+
+def build_figures(columns: Columns) -> dict[str, Figure]:
+    """Every figure the columns allow, by file stem; a figure with no data is left out."""
+    figures: dict[str, Figure] = {}
+    if "t_s" not in columns or len(columns["t_s"]) == 0:
+        return figures
+    for stem, make in (("position_velocity", position_velocity), ("force", force),
+                       ("torque_power", torque_power), ("tracking_error", tracking_error),
+                       ("asmpid_gains", asmpid_gains), ("lift", lift)):
+        fig = make(columns)
+        if fig is not None and any(ax.lines for ax in fig.axes):
+            figures[stem] = fig
+    return figures
+
+
+def _caption(run_dir: Path) -> str | None:
+    path = run_dir / "summary.json"
+    try:
+        summary: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    parts = [f"seed {summary.get('seed', '?')}"]
+    for key, fmt in (("cutting_force_peak_kn", "peak force {:.1f} kN"),
+                     ("tracking_error_peak_mm", "peak error {:.4f} mm"),
+                     ("motor_power_peak_kw", "peak power {:.2f} kW")):
+        if isinstance(summary.get(key), int | float):
+            parts.append(fmt.format(summary[key]))
+    return f"{run_dir.name}: " + ", ".join(parts)
+
+
+def plot_run(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
+    """Write the PNG figures of a run folder (into ``out_dir``, default the folder itself).
+
+    Raises:
+        PlotError: The folder has no readable trace, or the figures cannot be written.
+    """
+    run_dir = Path(run_dir)
+    target = run_dir if out_dir is None else Path(out_dir)
+    columns = load_trace(run_dir)
+    caption = _caption(run_dir)
+    written = []
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        for stem, fig in build_figures(columns).items():
+            if caption:
+                fig.text(0.995, 0.002, caption, ha="right", va="bottom", fontsize="x-small",
+                         color="0.4")
+            path = target / f"{stem}.png"
+            fig.savefig(path)
+            written.append(path)
+    except OSError as exc:
+        raise PlotError(f"cannot write figures into {target}: {exc.strerror or exc}") from exc
+    return written
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``plot`` to the ``broach`` subcommands."""
+    parser = sub.add_parser(
+        "plot", help="PNG figures of a bench run folder",
+        description="Draw the figures of a bench run (position and velocity tracking, force, "
+        "motor torque and power, tracking error, ASMPID gains) from its trace.npz as PNG files.",
+    )
+    parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the bench run folder")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for the PNG files (default: RUN_DIR)")
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace, console: Console) -> int:
+    """Plot the run; 2 if it cannot be read, 1 if there was nothing to plot."""
+    try:
+        paths = plot_run(args.run_dir, args.out)
+    except PlotError as exc:
+        print(f"broach plot: error: {exc}", file=sys.stderr)
+        return 2
+    if not paths:
+        console.print(f"{args.run_dir}: the trace has no rows, nothing to plot")
+        return 1
+    for path in paths:
+        console.print(str(path))
+    return 0
