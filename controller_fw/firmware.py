@@ -81,8 +81,6 @@ class Firmware:
         self._force_estimate_n = 0.0
         self._outputs_sent: int | None = None
         self._next_heartbeat_ns = self.now_ns
-        self._sync_msg = can.Message(arbitration_id=COB_SYNC, data=b"", is_extended_id=False,
-                                     check=False)
 
     # ------------------------------------------------------------------------------- SYNC
     def sync(self) -> None:
@@ -95,7 +93,7 @@ class Firmware:
             self.next_deadline_ns += late * period
         self.now_ns = now
         self.next_deadline_ns += period
-        self.bus.send(self._sync_msg)
+        self._send(COB_SYNC, b"")  # a new frame each cycle: receivers may keep them
         if now >= self._next_heartbeat_ns:
             running = self.status.phase in (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
             self._send(0x700 + CONTROLLER_NODE_ID, bytes([5 if running else 127]))

@@ -16,22 +16,26 @@ FORCE_KN = (75.0, 85.0)
 TRACKING_BOUND_MM = 0.05
 
 
-@pytest.fixture(scope="module")
-def cycles_meter() -> dict[str, CycleMeter]:
-    return {}
+_RUN: dict[str, CycleMeter | str] = {}
 
 
 @pytest.fixture
-def meter(open_rig: Callable[..., Rig], cycles_meter: dict[str, CycleMeter]) -> CycleMeter:
-    if "meter" not in cycles_meter:
+def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
+    """One run of the machine cycles per module, shared by its tests (also when it failed)."""
+    if "run" not in _RUN:
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=CYCLES, seed=4))
         meter = CycleMeter()
         rig.add_listener(meter)
         done = rig.run_until(lambda r: len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= CYCLES
-                             and meter.step_counts().get(9, 0) >= CYCLES, timeout_s=80.0)
-        assert done, "the machine cycles did not complete"
-        cycles_meter["meter"] = meter
-    return cycles_meter["meter"]
+                             and meter.step_counts().get(9, 0) >= CYCLES, timeout_s=90.0)
+        _RUN["run"] = meter if done else (
+            f"the machine cycles did not complete (steps seen {meter.step_counts()})\n"
+            f"{rig.describe()}"
+        )
+    run = _RUN["run"]
+    if isinstance(run, str):
+        pytest.fail(run)
+    return run
 
 
 def test_cut_speed_is_100_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary) -> None:

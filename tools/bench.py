@@ -184,6 +184,8 @@ class LockstepBench:
         drives = self.drives
         for drive in drives:
             drive.service()
+        if drives and self.trace.capacity:
+            self.trace.sample_plant(drives[0], drives[1] if len(drives) > 1 else None)
         self.clock.advance_to_ns(now_ns + COMPUTE_OFFSET_NS)
         for drive in drives:
             drive.service()
@@ -201,37 +203,50 @@ class LockstepBench:
         fw, trace = self.firmware, self.trace
         if not self.drives:
             raise ValueError("a bench run needs its drives (with_drive=True)")
-        main = self.drives[0]
-        lift = self.drives[1] if len(self.drives) > 1 else None
         status = fw.status
         started = time.perf_counter()
         while self.cycles < self.max_cycles:
             now_ns = self.step(writers)
             if status.phase is Phase.RUN or status.phase is Phase.DONE:
-                trace.record(now_ns / 1e9, fw, main, lift)
+                trace.record(now_ns / 1e9, fw)
             if status.phase in (Phase.DONE, Phase.FAULT, Phase.ESTOP):
                 break
         return time.perf_counter() - started
 
 
 def run_bench(options: BenchOptions) -> BenchResult:
-    """Run the bench; write its folder when ``options.out_dir`` is set."""
+    """Run the bench; write its folder when ``options.out_dir`` is set.
+
+    Interrupted (KeyboardInterrupt, which ``broach bench`` also makes of SIGTERM), the logs
+    are closed complete, the summary and trace of what ran are written with
+    ``"interrupted": true``, and the interrupt is raised again.
+    """
     bench = LockstepBench(options)
     writers: list[can.Listener] = []
     out_dir = options.out_dir
+    started = time.perf_counter()
+    interrupted = False
     try:
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             writers = [can.Logger(out_dir / f"can{suffix}") for suffix in options.log_formats]
         wall_s = bench.run(writers)
+    except KeyboardInterrupt:
+        interrupted = True
+        wall_s = time.perf_counter() - started
     finally:
         for writer in writers:
             writer.stop()
         bench.close()
     summary = _summary(bench, wall_s)
+    summary["interrupted"] = interrupted
+    if interrupted:
+        summary["faults"] = ["interrupted", *summary["faults"]]
     if out_dir is not None:
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         bench.trace.save_npz(str(out_dir / "trace.npz"))
+    if interrupted:
+        raise KeyboardInterrupt
     return BenchResult(summary, bench.trace, bench.firmware, bench.drives, out_dir)
 
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import signal
 from datetime import datetime
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from rich.console import Console
@@ -12,6 +14,7 @@ from rich.table import Table
 
 from tools.args import positive_float, seed
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
+from tools.realtime_bench import add_realtime_arguments, run_from_args
 
 STROKE_MAX_MM = 1235.0
 
@@ -56,6 +59,10 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
     )
 
 
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
 def _usage_error(message: str) -> int:
     print(f"broach: error: {message}")
     return 2
@@ -72,6 +79,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_run_options(bench)
     bench.add_argument("--controller", choices=CONTROLLERS, default="asmpid",
                        help="main-axis position controller (default asmpid)")
+    add_realtime_arguments(bench)
     bench.set_defaults(handler=run)
 
 
@@ -105,8 +113,17 @@ def _rows(s: dict[str, Any]) -> list[tuple[str, str]]:
 
 def run(args: argparse.Namespace, console: Console) -> int:
     """Run the bench and print its table; 1 if the run had a fault."""
+    if args.realtime:
+        return run_from_args(args, console)
     options = options_from_args(args)
-    result = run_bench(options)
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        result = run_bench(options)
+    except KeyboardInterrupt:
+        console.print(f"interrupted; what ran is in {options.out_dir}")
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     s = result.summary
     what = "stroke" if args.stroke_only else "machine cycle"
     table = Table(title=f"Broaching {what}, lockstep, {s['controller']}, seed {args.seed}")

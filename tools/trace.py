@@ -54,21 +54,36 @@ class Trace:
 
     def __post_init__(self) -> None:
         self.data = np.zeros((len(COLUMNS), self.capacity))
+        self._plant: tuple[float, ...] = (0.0,) * 8
 
     def column(self, name: str) -> Array:
         """One column, trimmed to the rows recorded."""
         return self.data[COLUMNS.index(name), : self.rows]
 
-    def record(self, t_s: float, firmware: Firmware, main: ServoDrive,
-               lift: ServoDrive | None) -> None:
-        """Append the state at the end of one cycle."""
+    def sample_plant(self, main: ServoDrive, lift: ServoDrive | None) -> None:
+        """Keep the plants' state at SYNC, when the firmware's feedback is sampled."""
+        model = main.model
+        lift_model = lift.model if lift is not None else None
+        self._plant = (
+            model.position_m * 1e3,
+            model.velocity_m_s * 1e3,
+            model.peak_cutting_force_n,
+            model.motor_torque_nm,
+            model.motor_speed_rad_s,
+            lift_model.position_m * 1e3 if lift_model is not None else 0.0,
+            lift_model.velocity_m_s * 1e3 if lift_model is not None else 0.0,
+            lift_model.motor_torque_nm if lift_model is not None else 0.0,
+        )
+
+    def record(self, t_s: float, firmware: Firmware) -> None:
+        """Append one cycle: the firmware's values and the plants' at the cycle's SYNC."""
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
         ref = seq.main
-        model = main.model
         internals = firmware.controller.internals()
-        lift_model = lift.model if lift is not None else None
+        (ram_mm, ram_v, force_n, torque_nm, speed_rad_s,
+         lift_mm, lift_v, lift_torque_nm) = self._plant
         row = self.data[:, self.rows]
         row[:] = (
             t_s,
@@ -78,19 +93,19 @@ class Trace:
             firmware.position_mm,
             firmware.output.error_mm,
             firmware.output.torque_permille,
-            model.position_m * 1e3,
-            model.velocity_m_s * 1e3,
-            model.peak_cutting_force_n,
-            model.motor_torque_nm,
-            model.motor_speed_rad_s,
+            ram_mm,
+            ram_v,
+            force_n,
+            torque_nm,
+            speed_rad_s,
             internals.get("s_mm_s", 0.0),
             internals.get("kp", 0.0),
             internals.get("ki", 0.0),
             internals.get("kd", 0.0),
-            seq.lift.position_m * 1e3 if lift_model is not None else 0.0,
-            lift_model.position_m * 1e3 if lift_model is not None else 0.0,
-            lift_model.velocity_m_s * 1e3 if lift_model is not None else 0.0,
-            lift_model.motor_torque_nm if lift_model is not None else 0.0,
+            seq.lift.position_m * 1e3 if lift_mm else 0.0,
+            lift_mm,
+            lift_v,
+            lift_torque_nm,
             seq.cycles_completed,
         )
         self.rows += 1
