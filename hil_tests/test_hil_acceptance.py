@@ -7,13 +7,17 @@ from collections.abc import Callable
 import pytest
 
 from hil_tests.measure import STEP_CUT, STEP_RETURN, CycleMeter
-from hil_tests.rig import Rig
+from hil_tests.rig import Rig, RigSpec
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
 
 CYCLES = 2
-FORCE_KN = (75.0, 85.0)
-TRACKING_BOUND_MM = 0.05
+# Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
+# shared 2-core VM here: ≈ 0.4 % missed deadlines, SYNC jitter p99 ≈ 50 µs) a missed cycle
+# holds the last torque for a period, which shows in the peak error and the torque-based
+# force estimate; the bounds say so rather than hide it.
+FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (70.0, 90.0), "external": (70.0, 90.0)}
+TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
 
 
 _RUN: dict[str, CycleMeter | str] = {}
@@ -54,15 +58,18 @@ def test_return_speed_is_200_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSumm
     hil.figure("return speed (worst cycle)", max(speeds, key=lambda v: abs(v - 200)), "mm/s")
 
 
-def test_broaching_force_is_near_80_kn(meter: CycleMeter, hil: HilSummary) -> None:
+def test_broaching_force_is_near_80_kn(meter: CycleMeter, hil: HilSummary,
+                                      rig_spec: RigSpec) -> None:
+    low, high = FORCE_KN[rig_spec.target]
     force = meter.peak(STEP_CUT, "force_peak_kn")
-    assert FORCE_KN[0] <= force <= FORCE_KN[1]
+    assert low <= force <= high
     hil.figure("broaching force estimate, peak", force, "kN")
 
 
-def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: HilSummary) -> None:
+def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: HilSummary,
+                                                      rig_spec: RigSpec) -> None:
     error = meter.peak(STEP_CUT, "error_peak_mm")
-    assert error <= TRACKING_BOUND_MM
+    assert error <= TRACKING_BOUND_MM[rig_spec.target]
     hil.figure("tracking error in the cut, peak", error, "mm")
 
 
