@@ -12,25 +12,12 @@ from dataclasses import dataclass
 from controller_fw.config import FirmwareConfig
 from controller_fw.node import RemoteDrive
 from dbc.cia402 import PowerState, state_from_statusword
-
-EMCY_MEANINGS = {
-    0x2310: "continuous over-current (I²t)",
-    0x4210: "excess temperature device",
-    0x4310: "excess temperature drive",
-    0x7320: "position sensor",
-    0x8130: "heartbeat of the NMT master lost",
-    0x8140: "recovered from bus-off",
-    0x8210: "PDO length error",
-    0x8250: "RPDO timeout / SYNC lost",
-    0x8400: "over-speed",
-    0x8611: "following error",
-    0xFF01: "end stop hit",
-}
+from dbc.emcy import emcy_meaning
 
 
 def describe_emcy(code: int) -> str:
-    """``0x8611 following error``; unknown codes are shown by number."""
-    return f"0x{code:04X} {EMCY_MEANINGS.get(code, 'error')}".rstrip()
+    """``0x8611 following error`` (meanings from the contract's CiA 301/402 table)."""
+    return f"0x{code:04X} {emcy_meaning(code)}"
 
 
 @dataclass

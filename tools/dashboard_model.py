@@ -21,7 +21,7 @@ import can
 
 from dbc import Contract, frame_bits_nominal, frame_bits_worst_case, load_contract
 from dbc.cia402 import MODE_CSP, MODE_CST, MODE_CSV, MODE_HOMING, state_from_statusword
-from tools.dashboard_emcy import emcy_meaning
+from dbc.emcy import emcy_meaning
 from tools.dashboard_stats import (
     OPERATIONAL,
     Expected,

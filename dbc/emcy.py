@@ -1,4 +1,7 @@
-"""Meaning of emergency error codes (CiA 301 table 21, CiA 402 annex) and of the error register."""
+"""Meaning of emergency error codes (CiA 301 table 21, CiA 402 annex) and of the error register.
+
+Part of the bus contract: the firmware, the dashboard and the tools name codes from here.
+"""
 
 from __future__ import annotations
 
