@@ -1,9 +1,10 @@
-"""Lockstep speed of the full stroke, and the controller's own compute per cycle.
+"""Lockstep speed of the stroke and of the full machine cycle, and the controller's compute.
 
-Runs ``broach bench``'s stroke (every frame through python-can and the DBC codec, plant at
-10 kHz) and prints × real time and µs per 1 ms control cycle; then replays the controller's
-inputs from that run through decode → ASMPID → encode alone and prints its median and p99
-cost per cycle. One run, figures and ratios measured in it.
+Runs the main-axis stroke (one drive) and the full machine cycle (both drives, homing, clamp,
+lift) of ``broach bench`` — every frame through python-can and the DBC codec, plants at
+10 kHz — and prints × real time and µs per 1 ms control cycle for each; then replays the
+controller's inputs from the stroke through decode → ASMPID → encode alone and prints its
+median and p99 cost per cycle. Figures and ratios measured in one run.
 
     python benchmarks/lockstep_stroke.py [--seed N] [--repeat K]
 """
@@ -56,6 +57,7 @@ def main() -> None:
             best = result
     assert best is not None
     s = best.summary
+    cycle = run_bench(BenchOptions(seed=args.seed, machine_cycle=True)).summary
     trace = best.trace
     samples = list(zip(trace.column("ref_position_mm"), trace.column("ref_velocity_mm_s"),
                        trace.column("position_mm"), [0] * trace.rows, strict=True))
@@ -65,6 +67,11 @@ def main() -> None:
     print(f"  speed                 {s['realtime_factor']:.1f} x real time "
           f"(goal 50x, floor 20x: {s['realtime_factor'] / 20:.2f} of the floor)")
     print(f"  per control cycle     {s['us_per_cycle']:.1f} us (1000 us of machine time)")
+    print(f"lockstep machine cycle (both drives): {cycle['simulated_s']:.2f} s simulated in "
+          f"{cycle['wall_s']:.2f} s wall")
+    print(f"  speed                 {cycle['realtime_factor']:.1f} x real time "
+          f"(goal 50x, floor 20x: {cycle['realtime_factor'] / 20:.2f} of the floor)")
+    print(f"  per control cycle     {cycle['us_per_cycle']:.1f} us")
     print(f"controller compute (decode + ASMPID + encode) over {len(timings)} cycles:")
     print(f"  median {statistics.median(timings):.2f} us, p99 {p99:.2f} us "
           f"(target <= 50 us median: {statistics.median(timings) / 50:.3f} of it)")
