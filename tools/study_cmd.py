@@ -1,0 +1,91 @@
+"""``broach study``: tune every controller alike, then compare them on held-out draws."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from tools.args import positive_float
+from tools.bench_cmd import STROKE_MAX_MM
+from tools.tune_cmd import (
+    INTERRUPTED,
+    add_sweep_options,
+    engine_from_args,
+    integer,
+    out_dir_from_args,
+    sigterm_as_interrupt,
+)
+from tools.tuning.engines import EngineError
+from tools.tuning.scenarios import FULL_STROKE_MM
+from tools.tuning.session import ResumeError
+from tools.tuning.space import SpaceError
+from tools.tuning.study import TABLE_HEADER, StudyResult, StudySettings, run_study, table_rows
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``study`` to the ``broach`` subcommands."""
+    parser = sub.add_parser(
+        "study", help="tune every controller alike and compare them on held-out draws",
+        description="Tune ASMPID, PID and the cascade with the same budget on the same "
+        "tuning scenarios, then run the defaults and the tuned parameters of each on a "
+        "held-out set (other seeds, wider ranges, full stroke); print and write the table, "
+        "PNG plots and whether ASMPID beat the baselines.",
+    )
+    add_sweep_options(parser, budget=60)
+    parser.add_argument("--holdout", type=integer("holdout"), default=10, metavar="N",
+                        help="held-out draws (default 10)")
+    parser.add_argument("--holdout-stroke-mm", type=positive_float("holdout-stroke-mm",
+                                                                   STROKE_MAX_MM),
+                        default=FULL_STROKE_MM, help="stroke of the held-out runs, mm "
+                        f"(default {FULL_STROKE_MM:g})")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder of the study (default runs/study-<date>-<time>)")
+    parser.set_defaults(handler=run)
+
+
+def print_study(console: Console, result: StudyResult) -> None:
+    """The study table, the statement and the files."""
+    s = result.settings
+    table = Table(title=f"Held-out set: {s.holdout_count} draws, {s.holdout_stroke_mm:g} mm "
+                  f"stroke (tuned: {s.budget} evaluations on {s.tuning_count} scenario(s), "
+                  f"{s.tuning_stroke_mm:g} mm)")
+    for index, header in enumerate(TABLE_HEADER):
+        table.add_column(header, justify="left" if index < 2 else "right")
+    for cells in table_rows(result):
+        table.add_row(*cells)
+    console.print(table)
+    console.print(result.statement)
+    for name, path in result.files.items():
+        console.print(f"{name}: {path}")
+
+
+def run(args: argparse.Namespace, console: Console) -> int:
+    """Run the study; 2 for bad options, 130 when interrupted."""
+    try:
+        out_dir = out_dir_from_args(args, "study")
+        settings = StudySettings(budget=args.budget, tuning_count=args.scenarios,
+                                 tuning_stroke_mm=args.stroke_mm, holdout_count=args.holdout,
+                                 holdout_stroke_mm=args.holdout_stroke_mm, seed=args.seed,
+                                 polish=args.polish, gain_range=args.gain_range,
+                                 rate_range=args.rate_range)
+        engine = engine_from_args(args)
+    except (ResumeError, EngineError, ValueError) as exc:
+        console.print(f"[red]broach study: {exc}[/red]")
+        return 2
+    try:
+        with sigterm_as_interrupt():
+            result = run_study(settings, out_dir, engine, resume=args.resume, console=console)
+    except (ResumeError, SpaceError) as exc:
+        console.print(f"[red]broach study: {exc}[/red]")
+        return 2
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted: finished runs are kept in {out_dir}; continue "
+                      f"with the same options plus --resume --out {out_dir}[/yellow]")
+        return INTERRUPTED
+    finally:
+        engine.close()
+    print_study(console, result)
+    return 0
