@@ -1,0 +1,1 @@
+from drive_emulator.attach import attach as attach

@@ -7,6 +7,8 @@ the drive's business; it reports completion with :meth:`Cia402Device.reaction_co
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from dbc.cia402 import (
     CW_ENABLE_OPERATION,
     CW_ENABLE_VOLTAGE,
@@ -39,12 +41,20 @@ def decode_command(controlword: int) -> str:
 
 
 class Cia402Device:
-    """Device-side power state machine with every transition of CiA 402."""
+    """Device-side power state machine with every transition of CiA 402.
 
-    def __init__(self) -> None:
+    Args:
+        reset_allowed: asked on a fault-reset edge in FAULT; transition 15 happens only when
+            it answers True (the cause of the fault is gone). None allows every reset.
+    """
+
+    def __init__(self, reset_allowed: Callable[[], bool] | None = None) -> None:
         self.state = PowerState.NOT_READY_TO_SWITCH_ON
         self._fault_reset_prev = False
         self.quick_stop_stays = False
+        self._reset_allowed = reset_allowed
+        self._bits_state = self.state
+        self._bits = STATE_BITS[self.state]
 
     def initialise(self) -> None:
         """Transition 1: self-test done, NOT READY TO SWITCH ON -> SWITCH ON DISABLED."""
@@ -53,7 +63,11 @@ class Cia402Device:
 
     def state_bits(self) -> int:
         """Statusword bits 0-6 of the current state."""
-        return STATE_BITS[self.state]
+        state = self.state
+        if state is not self._bits_state:
+            self._bits_state = state
+            self._bits = STATE_BITS[state]
+        return self._bits
 
     def apply_controlword(self, controlword: int) -> PowerState:
         """Apply a controlword; return the new state."""
@@ -61,7 +75,7 @@ class Cia402Device:
         self._fault_reset_prev = bool(controlword & CW_FAULT_RESET)
         state = self.state
         if state is PowerState.FAULT:
-            if reset_edge:
+            if reset_edge and (self._reset_allowed is None or self._reset_allowed()):
                 self.state = PowerState.SWITCH_ON_DISABLED  # transition 15
             return self.state
         if state in (PowerState.FAULT_REACTION_ACTIVE, PowerState.NOT_READY_TO_SWITCH_ON):
@@ -74,6 +88,17 @@ class Cia402Device:
         """Transition 13: a fault occurred (ignored while already faulted)."""
         if self.state not in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
             self.state = PowerState.FAULT_REACTION_ACTIVE
+
+    def quick_stop(self) -> None:
+        """A quick stop the drive commands itself (transition 11 from operation enabled)."""
+        if self.state is PowerState.OPERATION_ENABLED:
+            self.state = PowerState.QUICK_STOP_ACTIVE
+
+    def disable_voltage(self) -> None:
+        """A disable voltage the drive commands itself (transitions 7, 9, 10, 12)."""
+        if self.state in (PowerState.READY_TO_SWITCH_ON, PowerState.SWITCHED_ON,
+                          PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE):
+            self.state = PowerState.SWITCH_ON_DISABLED
 
     def reaction_complete(self) -> None:
         """The drive finished stopping: transition 14 (fault) or 12 (quick stop)."""

@@ -2,60 +2,65 @@
 
 The drive is serviced, not threaded: :meth:`ServoDrive.service` first brings the plant up to
 the clock's present (in whole integration substeps), then answers every frame waiting on its
-bus in arrival order. On SYNC it latches the synchronous RPDOs, runs the power state machine,
-sets the torque for the next period and transmits its TPDOs with the values sampled at the
-SYNC. The same code runs in lockstep (virtual clock) and in real time (wall clock).
+bus in arrival order, then runs its timers. A SYNC latches the synchronous RPDOs, runs one
+control cycle (power state machine, protections, the command until the next cycle) and sends
+the TPDOs with the values sampled at the SYNC; without SYNC the control cycle free-runs every
+``control_cycle_us``. The same code runs in lockstep (virtual clock) and real time (wall clock).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable
-from enum import IntEnum
+from functools import partial
+from typing import Protocol
 
 import can
 
 from dbc import EDS_PATH
-from dbc.cia402 import SW_INTERNAL_LIMIT, SW_OP_MODE_12, SW_REMOTE, SW_WARNING, PowerState
-from drive_emulator.cia402 import POWERED_STATES, Cia402Device
+from dbc.cia402 import MODE_HOMING, SW_REMOTE, SW_WARNING, PowerState
+from drive_emulator.brake import PowerStage
+from drive_emulator.cia402 import Cia402Device
 from drive_emulator.config import DriveConfig
+from drive_emulator.dio import DigitalIo
+from drive_emulator.emcy import (
+    EMCY_BUS_OFF_RECOVERED,
+    EMCY_CAN_ERROR_PASSIVE,
+    EMCY_HEARTBEAT,
+    EMCY_PDO_LENGTH,
+    EMCY_RPDO_TIMEOUT,
+    EMCY_SYNC_LENGTH,
+    EMCY_SYNC_LOST,
+    ERROR_CODES,
+    ErrorHandler,
+)
+from drive_emulator.homing import Homing
+from drive_emulator.live_objects import install_live_objects
+from drive_emulator.loops import MotionLoops
 from drive_emulator.motion import MotionControl
-from drive_emulator.objects import ObjectStore, SdoAbort
-from drive_emulator.pdo import PdoLayout, compile_mapping
+from drive_emulator.nmt import NmtState, Watchdogs
+from drive_emulator.nmt_slave import NmtSlave
+from drive_emulator.objects import ObjectStore, Value, as_int
+from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
 from drive_emulator.sdo import SdoServer
+from drive_emulator.supervision import Supervisor
 from transports.clock import Clock
 
-COB_NMT, COB_SYNC = 0x000, 0x080
-EMCY_BASE = 0x080
-TPDO_BASES = (0x180, 0x280, 0x380, 0x480)
-RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
+__all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive"]
+
+COB_NMT = 0x000
 SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE = 0x580, 0x600, 0x700
-
-# Error register bits (0x1001) and the error codes this drive raises (CiA 301 / CiA 402).
-ERR_REG_GENERIC, ERR_REG_CURRENT, ERR_REG_TEMPERATURE = 0x01, 0x02, 0x08
-ERR_REG_COMMUNICATION, ERR_REG_PROFILE = 0x10, 0x20
-ERROR_CODES: dict[int, tuple[str, int]] = {
-    0x0000: ("error reset or no error", 0),
-    0x2310: ("continuous over-current (I²t)", ERR_REG_CURRENT),
-    0x4310: ("excess temperature drive", ERR_REG_TEMPERATURE),
-    0x8130: ("heartbeat of the NMT master lost", ERR_REG_COMMUNICATION),
-    0x8210: ("PDO not processed due to length error", ERR_REG_COMMUNICATION),
-    0x8250: ("RPDO timeout / SYNC lost", ERR_REG_COMMUNICATION),
-    0x8400: ("over-speed", ERR_REG_PROFILE),
-    0x8611: ("following error", ERR_REG_PROFILE),
-    0xFF01: ("end stop hit", ERR_REG_PROFILE),
-}
+CW_HOMING_START = 1 << 4
+FrameHandler = Callable[[bytearray], None]
+_OE = PowerState.OPERATION_ENABLED
 
 
-class NmtState(IntEnum):
-    """NMT states with their heartbeat codes."""
+class ServiceHook(Protocol):
+    """Something run at the start of every :meth:`ServoDrive.service` (fault injection)."""
 
-    INITIALISING = 0
-    STOPPED = 4
-    OPERATIONAL = 5
-    PRE_OPERATIONAL = 127
+    def on_service(self, now_ns: int) -> None:
+        """Called with the drive's time before the plant advances."""
 
 
 class ServoDrive:
@@ -66,234 +71,333 @@ class ServoDrive:
         self.clock = clock
         self.config = config
         self.node_id = config.node_id
-        self.model = AxisModel(
-            config.axis, config.cutting, substep_s=config.substep_s,
-            position_m=config.start_position_m,
-        )
+        self.model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
+                               position_m=config.start_position_m)
         self._substep_ns = round(config.substep_s * 1e9)
-        self.store = ObjectStore(EDS_PATH, config.node_id)
-        self.device = Cia402Device()
+        self.control_cycle_ns = config.control_cycle_us * 1000
+        self.store = store = ObjectStore(EDS_PATH, config.node_id)
+        store.defaults.update(config.object_values())
+        store.restore_defaults()
+        self.inc_per_rad = store.get(0x608F, 1) / store.get(0x608F, 2) / (2 * math.pi)
+        self.errors = ErrorHandler(store, self._send_emcy, clock.now_ns)
+        self.emcy_log = self.errors.log
+        self.device = Cia402Device(reset_allowed=self.errors.reset_allowed)
+        self.stage = PowerStage(config.brake_release_delay_ms * 1_000_000,
+                                config.brake_engage_delay_ms * 1_000_000)
+        self.dio = DigitalIo(config, self.model, clock.now_ns, lambda: self.stage.brake_command)
+        self.loops = MotionLoops(self.model, config.substep_s, self.inc_per_rad,
+                                 self.measured_inc, self._encoder_offset_inc,
+                                 config.speed_loop_bandwidth_hz, config.position_loop_gain_1_s)
+        self.homing = Homing(self)
         self.motion = MotionControl(self)
-        self.sdo = SdoServer(self.store)
-        self.nmt_state = NmtState.INITIALISING
-        self.error_code = 0
-        self.error_register = 0
-        self.emcy_log: list[tuple[int, int]] = []
-        self.frames_ignored = 0
+        self.supervisor = Supervisor(self)
+        self.sdo = SdoServer(store, config.sdo_timeout_ms * 1_000_000)
+        self.watchdogs = Watchdogs(config.sync_loss_factor)
+        self.injector: ServiceHook | None = None
+        self.encoder_error_inc: Callable[[], float] | None = None
+        self.nmt = NmtSlave(self)
+        self.controlword = 0
+        self.brake_engaged = True
         self.sync_count = 0
-        self._plant_ns = clock.now_ns()
-        self._next_heartbeat_ns: int | None = None
-        self._pending_rpdo: dict[int, bytes] = {}
-        self._rpdo: dict[int, PdoLayout] = {}
-        self._tpdo: list[tuple[int, int, PdoLayout, list[Callable[[], int]]]] = []
-        self._install_live_objects()
-        self._boot()
+        self.sync_period_s = 0.0
+        self.frames_ignored = 0
+        self.bus_off = False
+        self.error_passive = False
+        self._offset_inc = 0.0
+        self._cw_state = PowerState.NOT_READY_TO_SWITCH_ON
+        self.service_ns = self._plant_ns = self.cycle_ns = clock.now_ns()
+        self.cycle_speed_rad_s = 0.0
+        self.cycle_load_m = self.model.position_m
+        self.cycle_position_inc = self.measured_inc()
+        self._dispatch: dict[int, FrameHandler] = {}
+        install_live_objects(self)  # readers first: the PDOs bind them
+        self.pdos = PdoSet(store, self.send,
+                           {(0x6040, 0): self.on_controlword, (0x60FE, 1): self.dio.write_outputs},
+                           self.rebuild_dispatch)
+        self.refresh()
+        self.nmt.boot()
 
-    # ----------------------------------------------------------------------- object dictionary
-    def _install_live_objects(self) -> None:
-        cfg, store = self.config, self.store
-        store.set(0x1018, 2, cfg.product_code)
-        store.set(0x1018, 4, cfg.serial_number)
-        store.set(0x6076, 0, cfg.rated_torque_mnm)
-        store.set(0x6072, 0, cfg.max_torque_permille)
-        store.set(0x6091, 1, cfg.gear_motor_revs)
-        store.set(0x6091, 2, 1)
-        store.set(0x6092, 1, cfg.feed_um_per_rev)
-        store.set(0x6092, 2, 1)
-        store.defaults.update(store.values)
-        self._inc_per_rad = store.get(0x608F, 1) / store.get(0x608F, 2) / (2 * math.pi)
-        store.readers.update({
-            (0x6041, 0): self.statusword,
-            (0x6064, 0): self.position_increments,
-            (0x6063, 0): self.position_increments,
-            (0x606C, 0): lambda: round(self.model.motor_speed_rad_s * self._inc_per_rad),
-            (0x6077, 0): lambda: round(
-                self.model.motor_torque_nm * 1e6 / self.store.get(0x6076, 0)
-            ),
-            (0x6061, 0): lambda: self.store.get(0x6060, 0),
-            (0x60F4, 0): lambda: self.motion.following_error_inc,
-            (0x60FD, 0): self.motion.digital_inputs,
-            (0x2100, 0): lambda: min(round(self.model.i2t_load * 100), 255),
-            (0x603F, 0): lambda: self.error_code,
-            (0x1001, 0): lambda: self.error_register,
-        })
+    # ------------------------------------------------------------------------------ position
+    def measured_inc(self) -> float:
+        """Position as the encoder measures it (offset and encoder faults applied), increments."""
+        position = self.model.motor_angle_rad * self.inc_per_rad + self._offset_inc
+        error = self.encoder_error_inc
+        return position if error is None else position + error()
+
+    def _encoder_offset_inc(self) -> float:
+        """What the encoder adds to the motor angle: the offset, and any encoder error."""
+        error = self.encoder_error_inc
+        return self._offset_inc if error is None else self._offset_inc + error()
 
     def position_increments(self) -> int:
-        """Position actual value (0x6064), motor encoder increments, as a signed 32-bit."""
-        raw = round(self.model.motor_angle_rad * self._inc_per_rad) + self.motion.offset_inc
-        return (raw + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+        """Position actual value (0x6064) as a signed 32-bit."""
+        return (round(self.measured_inc()) + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+
+    def set_position_actual(self, position_inc: int) -> None:
+        """Re-reference: the position actual value is ``position_inc`` here (homing)."""
+        delta_inc = position_inc - self.measured_inc()
+        self._offset_inc += delta_inc
+        self.cycle_position_inc += delta_inc
+        self.loops.shift(delta_inc)
+        self.supervisor.resync()
+
+    def quick_stop_rad_s2(self) -> float:
+        """The quick-stop deceleration 0x6085 at the motor."""
+        return self.store.get(0x6085, 0) / self.inc_per_rad
 
     def statusword(self) -> int:
         """Statusword (0x6041) of the present state and mode."""
-        word = self.device.state_bits() | SW_REMOTE | self.motion.status_bits()
-        if self.motion.torque_limited:
-            word |= SW_INTERNAL_LIMIT
-        if self.model.i2t_load > self.config.i2t_warning:
+        word = self.device.state_bits() | SW_REMOTE | self.motion.status
+        if self.supervisor.warning or self.error_passive:
             word |= SW_WARNING
-        if self.device.state is PowerState.OPERATION_ENABLED:
-            word |= SW_OP_MODE_12
         return word
 
-    # ------------------------------------------------------------------------------------ NMT
-    def _boot(self) -> None:
-        """Power-on / reset: self-test, boot-up message, pre-operational."""
-        self.device.initialise()
-        self._enter_pre_operational()
-        self._send(HEARTBEAT_BASE + self.node_id, b"\x00")
-        period_ms = self.store.get(0x1017, 0)
-        now = self.clock.now_ns()
-        self._next_heartbeat_ns = now + period_ms * 1_000_000 if period_ms else None
+    @property
+    def error_code(self) -> int:
+        """The error code 0x603F (the latest fault, 0 once reset)."""
+        return self.errors.error_code
 
-    def _enter_pre_operational(self) -> None:
-        self.nmt_state = NmtState.PRE_OPERATIONAL
-        self._pending_rpdo.clear()
+    @property
+    def error_register(self) -> int:
+        """The error register 0x1001."""
+        return self.errors.register
 
-    def _start(self) -> None:
-        try:
-            self._compile_pdos()
-        except SdoAbort as abort:
-            self.raise_fault(0x8210, abort.reason)
-            return
-        self.nmt_state = NmtState.OPERATIONAL
-
-    def _compile_pdos(self) -> None:
-        self._rpdo.clear()
-        self._tpdo.clear()
-        for number in range(len(RPDO_BASES)):
-            cob_id = self.store.get(0x1400 + number, 1)
-            if not cob_id & 0x8000_0000:
-                self._rpdo[cob_id & 0x7FF] = compile_mapping(self.store, 0x1600 + number, True)
-        for number in range(len(TPDO_BASES)):
-            if (0x1800 + number, 1) not in self.store.values:
-                continue
-            cob_id = self.store.get(0x1800 + number, 1)
-            if not cob_id & 0x8000_0000:
-                layout = compile_mapping(self.store, 0x1A00 + number, False)
-                every_n = self.store.get(0x1800 + number, 2)
-                getters = [self.store.getter(index, sub) for index, sub in layout.keys]
-                self._tpdo.append((cob_id & 0x7FF, every_n, layout, getters))
-
-    def _on_nmt(self, data: bytes) -> None:
-        if len(data) != 2 or data[1] not in (0, self.node_id):
-            self.frames_ignored += len(data) != 2
-            return
-        command = data[0]
-        if command == 0x01:
-            self._start()
-        elif command == 0x02:
-            self.nmt_state = NmtState.STOPPED
-        elif command == 0x80:
-            self._enter_pre_operational()
-        elif command == 0x81:
-            self.store.values = dict(self.store.defaults)
-            self.device.reset()
-            self.motion.reset()
-            self.sdo.reset()
-            self._clear_errors(send=False)
-            self._boot()
-        elif command == 0x82:
-            for key, value in self.store.defaults.items():
-                if 0x1000 <= key[0] < 0x2000:
-                    self.store.values[key] = value
-            self.sdo.reset()
-            self._boot()
-        else:
-            self.frames_ignored += 1
-
-    # -------------------------------------------------------------------------------- service
-    def service(self) -> None:
-        """Advance the plant to now, then answer every frame waiting on the bus."""
-        now_ns = self.clock.now_ns()
-        self._advance_plant_to(now_ns)
-        bus = self.bus
-        while (msg := bus.recv(0.0)) is not None:
-            self._on_frame(msg)
-        if self._next_heartbeat_ns is not None and now_ns >= self._next_heartbeat_ns:
-            self._send(HEARTBEAT_BASE + self.node_id, bytes([self.nmt_state]))
-            self._next_heartbeat_ns += self.store.get(0x1017, 0) * 1_000_000
-
-    def _advance_plant_to(self, now_ns: int) -> None:
-        substeps = (now_ns - self._plant_ns) // self._substep_ns
-        if substeps > 0:
-            self.motion.advance(substeps, self._substep_ns)
-            self._plant_ns += substeps * self._substep_ns
-
-    def _on_frame(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self.frames_ignored += 1
-            return
-        cob_id = msg.arbitration_id
-        data = bytes(msg.data)
-        if cob_id == COB_SYNC:
-            self._on_sync()
-        elif cob_id == COB_NMT:
-            self._on_nmt(data)
-        elif cob_id == SDO_RX_BASE + self.node_id:
-            if self.nmt_state is not NmtState.STOPPED:
-                response = self.sdo.handle(data)
-                if response is not None:
-                    self._send(SDO_TX_BASE + self.node_id, response)
-        elif cob_id in self._rpdo and self.nmt_state is NmtState.OPERATIONAL:
-            layout = self._rpdo[cob_id]
-            if len(data) < layout.length:
-                self.raise_fault(0x8210, f"RPDO 0x{cob_id:03X} has {len(data)} bytes")
-                return
-            self._pending_rpdo[cob_id] = data
-        else:
-            self.frames_ignored += 1
-
-    def _on_sync(self) -> None:
-        if self.nmt_state is not NmtState.OPERATIONAL:
-            return
-        self.sync_count += 1
-        store_values = self.store.values
-        for cob_id, data in self._pending_rpdo.items():
-            layout = self._rpdo[cob_id]
-            for key, value in zip(layout.keys, layout.codec.unpack_from(data), strict=True):
-                store_values[key] = value
-        self._pending_rpdo.clear()
-        self.device.apply_controlword(store_values[(0x6040, 0)])  # type: ignore[arg-type]
-        self.motion.on_sync()
-        count = self.sync_count
-        for cob_id, every_n, layout, getters in self._tpdo:
-            if 1 <= every_n <= 240 and count % every_n == 0:
-                self._send(cob_id, layout.codec.pack(*[getter() for getter in getters]))
-
-    # ------------------------------------------------------------------------------ faults
-    def raise_fault(self, code: int, reason: str) -> None:
-        """Enter fault reaction with ``code``, record it and send the EMCY."""
-        if self.device.state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
-            return
-        self.device.fault()
-        self.error_code = code
-        self.error_register |= ERR_REG_GENERIC | ERROR_CODES.get(code, ("", 0))[1]
-        history = [self.store.get(0x1003, sub) for sub in range(1, 8)]
-        for sub, value in enumerate([code, *history], start=1):
-            self.store.set(0x1003, sub, value)
-        self.store.set(0x1003, 0, min(self.store.get(0x1003, 0) + 1, 8))
-        self.emcy_log.append((self.clock.now_ns(), code))
-        self._send_emcy(code)
-
-    def clear_fault(self) -> None:
-        """The fault is gone (reset accepted): error code back to 0 and EMCY 0x0000."""
-        self._clear_errors(send=True)
-
-    def _clear_errors(self, send: bool) -> None:
-        had_error = self.error_code != 0
-        self.error_code = 0
-        self.error_register = 0
-        if send and had_error:
-            self._send_emcy(0x0000)
-
-    def _send_emcy(self, code: int) -> None:
-        payload = struct.pack("<HB", code, self.error_register) + bytes(5)
-        self._send(EMCY_BASE + self.node_id, payload)
-
-    def _send(self, cob_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False,
-                                  check=False))
+    @property
+    def faulted(self) -> bool:
+        """In fault reaction active or fault."""
+        state = self.device.state
+        return state is PowerState.FAULT or state is PowerState.FAULT_REACTION_ACTIVE
 
     @property
     def powered(self) -> bool:
-        """The power stage is on (brake released)."""
-        return self.device.state in POWERED_STATES
+        """The power stage produces torque."""
+        return self.stage.energised
+
+    # ------------------------------------------------------------------------------------ NMT
+    @property
+    def nmt_state(self) -> NmtState:
+        """The NMT state."""
+        return self.nmt.state
+
+    def reset_drive(self) -> None:
+        """NMT reset node: the drive functions back to power-on (objects are the NMT's)."""
+        self.device.reset()
+        self.stage.off()
+        for part in (self.loops, self.motion, self.homing, self.supervisor, self.dio, self.sdo):
+            part.reset()
+        self.errors.clear_all()
+        self.controlword = 0
+        self._cw_state = PowerState.NOT_READY_TO_SWITCH_ON
+        self.brake_engaged = True
+        self._offset_inc = 0.0
+
+    def refresh(self) -> None:
+        """Configuration may have changed: refresh the parameters cached between cycles."""
+        self.motion.refresh()
+        self.supervisor.refresh()
+        self.permille_per_nm = 1e6 / self.store.get(0x6076, 0)
+        self.standstill_rad_s = self.store.get(0x606F, 0) / self.inc_per_rad  # zero speed
+        self.sync_period_s = self.watchdogs.sync_period_ns / 1e9
+
+    def rebuild_dispatch(self) -> None:
+        """Which handler answers which COB-ID in the present NMT state and configuration."""
+        dispatch: dict[int, FrameHandler] = {COB_NMT: self.nmt.on_command}
+        state = self.nmt.state
+        if state is not NmtState.STOPPED:
+            dispatch[SDO_RX_BASE + self.node_id] = self._on_sdo
+            sync_id = self.store.get(0x1005, 0) & 0x7FF
+            dispatch[sync_id] = self._on_sync
+        if state is NmtState.OPERATIONAL:
+            for cob_id, rx in self.pdos.rx.items():
+                dispatch.setdefault(cob_id, partial(self._on_rpdo, rx))
+        consumer_node = self.watchdogs.consumer_node
+        if consumer_node:
+            dispatch.setdefault(HEARTBEAT_BASE + consumer_node, self._on_heartbeat)
+        self._dispatch = dispatch
+
+    # -------------------------------------------------------------------------------- service
+    def service(self) -> None:
+        """Advance the plant to now, answer every frame waiting on the bus, run the timers."""
+        now_ns = self.service_ns = self.clock.now_ns()
+        if self.injector is not None:
+            self.injector.on_service(now_ns)
+        substeps = (now_ns - self._plant_ns) // self._substep_ns
+        if substeps > 0:
+            self.loops.advance(substeps, self.brake_engaged)
+            self._plant_ns += substeps * self._substep_ns
+        recv = self.bus.recv
+        while (msg := recv(0.0)) is not None:
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or self.bus_off:
+                self.frames_ignored += 1
+                continue
+            handler = self._dispatch.get(msg.arbitration_id)
+            if handler is None:
+                self.frames_ignored += 1
+            else:
+                handler(msg.data)
+        self._timers(now_ns)
+
+    def _timers(self, now_ns: int) -> None:
+        watchdogs = self.watchdogs
+        if now_ns >= watchdogs.heartbeat_due_ns:
+            self.send(HEARTBEAT_BASE + self.node_id, bytes([self.nmt.state]))
+            watchdogs.heartbeat_sent(now_ns)
+        if not self.bus_off:
+            if now_ns > watchdogs.consumer_deadline_ns and watchdogs.master_expired(now_ns):
+                self._communication_error(EMCY_HEARTBEAT, "no heartbeat from the NMT master")
+            if now_ns > watchdogs.sync_deadline_ns and watchdogs.sync_expired(now_ns):
+                self._communication_error(EMCY_SYNC_LOST, "no SYNC within the cycle period")
+            if now_ns > self.pdos.rx_deadline_ns:
+                for rx in self.pdos.expired(now_ns):
+                    self._communication_error(
+                        EMCY_RPDO_TIMEOUT, f"RPDO{rx.number + 1} missed its deadline")
+        if self.sdo.busy:
+            abort = self.sdo.poll(now_ns)
+            if abort is not None:
+                self.send(SDO_TX_BASE + self.node_id, abort)
+        if now_ns - self.cycle_ns >= self.control_cycle_ns:
+            self._control_cycle(now_ns, synced=False)
+
+    def _control_cycle(self, now_ns: int, synced: bool) -> None:
+        dt_ns = now_ns - self.cycle_ns
+        self.cycle_ns = now_ns
+        model = self.model
+        self.cycle_speed_rad_s = model.motor_speed_rad_s
+        self.cycle_load_m = model.position_m
+        self.cycle_position_inc = self.measured_inc()
+        self.supervisor.cycle(dt_ns)
+        self.motion.cycle(now_ns, synced, dt_ns)
+        if self.pdos.tx_event and self.nmt.state is NmtState.OPERATIONAL:
+            self.pdos.transmit_events(now_ns)
+
+    # ---------------------------------------------------------------------------- frames in
+    def _on_sync(self, data: bytearray) -> None:
+        now_ns = self.service_ns
+        if len(data) > 1:
+            self.errors.raise_error(EMCY_SYNC_LENGTH, f"SYNC with {len(data)} bytes", latch=False)
+            return
+        if self.errors.active and self.errors.is_present(EMCY_SYNC_LENGTH):
+            self.errors.cause_gone(EMCY_SYNC_LENGTH)
+        operational = self.nmt.state is NmtState.OPERATIONAL
+        self.sync_count += 1
+        if self.watchdogs.sync_received(now_ns, operational):
+            self.errors.cause_gone(EMCY_SYNC_LOST)
+        if operational:
+            self.pdos.latch()
+        self._control_cycle(now_ns, synced=True)
+        if operational:
+            self.pdos.transmit_on_sync(data[0] if data else None)
+
+    def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
+        if rx.timed_out:
+            self.errors.cause_gone(EMCY_RPDO_TIMEOUT)
+        if not self.pdos.receive(rx, data, self.service_ns):
+            self.errors.raise_error(EMCY_PDO_LENGTH, f"RPDO{rx.number + 1} with {len(data)} "
+                                    f"bytes, {rx.length} mapped", latch=False)
+        elif self.errors.active and self.errors.is_present(EMCY_PDO_LENGTH):
+            self.errors.cause_gone(EMCY_PDO_LENGTH)
+
+    def _on_sdo(self, data: bytearray) -> None:
+        response = self.sdo.handle(bytes(data), self.service_ns)
+        if response is not None:
+            self.send(SDO_TX_BASE + self.node_id, response)
+            if response[0] in (0x60, 0x20, 0x30):  # a download completed or progressed
+                self.refresh()
+
+    def _on_heartbeat(self, data: bytearray) -> None:
+        if data and self.watchdogs.master_heartbeat(self.service_ns):
+            self.errors.cause_gone(EMCY_HEARTBEAT)
+
+    def on_controlword(self, value: Value) -> None:
+        """A controlword arrived (RPDO or SDO): apply the device-control command at once."""
+        controlword = as_int(value) & 0xFFFF
+        device = self.device
+        old_state = device.state
+        if controlword == self.controlword and old_state is self._cw_state:
+            return  # the same command in the same state: nothing changes
+        previous, self.controlword = self.controlword, controlword
+        state = self._cw_state = device.apply_controlword(controlword)
+        if state is not old_state:
+            self._state_changed(old_state, state)
+        if state is _OE and self.store.values[(0x6060, 0)] == MODE_HOMING:
+            if controlword & CW_HOMING_START and not previous & CW_HOMING_START:
+                self.homing.start()
+            elif previous & CW_HOMING_START and not controlword & CW_HOMING_START:
+                self.homing.interrupt()
+
+    def _state_changed(self, old: PowerState, new: PowerState) -> None:
+        if old is PowerState.FAULT:
+            self.errors.reset()
+        if old is _OE:
+            self.homing.interrupt()
+            if (new is PowerState.SWITCHED_ON and self.store.get(0x605C, 0) == 1) or (
+                    new is PowerState.READY_TO_SWITCH_ON and self.store.get(0x605B, 0) == 1):
+                self.motion.slow_down = True
+
+    # ------------------------------------------------------------------------------ faults
+    def fault(self, code: int, reason: str, present: bool = False) -> None:
+        """A fault the drive detected: record and send it, start the fault reaction.
+
+        Args:
+            code: CiA 402 error code.
+            reason: what happened.
+            present: the cause persists (a fault reset is refused until it is gone).
+        """
+        self.errors.raise_error(code, reason, latch=True, present=present)
+        self.device.fault()
+
+    def raise_fault(self, code: int, reason: str) -> None:
+        """Enter fault reaction with ``code`` (a one-off cause), record it and send the EMCY."""
+        self.fault(code, reason)
+
+    def clear_fault(self) -> bool:
+        """Clear the latched faults whose causes are gone (EMCY 0x0000); False if one persists."""
+        return self.errors.reset()
+
+    def _communication_error(self, code: int, reason: str, send: bool = True) -> None:
+        """A communication error: EMCY, then the reaction of 0x6007 (abort connection option)."""
+        option = self.store.get(0x6007, 0)
+        self.errors.raise_error(code, reason, latch=option == 1, emit=send)
+        if option == 1:
+            self.device.fault()
+        elif option == 2:
+            self.device.disable_voltage()
+        elif option == 3:
+            self.device.quick_stop()
+
+    def set_error_passive(self, passive: bool) -> None:
+        """The CAN controller entered (True) or left (False) error passive."""
+        if passive == self.error_passive:
+            return
+        self.error_passive = passive
+        if passive:
+            self.errors.raise_error(EMCY_CAN_ERROR_PASSIVE, "CAN error passive", latch=False)
+        else:
+            self.errors.cause_gone(EMCY_CAN_ERROR_PASSIVE)
+
+    def set_bus_off(self, off: bool) -> None:
+        """The CAN controller went bus-off (True: nothing sent or received) or recovered."""
+        if off == self.bus_off:
+            return
+        if off:
+            self.bus_off = True
+            self.watchdogs.disarm()
+            self._communication_error(EMCY_BUS_OFF_RECOVERED, "CAN bus-off", send=False)
+            return
+        self.bus_off = False
+        self.errors.emit(EMCY_BUS_OFF_RECOVERED)
+        self.errors.cause_gone(EMCY_BUS_OFF_RECOVERED)
+
+    # ---------------------------------------------------------------------------- frames out
+    def _send_emcy(self, payload: bytes) -> None:
+        cob_id = self.store.get(0x1014, 0)
+        if not cob_id & 0x8000_0000 and self.nmt.state is not NmtState.STOPPED:
+            self.send(cob_id & 0x7FF, payload)
+
+    def send(self, cob_id: int, data: bytes) -> None:
+        """Transmit one frame (nothing while the CAN controller is bus-off)."""
+        if self.bus_off:
+            return
+        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data (a third faster than keywords)
+        self.bus.send(can.Message(0.0, cob_id, False, False, False, None, None, data))

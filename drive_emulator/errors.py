@@ -7,3 +7,7 @@ class EmulatorError(Exception):
 
 class DriveConfigError(EmulatorError):
     """A drive configuration value is wrong; the message names it."""
+
+
+class FaultConfigError(EmulatorError):
+    """A fault description is wrong; the message names the fault and the key."""

@@ -1,24 +1,53 @@
-"""What the drive's power stage does in each state and mode, between two SYNCs.
+"""What the drive does in each state and mode, once per control cycle.
 
-Cyclic synchronous torque (CST) passes the target torque straight to the current loop. The
-drive's own speed loop (PI at 5 kHz) serves cyclic synchronous velocity (CSV), cyclic
-synchronous position (CSP, through a position P loop) and the stopping ramps of quick stop and
-fault reaction. With the power stage off the holding brake is engaged.
+Operation enabled: cyclic synchronous torque (CST) passes the target torque (0x6071 + 0x60B2)
+to the current loop; velocity (CSV, 0x60FF + 0x60B1) runs the speed loop; position (CSP,
+0x607A) runs the position loop with velocity and acceleration feed-forward from the setpoint
+differences; homing runs :mod:`drive_emulator.homing`. Software limits (0x607D) and limit
+switches stop motion past them in every mode and set the internal-limit bit. Halt (bit 8)
+stops on the slow-down ramp (0x6084).
+
+Quick stop (0x605A) and fault reaction (0x605E) stop on the slow-down ramp (options 1, 5),
+the quick-stop ramp 0x6085 (2, 6) or at the torque limit (3, 4, 7, 8); option 0 disables at
+once. Disable operation / shutdown stop first on the slow-down ramp when 0x605C / 0x605B ask
+for it. A stop is complete below the velocity threshold 0x606F. Every switch-off goes through
+the brake's engage delay (:mod:`drive_emulator.brake`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from dbc.cia402 import MODE_CSP, MODE_CST, MODE_CSV, SW_OP_MODE_13, SW_TARGET_REACHED, PowerState
+from dbc.cia402 import (
+    CW_HALT,
+    MODE_CSP,
+    MODE_CST,
+    MODE_CSV,
+    MODE_HOMING,
+    SW_INTERNAL_LIMIT,
+    SW_OP_MODE_12,
+    SW_OP_MODE_13,
+    SW_TARGET_REACHED,
+    PowerState,
+)
+from drive_emulator.brake import Stage
+from drive_emulator.loops import LoopMode
+from drive_emulator.objects import Key
 
 if TYPE_CHECKING:
     from drive_emulator.drive import ServoDrive
 
-SPEED_LOOP_SUBSTEPS = 2
-STANDSTILL_RAD_S = 0.05
-POSITION_LOOP_GAIN_1_S = 60.0
+LIMIT_BAND_M = 0.0005  # CST: leaves a limit once this far back from it
+MAX_SETPOINT_INTERVAL_NS = 100_000_000  # CSP without SYNC: slower setpoints hold between
+CYCLIC_MODES = (MODE_CSP, MODE_CSV, MODE_CST)
+SUPPORTED_MODES = frozenset((0, MODE_HOMING, *CYCLIC_MODES))
+_QS, _FRA, _OE = (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE,
+                  PowerState.OPERATION_ENABLED)
+_ON, _OFF = Stage.ON, Stage.OFF
+_MODE, _MAX_TORQUE = (0x6060, 0), (0x6072, 0)
+_TARGET_TORQUE, _TORQUE_OFFSET = (0x6071, 0), (0x60B2, 0)
+_TARGET_POSITION, _TARGET_VELOCITY, _VELOCITY_OFFSET = (0x607A, 0), (0x60FF, 0), (0x60B1, 0)
 
 
 class MotionControl:
@@ -26,142 +55,263 @@ class MotionControl:
 
     def __init__(self, drive: ServoDrive) -> None:
         self.drive = drive
-        axis = drive.config.axis
-        inertia = axis.motor_side_inertia_kgm2
-        omega_bw = 2 * math.pi * drive.config.speed_loop_bandwidth_hz
-        self._kp_nm_s_rad = inertia * omega_bw
-        self._ki_nm_rad = self._kp_nm_s_rad * omega_bw / 4
+        self._values: dict[Key, Any] = drive.store.values
+        self._loops = drive.loops
+        self._stage = drive.stage
+        self._motor = drive.config.axis.motor
+        self._corner_rad_s = self._motor.corner_speed_rad_s
+        self._inertia_kgm2 = drive.loops.inertia_kgm2  # motor side and load, as tuned
+        self._negative_switch_m = drive.config.negative_limit_switch_m
+        self._positive_switch_m = drive.config.positive_limit_switch_m
+        self.refresh()
         self.reset()
 
+    def refresh(self) -> None:
+        """Re-read the parameters cached between cycles (after a configuration write)."""
+        store = self.drive.store
+        self._values = store.values
+        self._nm_per_permille = store.get(0x6076, 0) / 1e6
+        self._low_inc = store.get(0x607D, 1)
+        self._high_inc = store.get(0x607D, 2)
+        self._soft_limits = self._low_inc < self._high_inc
+        inc_per_rad = self.drive.inc_per_rad
+        self._slow_down_rad_s2 = store.get(0x6084, 0) / inc_per_rad
+        self._quick_stop_rad_s2 = store.get(0x6085, 0) / inc_per_rad
+        self._quick_stop_inc_s2 = store.get(0x6085, 0)
+        self._band_inc = LIMIT_BAND_M * self.drive.config.increments_per_m
+
     def reset(self) -> None:
-        """Power-on state: no command, brake engaged, speed loop idle."""
-        self.torque_command_nm = 0.0
-        self.torque_limited = False
-        self.speed_loop = False
-        self.speed_reference_rad_s = 0.0
-        self._speed_target_rad_s = 0.0
-        self._ramp_rad_s2 = 0.0
-        self._speed_integral_nm = 0.0
-        self.offset_inc = 0
+        """Power-on: no mode, nothing limited."""
+        self.active_mode = 0
+        self.slow_down = False
         self.following_error_inc = 0
+        self.position_limited = False
         self.target_reached = False
+        self.status = 0
+        self._override = 0
+        self._limit_inc = 0.0
+        self._last_target = 0
+        self._last_velocity_ff = 0.0
+        self._csp_primed = False
+        self._target_ns = 0
 
-    # --------------------------------------------------------------------------- per SYNC
-    def on_sync(self) -> None:
-        """Choose the command for the next period from the state and mode."""
+    # ------------------------------------------------------------------------ the cycle
+    def cycle(self, now_ns: int, synced: bool, dt_ns: int) -> None:
+        """Choose the command until the next cycle from the state and the mode."""
         drive = self.drive
-        state = drive.device.state
-        get = drive.store.get
-        values = drive.store.values
-        if state is PowerState.OPERATION_ENABLED:
-            mode = values[(0x6060, 0)]
-            if mode == MODE_CST:
-                self.speed_loop = False
-                self.target_reached = False
-                target = int(values[(0x6071, 0)]) + int(values[(0x60B2, 0)])
-                rated_mnm = int(values[(0x6076, 0)])
-                self.torque_command_nm = self._limit(target * rated_mnm / 1e6)
-            elif mode == MODE_CSV:
-                self._enter_speed_loop(get(0x60FF, 0) / drive._inc_per_rad, ramp_rad_s2=0.0)
-            elif mode == MODE_CSP:
-                error_inc = get(0x607A, 0) - drive.position_increments()
-                self.following_error_inc = error_inc
-                speed = error_inc * POSITION_LOOP_GAIN_1_S / drive._inc_per_rad
-                self._enter_speed_loop(speed, ramp_rad_s2=0.0)
-            else:
-                self._enter_speed_loop(0.0, ramp_rad_s2=self._quick_stop_rad_s2())
-        elif state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE):
-            option = get(0x605A, 0) if state is PowerState.QUICK_STOP_ACTIVE else get(0x605E, 0)
-            drive.device.quick_stop_stays = option in (5, 6, 7, 8)
-            if option == 0:
-                self._power_off()
-                drive.device.reaction_complete()
-            else:
-                self._enter_speed_loop(0.0, ramp_rad_s2=self._quick_stop_rad_s2())
-                if abs(drive.model.motor_speed_rad_s) < STANDSTILL_RAD_S and (
-                    self.speed_reference_rad_s == 0.0
-                ):
-                    self.target_reached = True
-                    drive.device.reaction_complete()
-                    if not drive.powered:
-                        self._power_off()
+        values, loops, stage = self._values, self._loops, self._stage
+        mode = values[_MODE]
+        if mode != self.active_mode:
+            self._enter_mode(mode)
+        speed = drive.cycle_speed_rad_s
+        limit_nm = values[_MAX_TORQUE] * self._nm_per_permille
+        if speed > self._corner_rad_s or speed < -self._corner_rad_s:
+            limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed))
+        loops.limit_nm = limit_nm
+        device = drive.device
+        state = device.state
+        if state is _OE:
+            self.slow_down = False
+            if stage.stage is not _ON:
+                stage.update(True, now_ns)
         else:
-            self._power_off()
-        max_speed: float = values[(0x6080, 0)] * 2 * math.pi / 60  # type: ignore[operator]
-        if max_speed > 0 and abs(drive.model.motor_speed_rad_s) > 1.1 * max_speed:
-            drive.raise_fault(0x8400, "motor speed above 110 % of 0x6080")
-
-    def _quick_stop_rad_s2(self) -> float:
-        return self.drive.store.get(0x6085, 0) / self.drive._inc_per_rad
-
-    def _limit(self, torque_nm: float) -> float:
-        values = self.drive.store.values
-        limit_nm: float = values[(0x6072, 0)] * values[(0x6076, 0)] / 1e6  # type: ignore[operator]
-        self.torque_limited = abs(torque_nm) > limit_nm
-        return max(-limit_nm, min(limit_nm, torque_nm))
-
-    def _enter_speed_loop(self, target_rad_s: float, ramp_rad_s2: float) -> None:
-        if not self.speed_loop:
-            self.speed_loop = True
-            self.speed_reference_rad_s = self.drive.model.motor_speed_rad_s
-            self._speed_integral_nm = self.drive.model.motor_torque_nm
-        self._speed_target_rad_s = target_rad_s
-        self._ramp_rad_s2 = ramp_rad_s2
-
-    def _power_off(self) -> None:
-        self.speed_loop = False
-        self.torque_command_nm = 0.0
-        self.torque_limited = False
-
-    # ------------------------------------------------------------------------- between SYNCs
-    def advance(self, substeps: int, substep_ns: int) -> None:
-        """Integrate the plant over ``substeps`` steps with the present command."""
-        model = self.drive.model
-        brake = not self.drive.powered
-        if not self.speed_loop:
-            model.advance(self.torque_command_nm, substeps * substep_ns / 1e9, brake)
-            return
-        done = 0
-        while done < substeps:
-            n = min(SPEED_LOOP_SUBSTEPS, substeps - done)
-            dt_s = n * substep_ns / 1e9
-            self._ramp_reference(dt_s)
-            error = self.speed_reference_rad_s - model.motor_speed_rad_s
-            self._speed_integral_nm += self._ki_nm_rad * error * dt_s
-            torque = self._limit(self._kp_nm_s_rad * error + self._speed_integral_nm)
-            if self.torque_limited:
-                self._speed_integral_nm -= self._ki_nm_rad * error * dt_s
-            self.torque_command_nm = torque
-            model.advance(torque, dt_s, brake)
-            done += n
-
-    def _ramp_reference(self, dt_s: float) -> None:
-        target = self._speed_target_rad_s
-        if self._ramp_rad_s2 <= 0:
-            self.speed_reference_rad_s = target
-            return
-        step = self._ramp_rad_s2 * dt_s
-        delta = target - self.speed_reference_rad_s
-        self.speed_reference_rad_s = target if abs(delta) <= step else (
-            self.speed_reference_rad_s + math.copysign(step, delta)
-        )
-
-    # ------------------------------------------------------------------------------- status
-    def status_bits(self) -> int:
-        """Mode-specific statusword bits: target reached (10), following error (13)."""
-        bits = SW_TARGET_REACHED if self.target_reached else 0
-        window = self.drive.store.get(0x6065, 0)
-        if self.drive.store.get(0x6060, 0) == MODE_CSP and abs(self.following_error_inc) > window:
-            bits |= SW_OP_MODE_13
-        return bits
-
-    def digital_inputs(self) -> int:
-        """0x60FD: bit 0 negative limit, bit 1 positive limit (from the load position)."""
-        axis = self.drive.config.axis
-        position_m = self.drive.model.position_m
+            stopping = state is _QS or state is _FRA
+            if stopping:
+                self._stop_reaction(state)
+                state = device.state
+                stopping = state is _QS or state is _FRA
+            stage.update(state is _OE or self.slow_down or (stopping and stage.energised),
+                         now_ns)
+        drive.brake_engaged = stage.brake_applied or drive.dio.brake_forced
         bits = 0
-        if position_m <= axis.travel_min_m:
-            bits |= 0x1
-        if position_m >= axis.travel_max_m:
-            bits |= 0x2
-        return bits
+        if stage.stage is _ON:
+            if state is _OE:
+                bits = self._operate(synced, dt_ns)
+            elif self.slow_down and not (state is _QS or state is _FRA):
+                if self._stopped():
+                    self.slow_down = False
+                    loops.hold()
+                else:
+                    loops.speed(0.0, self._slow_down_rad_s2)
+            elif not (state is _QS or state is _FRA):
+                loops.hold()
+        else:
+            self._csp_primed = False
+            self.position_limited = False
+            if stage.stage is _OFF:
+                loops.off()
+                self.slow_down = False
+            else:
+                loops.hold()
+        if mode == MODE_HOMING:
+            bits = drive.homing.status_bits()
+        elif self.target_reached:
+            bits |= SW_TARGET_REACHED
+        if mode == MODE_CSP and drive.supervisor.following_error:
+            bits |= SW_OP_MODE_13
+        if loops.torque_limited or self.position_limited:
+            bits |= SW_INTERNAL_LIMIT
+        self.status = bits
+
+    def _enter_mode(self, mode: int) -> None:
+        drive = self.drive
+        if self.active_mode == MODE_HOMING:
+            drive.homing.interrupt()
+        self.active_mode = mode
+        self._override = 0
+        self._csp_primed = False
+        self.following_error_inc = 0
+
+    def _stop_reaction(self, state: PowerState) -> None:
+        """Quick stop or fault reaction: stop as the option code says, then complete."""
+        drive = self.drive
+        device, loops = drive.device, self._loops
+        quick_stop = state is _QS
+        option = self._values[(0x605A, 0) if quick_stop else (0x605E, 0)]
+        device.quick_stop_stays = quick_stop and option in (5, 6, 7, 8)
+        if not self._stage.follows or option == 0 or self._stopped():
+            device.reaction_complete()
+            self.target_reached = True
+            if self._stage.energised:
+                loops.hold()
+            return
+        self.target_reached = False
+        if option in (1, 5):
+            loops.speed(0.0, self._slow_down_rad_s2)
+        elif option in (2, 6):
+            loops.speed(0.0, self._quick_stop_rad_s2)
+        else:  # 3, 4, 7, 8: at the torque limit
+            loops.speed(0.0, 0.0)
+
+    def _operate(self, synced: bool, dt_ns: int) -> int:
+        """Operation enabled, brake open: run the mode; return statusword bit 12/13."""
+        drive = self.drive
+        loops = self._loops
+        mode = self.active_mode
+        if drive.controlword & CW_HALT:
+            if mode == MODE_HOMING:
+                drive.homing.interrupt()
+            if self._stopped():
+                loops.hold()
+                self.target_reached = True
+            else:
+                loops.speed(0.0, self._slow_down_rad_s2)
+            return 0
+        self.target_reached = False
+        if mode == MODE_CST:
+            self._cst()
+        elif mode == MODE_CSP:
+            self._csp(synced, dt_ns)
+            return SW_OP_MODE_12
+        elif mode == MODE_CSV:
+            self._csv()
+        elif mode == MODE_HOMING:
+            self.position_limited = False
+            drive.homing.cycle()
+            return 0
+        else:
+            loops.hold()
+            return 0
+        return SW_OP_MODE_12
+
+    # ---------------------------------------------------------------------------- modes
+    def _blocked(self, position_inc: float) -> tuple[bool, bool]:
+        """Motion blocked in the positive / negative direction (switch or software limit)."""
+        load_m = self.drive.cycle_load_m
+        positive = load_m >= self._positive_switch_m
+        negative = load_m <= self._negative_switch_m
+        if self._soft_limits:
+            positive = positive or position_inc >= self._high_inc
+            negative = negative or position_inc <= self._low_inc
+        return positive, negative
+
+    def _cst(self) -> None:
+        values, loops = self._values, self._loops
+        torque_nm = (values[_TARGET_TORQUE] + values[_TORQUE_OFFSET]) * self._nm_per_permille
+        position = self.drive.cycle_position_inc
+        block_positive, block_negative = self._blocked(position)
+        if self._override and not (block_positive or block_negative):
+            # stay at the limit until the command has moved the axis clearly away from it
+            block_positive = self._override > 0 and position > self._limit_inc - self._band_inc
+            block_negative = self._override < 0 and position < self._limit_inc + self._band_inc
+        if block_positive or block_negative:
+            direction = 1 if block_positive else -1
+            if self._override != direction:
+                self._override = direction
+                self._limit_inc = position
+            if self._soft_limits:  # hold the software limit itself when beyond it
+                if position >= self._high_inc and direction > 0:
+                    self._limit_inc = self._high_inc
+                elif position <= self._low_inc and direction < 0:
+                    self._limit_inc = self._low_inc
+            self.position_limited = True
+            loops.torque_at_limit(torque_nm, self._limit_inc, direction)
+            return
+        self._override = 0
+        self.position_limited = False
+        loops.torque(torque_nm)
+
+    def _csv(self) -> None:
+        drive = self.drive
+        values = self._values
+        velocity: float = values[_TARGET_VELOCITY] + values[_VELOCITY_OFFSET]
+        position = drive.cycle_position_inc
+        block_positive, block_negative = self._blocked(position)
+        wanted = velocity
+        if self._soft_limits:
+            braking = 2.0 * self._quick_stop_inc_s2
+            velocity = min(velocity, math.sqrt(braking * max(self._high_inc - position, 0.0)))
+            velocity = max(velocity, -math.sqrt(braking * max(position - self._low_inc, 0.0)))
+        if block_positive:
+            velocity = min(velocity, 0.0)
+        if block_negative:
+            velocity = max(velocity, 0.0)
+        self.position_limited = velocity != wanted
+        self._loops.speed(velocity / drive.inc_per_rad, 0.0)
+
+    def _csp(self, synced: bool, dt_ns: int) -> None:
+        drive = self.drive
+        loops = self._loops
+        target: int = self._values[_TARGET_POSITION]
+        measured = drive.cycle_position_inc
+        if loops.mode is LoopMode.POSITION:
+            self.following_error_inc = round(loops.demand_inc - measured)
+        changed = target != self._last_target
+        if not (synced or changed or not self._csp_primed):
+            return  # between setpoints: the loops follow the extrapolated demand
+        now_ns = drive.cycle_ns
+        if synced and drive.sync_period_s > 0:
+            period_s = drive.sync_period_s
+        else:  # a target without SYNC: the interval since the last change, within reason
+            period_s = min(max(now_ns - self._target_ns, drive.control_cycle_ns),
+                           MAX_SETPOINT_INTERVAL_NS) / 1e9
+        if changed:
+            self._target_ns = now_ns
+        if self._csp_primed:
+            velocity_ff = (target - self._last_target) / period_s
+            accel_ff = (velocity_ff - self._last_velocity_ff) / period_s
+        else:
+            velocity_ff = accel_ff = 0.0
+            self._csp_primed = True
+        self._last_target = target
+        self._last_velocity_ff = velocity_ff
+        demand = float(target)
+        if self._soft_limits and not self._low_inc <= demand <= self._high_inc:
+            demand = min(max(demand, self._low_inc), self._high_inc)
+            velocity_ff = accel_ff = 0.0
+        block_positive, block_negative = self._blocked(measured)
+        if block_positive and demand > measured:
+            demand, velocity_ff, accel_ff = min(measured, loops.demand_inc), 0.0, 0.0
+        if block_negative and demand < measured:
+            demand, velocity_ff, accel_ff = max(measured, loops.demand_inc), 0.0, 0.0
+        self.position_limited = demand != target
+        torque_ff_nm = self._inertia_kgm2 * accel_ff / drive.inc_per_rad
+        loops.position(demand, velocity_ff, period_s, torque_ff_nm)
+
+    # --------------------------------------------------------------------------- helpers
+    def _stopped(self) -> bool:
+        loops = self._loops
+        if abs(self.drive.model.motor_speed_rad_s) >= self.drive.standstill_rad_s:
+            return False
+        return loops.mode is not LoopMode.SPEED or (
+            loops.speed_settled and loops.speed_reference_rad_s == 0.0)

@@ -8,6 +8,7 @@ objects that reflect the running drive (statusword, actual values, ...) are serv
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,6 +40,13 @@ ABORT_GENERAL = 0x08000000
 ABORT_STATE = 0x08000022
 
 
+def as_int(value: Value) -> int:
+    """An object value that must be an integer, or an SDO abort (value range)."""
+    if isinstance(value, int):
+        return value
+    raise SdoAbort(ABORT_VALUE_RANGE, f"expected an integer, got {value!r}")
+
+
 class SdoAbort(Exception):  # noqa: N818 - named after the protocol's own term
     """An SDO request is refused with a CiA 301 abort code."""
 
@@ -52,10 +60,7 @@ class ObjectStore:
     """Values of every object of the drive, with the EDS's rules for reading and writing."""
 
     def __init__(self, eds_path: Path, node_id: int) -> None:
-        try:
-            dictionary = canopen.import_od(str(eds_path), node_id)
-        except Exception as exc:
-            raise DriveConfigError(f"cannot load the drive EDS {eds_path}: {exc}") from exc
+        dictionary = _dictionary(str(eds_path), node_id, eds_path.stat().st_mtime_ns)
         self.node_id = node_id
         self.variables: dict[Key, ODVariable] = {}
         self.indices: set[int] = set()
@@ -105,6 +110,17 @@ class ObjectStore:
         """Store a value without the SDO checks (the drive's own updates)."""
         self.values[(index, subindex)] = value
 
+    def size_of(self, index: int, subindex: int) -> int | None:
+        """Byte size of an object's type, None for strings and domains."""
+        return _size_bytes(self.definition(index, subindex))
+
+    def restore_defaults(self, first_index: int = 0, last_index: int = 0xFFFF) -> None:
+        """Put the objects of an index range back to their power-on values."""
+        values = self.values
+        for key, value in self.defaults.items():
+            if first_index <= key[0] <= last_index:
+                values[key] = value
+
     def read_bytes(self, index: int, subindex: int) -> bytes:
         """Encode an object's value for an SDO upload."""
         var = self.definition(index, subindex)
@@ -115,7 +131,11 @@ class ObjectStore:
         return bytes(var.encode_raw(value))
 
     def write_bytes(self, index: int, subindex: int, data: bytes) -> None:
-        """Decode, check and store an SDO download."""
+        """Decode, check and store an SDO download.
+
+        The writer hook of the object, if any, sees the decoded value first and may refuse it
+        with an :class:`SdoAbort`; the value is stored after it returns.
+        """
         var = self.definition(index, subindex)
         if not var.writable:
             raise SdoAbort(ABORT_READ_ONLY, f"0x{index:04X}:{subindex} is read-only")
@@ -133,6 +153,15 @@ class ObjectStore:
         if writer is not None:
             writer(value)
         self.values[(index, subindex)] = value
+
+
+@functools.lru_cache(maxsize=16)
+def _dictionary(eds_path: str, node_id: int, mtime_ns: int) -> canopen.ObjectDictionary:
+    """The parsed EDS for one node-ID (parsed once: the definitions are only read)."""
+    try:
+        return canopen.import_od(eds_path, node_id)
+    except Exception as exc:
+        raise DriveConfigError(f"cannot load the drive EDS {eds_path}: {exc}") from exc
 
 
 def _size_bytes(var: ODVariable) -> int | None:

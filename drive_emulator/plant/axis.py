@@ -245,6 +245,33 @@ class AxisModel:
             self._state, self._packed, self._teeth, torque, substeps, bool(brake_engaged), extra
         )
 
+    def advance_substeps(
+        self, torque_command_nm: float, substeps: int, brake_engaged: bool = False
+    ) -> None:
+        """Integrates ``substeps`` whole substeps at a constant command (the drive's fast path).
+
+        Same as :meth:`advance` over ``substeps * substep_s``, without its argument checks:
+        the caller passes a finite torque and a positive substep count.
+        """
+        cutting = self._cutting
+        extra = 0.0 if cutting is None else cutting.extra_force_n
+        kn.advance_kernel(
+            self._state, self._packed, self._teeth, torque_command_nm, substeps,
+            brake_engaged, extra,
+        )
+
+    def kernel_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """State vector, parameter vector, tooth forces and extra force, for kernels that
+        call ``kernel.advance_kernel`` themselves (the drive's loops). The state is live."""
+        return self._state, self._packed, self._teeth, self._extra_force_n()
+
+    def set_i2t_load(self, i2t_load: float) -> None:
+        """Sets the I²t state (a motor that is already hot, or has cooled down)."""
+        i2t = _finite("i2t_load", i2t_load)
+        if i2t < 0.0:
+            raise PlantParameterError("i2t_load", f"i2t_load must be >= 0, got {i2t_load!r}")
+        self._state[kn.S_I2T] = i2t
+
     def _count_substeps(self, duration_s: float) -> int:
         """Returns ``duration_s / substep_s`` or raises if it is not a whole number."""
         duration = _finite("duration_s", duration_s)

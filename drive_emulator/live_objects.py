@@ -1,0 +1,99 @@
+"""The drive's live objects: readers of what reflects the running drive, writers that act.
+
+Readers answer SDO uploads and fill TPDOs (statusword, actual values, error state, digital
+I/O, diagnostics); writers check a download against the drive's rules and apply it (device
+control, mode, homing method, outputs, communication objects). Both are installed into the
+drive's :class:`~drive_emulator.objects.ObjectStore` before its PDOs are compiled.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from drive_emulator.homing import SUPPORTED_METHODS
+from drive_emulator.loops import LoopMode
+from drive_emulator.motion import SUPPORTED_MODES
+from drive_emulator.objects import ABORT_VALUE_RANGE, SdoAbort, Value, as_int
+
+if TYPE_CHECKING:
+    from drive_emulator.drive import ServoDrive
+
+
+def _int32(value: int) -> int:
+    return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+
+
+def install_live_objects(drive: ServoDrive) -> None:
+    """Install the readers and writers of ``drive``'s live objects."""
+    store, model, dio, motion, errors = (drive.store, drive.model, drive.dio, drive.motion,
+                                         drive.errors)
+
+    def position_actual() -> int:  # at a control cycle the position it sampled
+        if drive.cycle_ns == drive.service_ns:
+            return _int32(round(drive.cycle_position_inc))
+        return drive.position_increments()
+
+    def position_demand() -> int:
+        if drive.loops.mode is LoopMode.POSITION:
+            return _int32(round(drive.loops.demand_inc))
+        return drive.position_increments()
+
+    store.readers.update({
+        (0x6041, 0): drive.statusword,
+        (0x6064, 0): position_actual,
+        (0x6063, 0): position_actual,
+        (0x6062, 0): position_demand,
+        (0x606C, 0): lambda: round(model.motor_speed_rad_s * drive.inc_per_rad),
+        (0x6077, 0): lambda: round(model.motor_torque_nm * drive.permille_per_nm),
+        (0x6061, 0): lambda: motion.active_mode,
+        (0x60F4, 0): lambda: motion.following_error_inc,
+        (0x60FD, 0): dio.inputs,
+        (0x60FE, 1): dio.outputs,
+        (0x2100, 0): lambda: min(round(model.i2t_load * 100), 255),
+        (0x603F, 0): lambda: errors.error_code,
+        (0x1001, 0): lambda: errors.register,
+        (0x2101, 0): lambda: drive.frames_ignored & 0xFFFF_FFFF,
+        (0x2102, 0): lambda: drive.sdo.aborts_sent & 0xFFFF_FFFF,
+    })
+
+    def write_mode(value: Value) -> None:
+        if value not in SUPPORTED_MODES:
+            raise SdoAbort(ABORT_VALUE_RANGE, f"mode of operation {value!r} is not supported")
+
+    def write_homing_method(value: Value) -> None:
+        if value not in SUPPORTED_METHODS:
+            raise SdoAbort(ABORT_VALUE_RANGE, f"homing method {value!r} is not supported")
+
+    def write_sync_cob_id(value: Value) -> None:
+        if as_int(value) & 0x6000_0000:
+            raise SdoAbort(ABORT_VALUE_RANGE, "the drive neither produces SYNC nor uses 29-bit IDs")
+        store.values[(0x1005, 0)] = value
+        drive.rebuild_dispatch()
+
+    def write_emcy_cob_id(value: Value) -> None:
+        if as_int(value) & 0x2000_0000:
+            raise SdoAbort(ABORT_VALUE_RANGE, "29-bit CAN-IDs are not supported")
+
+    def write_consumer(value: Value) -> None:
+        drive.watchdogs.configure_consumer(as_int(value))
+        store.values[(0x1016, 1)] = value
+        drive.rebuild_dispatch()
+
+    def reset_counters(value: Value) -> None:
+        drive.frames_ignored = 0
+        drive.sdo.aborts_sent = 0
+
+    store.writers.update({
+        (0x6040, 0): drive.on_controlword,
+        (0x6060, 0): write_mode,
+        (0x6098, 0): write_homing_method,
+        (0x60FE, 1): lambda value: dio.write_outputs(as_int(value)),
+        (0x60FE, 2): lambda value: dio.write_mask(as_int(value)),
+        (0x1005, 0): write_sync_cob_id,
+        (0x1006, 0): lambda value: drive.watchdogs.configure_sync(as_int(value)),
+        (0x1014, 0): write_emcy_cob_id,
+        (0x1016, 1): write_consumer,
+        (0x1017, 0): lambda value: drive.watchdogs.configure_producer(as_int(value),
+                                                                      drive.service_ns),
+        (0x2103, 0): reset_counters,
+    })

@@ -1,0 +1,191 @@
+"""The drive's inner loops between two control cycles: torque, speed and position.
+
+Torque (CST) passes the command straight to the current loop of the plant, one plant call per
+period. The speed loop is a PI at 5 kHz (every two 10 kHz substeps) with anti-windup at the
+torque limit and a speed reference that may ramp (quick stop, homing), the ramp's torque fed
+forward. The position loop (CSP, holds) runs at the same rate: P on the position error in
+increments plus the velocity feed-forward of the setpoint stream, the demand extrapolated
+along that velocity within the period so a 1 kHz setpoint stream is followed without a cycle
+of lag. Both run in the numba kernel of :mod:`drive_emulator.loop_kernel`; the encoder is
+read through ``offset_inc`` once per call (an injected encoder error included).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from enum import Enum
+
+from drive_emulator import loop_kernel as lk
+from drive_emulator.plant import AxisModel
+
+
+class LoopMode(Enum):
+    """Which loop produces the torque."""
+
+    OFF = "off"
+    TORQUE = "torque"
+    SPEED = "speed"
+    POSITION = "position"
+
+
+class MotionLoops:
+    """Speed and position loops of one drive around its plant.
+
+    Args:
+        model: the axis plant.
+        substep_s: the plant substep.
+        inc_per_rad: position increments per motor radian.
+        measured_inc: the measured position (encoder, offset applied), increments.
+        offset_inc: what the encoder adds to the motor angle (offset and encoder error).
+        bandwidth_hz: speed-loop bandwidth.
+        position_gain_1_s: position-loop gain.
+    """
+
+    def __init__(self, model: AxisModel, substep_s: float, inc_per_rad: float,
+                 measured_inc: Callable[[], float], offset_inc: Callable[[], float],
+                 bandwidth_hz: float, position_gain_1_s: float) -> None:
+        self.model = model
+        self._substep_s = substep_s
+        self._rad_per_inc = 1.0 / inc_per_rad
+        self._measured_inc = measured_inc
+        self._offset_inc = offset_inc
+        self._loop = lk.new_loop_vector()
+        params = model.params
+        inertia = params.motor_side_inertia_kgm2
+        self.inertia_kgm2 = inertia + params.moving_mass_kg * params.screw_ratio_m_rad ** 2
+        omega_bw = 2 * math.pi * bandwidth_hz
+        self._kp_nm_s_rad = inertia * omega_bw
+        self._ki_nm_rad = self._kp_nm_s_rad * omega_bw / 4
+        self._kpos_1_s = position_gain_1_s
+        self.limit_nm = math.inf
+        loop = self._loop
+        loop[lk.L_KP], loop[lk.L_KI], loop[lk.L_KPOS] = (
+            self._kp_nm_s_rad, self._ki_nm_rad, position_gain_1_s)
+        loop[lk.L_RAD_PER_INC], loop[lk.L_INC_PER_RAD] = self._rad_per_inc, inc_per_rad
+        loop[lk.L_SUBSTEP_S], loop[lk.L_INERTIA] = substep_s, self.inertia_kgm2
+        self.reset()
+
+    def reset(self) -> None:
+        """No torque, loops idle."""
+        self.mode = LoopMode.OFF
+        self.torque_command_nm = 0.0
+        self.torque_limited = False
+        self.speed_reference_rad_s = 0.0
+        self._speed_target_rad_s = 0.0
+        self._ramp_rad_s2 = 0.0
+        self._integral_nm = 0.0
+        self._torque_ff_nm = 0.0
+        self.demand_inc = 0.0
+        self._demand_start_inc = 0.0
+        self._velocity_ff_inc_s = 0.0
+        self._horizon_s = 0.0
+        self._elapsed_s = 0.0
+        self._clamp_direction = 0
+        self._clamp_nm = 0.0
+
+    # ------------------------------------------------------------------------- commands
+    def off(self) -> None:
+        """Power stage off: no torque."""
+        self.mode = LoopMode.OFF
+        self.torque_command_nm = 0.0
+        self.torque_limited = False
+
+    def torque(self, torque_nm: float) -> None:
+        """Cyclic torque: ``torque_nm`` (clamped to the limit) until the next cycle."""
+        self.mode = LoopMode.TORQUE
+        limit = self.limit_nm
+        self.torque_limited = abs(torque_nm) > limit
+        self.torque_command_nm = max(-limit, min(limit, torque_nm))
+
+    def speed(self, target_rad_s: float, ramp_rad_s2: float = 0.0) -> None:
+        """Speed loop to ``target_rad_s``, reference ramped at ``ramp_rad_s2`` (0: a step)."""
+        if self.mode is not LoopMode.SPEED:
+            if self.mode is not LoopMode.POSITION:
+                self._bumpless()
+            self.speed_reference_rad_s = self.model.motor_speed_rad_s
+            self.mode = LoopMode.SPEED
+        self._speed_target_rad_s = target_rad_s
+        self._ramp_rad_s2 = ramp_rad_s2
+
+    def position(self, demand_inc: float, velocity_ff_inc_s: float = 0.0,
+                 horizon_s: float = 0.0, torque_ff_nm: float = 0.0) -> None:
+        """Position loop on ``demand_inc``, moving at ``velocity_ff_inc_s`` for ``horizon_s``."""
+        if self.mode is not LoopMode.POSITION:
+            if self.mode is not LoopMode.SPEED:
+                self._bumpless()
+            self.mode = LoopMode.POSITION
+        self.demand_inc = self._demand_start_inc = demand_inc
+        self._velocity_ff_inc_s = velocity_ff_inc_s
+        self._horizon_s = horizon_s
+        self._elapsed_s = 0.0
+        self._torque_ff_nm = torque_ff_nm
+        self._clamp_direction = 0
+
+    def torque_at_limit(self, torque_nm: float, limit_inc: float, direction: int) -> None:
+        """Cyclic torque that cannot push past a limit: at most what holds ``limit_inc``.
+
+        The position loop holds ``limit_inc``; the torque applied is the smaller (``direction``
+        +1, a positive limit) or larger (-1) of ``torque_nm`` and the holding torque, so the
+        command still moves the axis away from the limit but never beyond it.
+        """
+        if self.mode is not LoopMode.POSITION:
+            self._bumpless()
+            self.mode = LoopMode.POSITION
+        self.demand_inc = self._demand_start_inc = limit_inc
+        self._velocity_ff_inc_s = 0.0
+        self._horizon_s = 0.0
+        self._torque_ff_nm = 0.0
+        self._clamp_direction = direction
+        self._clamp_nm = max(-self.limit_nm, min(self.limit_nm, torque_nm))
+
+    def hold(self) -> None:
+        """Hold the present position (keeps the hold point while already holding)."""
+        if (self.mode is LoopMode.POSITION and self._velocity_ff_inc_s == 0.0
+                and self._torque_ff_nm == 0.0 and not self._clamp_direction):
+            return
+        self.position(self._measured_inc())
+
+    def shift(self, delta_inc: float) -> None:
+        """The position was re-referenced by ``delta_inc``: move the demand with it."""
+        self.demand_inc += delta_inc
+        self._demand_start_inc += delta_inc
+
+    def _bumpless(self) -> None:
+        self._integral_nm = self.model.motor_torque_nm
+        self._torque_ff_nm = 0.0
+
+    @property
+    def speed_settled(self) -> bool:
+        """The speed reference reached its target."""
+        return self.speed_reference_rad_s == self._speed_target_rad_s
+
+    # ---------------------------------------------------------------------- integration
+    def advance(self, substeps: int, brake_engaged: bool) -> None:
+        """Integrate the plant over ``substeps`` substeps with the present command."""
+        model = self.model
+        mode = self.mode
+        if mode is LoopMode.OFF or mode is LoopMode.TORQUE:
+            model.advance_substeps(self.torque_command_nm, substeps, brake_engaged)
+            return
+        loop = self._loop
+        loop[lk.L_POSITION_MODE] = 1.0 if mode is LoopMode.POSITION else 0.0
+        loop[lk.L_OFFSET_INC] = self._offset_inc()
+        loop[lk.L_LIMIT_NM] = self.limit_nm
+        loop[lk.L_DEMAND_START] = self._demand_start_inc
+        loop[lk.L_VELOCITY_FF] = self._velocity_ff_inc_s
+        loop[lk.L_HORIZON] = self._horizon_s
+        loop[lk.L_CLAMP_DIRECTION] = self._clamp_direction
+        loop[lk.L_CLAMP_NM] = self._clamp_nm
+        loop[lk.L_SPEED_TARGET] = self._speed_target_rad_s
+        loop[lk.L_RAMP] = self._ramp_rad_s2
+        loop[lk.L_INTEGRAL] = self._integral_nm
+        loop[lk.L_TORQUE_FF] = self._torque_ff_nm
+        loop[lk.L_SPEED_REFERENCE] = self.speed_reference_rad_s
+        loop[lk.L_ELAPSED] = self._elapsed_s
+        loop[lk.L_DEMAND] = self.demand_inc
+        state, params, teeth, extra_n = model.kernel_inputs()
+        lk.loops_kernel(loop, state, params, teeth, extra_n, substeps, brake_engaged)
+        (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,
+         self.demand_inc, self.torque_command_nm, limited) = loop[lk.L_INTEGRAL:].tolist()
+        self.torque_limited = limited > 0.5

@@ -1,0 +1,126 @@
+"""The drive's own protections, checked once per control cycle.
+
+Each one raises a fault (EMCY, 0x603F, 0x1001, 0x1003 and the fault reaction of 0x605E):
+
+* over-speed: motor speed above ``overspeed_factor`` x 0x6080 (0x8400);
+* encoder plausibility: a position step between two cycles no motor could make (0x7305);
+* I²t: the motor's I²t load above ``i2t_fault`` (0x2310; the warning bit from
+  ``i2t_warning``, and the fault can be reset only once the load is below it again);
+* motor blocked: at the torque limit and (nearly) standing still, below 2 % of 0x6080, for
+  ``stall_time_ms`` (0x7121);
+* following error (CSP): beyond 0x6065 for longer than 0x6066 ms (0x8611, statusword bit 13).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from dbc.cia402 import MODE_CSP
+from drive_emulator.emcy import (
+    EMCY_ENCODER,
+    EMCY_FOLLOWING_ERROR,
+    EMCY_I2T,
+    EMCY_MOTOR_BLOCKED,
+    EMCY_OVERSPEED,
+)
+
+if TYPE_CHECKING:
+    from drive_emulator.drive import ServoDrive
+
+STALL_SPEED_FRACTION = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
+FOLLOWING_ERROR_OFF = 0xFFFF_FFFF
+ENCODER_JUMP_MARGIN_INC = 1000.0
+
+
+class Supervisor:
+    """Protections of one drive."""
+
+    def __init__(self, drive: ServoDrive) -> None:
+        self.drive = drive
+        config = drive.config
+        self._i2t_warning = config.i2t_warning
+        self._i2t_fault = config.i2t_fault
+        self._overspeed_factor = config.overspeed_factor
+        self._stall_ns = config.stall_time_ms * 1_000_000
+        self._jump_factor = config.encoder_jump_factor
+        self._substep_ns = round(config.substep_s * 1e9)
+        self.refresh()
+        self.reset()
+
+    def refresh(self) -> None:
+        """Re-read the parameters cached between cycles (after a configuration write)."""
+        drive = self.drive
+        store = drive.store
+        max_rad_s = store.get(0x6080, 0) * (math.pi / 30.0)
+        self._overspeed_rad_s = self._overspeed_factor * max_rad_s
+        self._jump_inc_per_ns = self._jump_factor * max_rad_s * drive.inc_per_rad / 1e9
+        self._window_inc = store.get(0x6065, 0)
+        self._following_timeout_ns = store.get(0x6066, 0) * 1_000_000
+        self._stall_rad_s = STALL_SPEED_FRACTION * max_rad_s
+
+    def reset(self) -> None:
+        """Power-on: nothing counted."""
+        self.warning = False
+        self.following_error = False
+        self._following_ns = 0
+        self._stalled_ns = 0
+        self._last_position_inc: float | None = None
+
+    def resync(self) -> None:
+        """The position was re-referenced (homing): forget the last position."""
+        self._last_position_inc = None
+
+    def cycle(self, dt_ns: int) -> None:
+        """Run every check over the ``dt_ns`` since the last cycle."""
+        drive = self.drive
+        speed = drive.cycle_speed_rad_s
+        if speed > self._overspeed_rad_s or speed < -self._overspeed_rad_s:
+            drive.fault(EMCY_OVERSPEED, f"motor speed {speed:.0f} rad/s above "
+                        f"{self._overspeed_factor:g} x 0x6080")
+        position = drive.cycle_position_inc
+        last = self._last_position_inc
+        self._last_position_inc = position
+        if last is not None:
+            step = position - last
+            # the plant moves in whole substeps: up to one more than dt_ns of travel
+            allowed = self._jump_inc_per_ns * (dt_ns + self._substep_ns) + ENCODER_JUMP_MARGIN_INC
+            if step > allowed or step < -allowed:
+                drive.fault(EMCY_ENCODER, f"position jumped {step:.0f} increments in one cycle")
+        i2t = drive.model.i2t_load
+        if i2t > self._i2t_warning:
+            self.warning = True
+            if i2t >= self._i2t_fault:
+                drive.fault(EMCY_I2T, f"I²t load {i2t:.2f} above {self._i2t_fault:g}",
+                            present=True)
+        elif self.warning:
+            self.warning = False
+            if drive.errors.is_present(EMCY_I2T):
+                drive.errors.cause_gone(EMCY_I2T)
+        powered = drive.stage.follows
+        stall = self._stall_rad_s
+        if powered and drive.loops.torque_limited and -stall < speed < stall:
+            self._stalled_ns += dt_ns
+            if self._stalled_ns > self._stall_ns:
+                drive.fault(EMCY_MOTOR_BLOCKED, "at the torque limit without moving")
+        elif self._stalled_ns:
+            self._stalled_ns = 0
+        if powered and drive.motion.active_mode == MODE_CSP:
+            self._check_following_error(dt_ns)
+        elif self._following_ns or self.following_error:
+            self._following_ns = 0
+            if not drive.faulted:  # bit 13 stays up while the fault it caused does
+                self.following_error = False
+
+    def _check_following_error(self, dt_ns: int) -> None:
+        window = self._window_inc
+        error = abs(self.drive.motion.following_error_inc)
+        if window == FOLLOWING_ERROR_OFF or error <= window:
+            self._following_ns = 0
+            self.following_error = False
+            return
+        self._following_ns += dt_ns
+        if self._following_ns > self._following_timeout_ns:
+            self.following_error = True
+            self.drive.fault(EMCY_FOLLOWING_ERROR,
+                             f"following error {error} increments beyond 0x6065 = {window}")

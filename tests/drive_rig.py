@@ -1,0 +1,182 @@
+"""A lockstep test rig: one emulated drive and a scripted master on a private channel.
+
+The rig plays the NMT master: it advances virtual time one period at a time, sends SYNC and
+(optionally) its heartbeat, services the drive and keeps every frame the drive sent.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable
+
+import can
+
+from dbc.cia402 import (
+    CMD_ENABLE_OPERATION,
+    CMD_SHUTDOWN,
+    CMD_SWITCH_ON,
+    PowerState,
+)
+from drive_emulator.config import DriveConfig, main_drive_config
+from drive_emulator.drive import ServoDrive
+from drive_emulator.nmt import NmtState
+from transports.lockstep import LockstepBus
+
+PERIOD_NS = 1_000_000
+MASTER_HEARTBEAT_ID = 0x77F
+
+
+class DriveRig:
+    """One drive on a lockstep channel, driven frame by frame.
+
+    Args:
+        channel: a lockstep channel name no other test uses.
+        config: the drive; the main axis without cutting load by default.
+        master_heartbeat_ms: the rig's own heartbeat period (0: none).
+    """
+
+    def __init__(self, channel: str, config: DriveConfig | None = None,
+                 master_heartbeat_ms: int = 0) -> None:
+        self.master = LockstepBus(channel=channel)
+        self.clock = self.master.clock
+        self.drive_bus = LockstepBus(channel=channel)
+        self.drive = ServoDrive(self.drive_bus, self.clock, config or main_drive_config())
+        self.node = self.drive.node_id
+        self.master_heartbeat_ms = master_heartbeat_ms
+        self.frames: list[can.Message] = []
+        self.cycles = 0
+        self.collect()
+
+    def close(self) -> None:
+        """Leave the channel."""
+        self.master.shutdown()
+        self.drive.bus.shutdown()
+        self.drive_bus.shutdown()
+
+    # ----------------------------------------------------------------------------- frames
+    def send(self, cob_id: int, data: bytes | Iterable[int] = b"", **flags: bool) -> None:
+        """Put one frame on the bus from the master."""
+        self.master.send(can.Message(arbitration_id=cob_id, data=bytes(data),
+                                     is_extended_id=flags.pop("is_extended_id", False),
+                                     check=False, **flags))
+
+    def collect(self) -> list[can.Message]:
+        """Frames the drive sent since the last collect (also kept in ``frames``)."""
+        new = []
+        while (msg := self.master.recv(0.0)) is not None:
+            new.append(msg)
+        self.frames.extend(new)
+        return new
+
+    def of(self, cob_id: int, frames: list[can.Message] | None = None) -> list[bytes]:
+        """Data of every frame with ``cob_id`` (of ``frames``, default all kept)."""
+        return [bytes(m.data) for m in (self.frames if frames is None else frames)
+                if m.arbitration_id == cob_id]
+
+    def service(self) -> list[can.Message]:
+        """Let the drive answer what is on the bus now; return what it sent."""
+        self.drive.service()
+        return self.collect()
+
+    # ------------------------------------------------------------------------------- time
+    def step(self, cycles: int = 1, sync: bool = True, rpdo: tuple[int, bytes] | None = None
+             ) -> list[can.Message]:
+        """Run ``cycles`` periods: time, heartbeat, SYNC, drive, optional RPDO after it."""
+        new: list[can.Message] = []
+        for _ in range(cycles):
+            self.clock.advance_ns(PERIOD_NS)
+            self.cycles += 1
+            hb = self.master_heartbeat_ms
+            if hb and self.cycles % hb == 0:
+                self.send(MASTER_HEARTBEAT_ID, b"\x05")
+            if sync:
+                self.send(0x080)
+            new += self.service()
+            if rpdo is not None:
+                self.send(*rpdo)
+        return new
+
+    def run_ms(self, ms: int, sync: bool = True, rpdo: tuple[int, bytes] | None = None
+               ) -> list[can.Message]:
+        """``step`` for ``ms`` milliseconds."""
+        return self.step(ms, sync, rpdo)
+
+    # -------------------------------------------------------------------------------- NMT
+    def nmt(self, command: int, node: int | None = None) -> list[can.Message]:
+        """Send an NMT command (to this drive unless ``node`` says otherwise)."""
+        self.send(0x000, bytes([command, self.node if node is None else node]))
+        return self.service()
+
+    # -------------------------------------------------------------------------------- SDO
+    def sdo(self, request: bytes) -> bytes:
+        """Send one SDO request and return the drive's answer (8 bytes)."""
+        self.send(0x600 + self.node, request)
+        answers = self.of(0x580 + self.node, self.service())
+        assert len(answers) == 1, f"expected one SDO answer, got {answers}"
+        return answers[0]
+
+    def write(self, index: int, subindex: int, value: int, size: int,
+              signed: bool = False) -> bytes:
+        """Expedited download; the answer."""
+        data = value.to_bytes(size, "little", signed=signed)
+        command = 0x23 | ((4 - size) << 2)
+        return self.sdo(struct.pack("<BHB", command, index, subindex) + data.ljust(4, b"\0"))
+
+    def write_ok(self, index: int, subindex: int, value: int, size: int,
+                 signed: bool = False) -> None:
+        """Expedited download that must succeed."""
+        answer = self.write(index, subindex, value, size, signed)
+        assert answer[0] == 0x60, (
+            f"write 0x{index:04X}:{subindex} = {value} aborted with "
+            f"0x{struct.unpack_from('<I', answer, 4)[0]:08X}")
+
+    def read(self, index: int, subindex: int = 0, signed: bool = False) -> int:
+        """Expedited upload of an integer object."""
+        answer = self.sdo(struct.pack("<BHB", 0x40, index, subindex) + bytes(4))
+        assert answer[0] & 0xF3 == 0x43, f"read 0x{index:04X}:{subindex}: {answer.hex()}"
+        size = 4 - ((answer[0] >> 2) & 3)
+        return int.from_bytes(answer[4 : 4 + size], "little", signed=signed)
+
+    # ---------------------------------------------------------------------------- CiA 402
+    def rpdo1(self, controlword: int, torque_permille: int = 0) -> tuple[int, bytes]:
+        """RPDO1 (controlword, target torque)."""
+        return 0x200 + self.node, struct.pack("<Hh", controlword, torque_permille)
+
+    def rpdo2(self, controlword: int, position_inc: int) -> tuple[int, bytes]:
+        """RPDO2 (controlword, target position)."""
+        return 0x300 + self.node, struct.pack("<Hi", controlword, position_inc)
+
+    def rpdo3(self, controlword: int, velocity_inc_s: int) -> tuple[int, bytes]:
+        """RPDO3 (controlword, target velocity)."""
+        return 0x400 + self.node, struct.pack("<Hi", controlword, velocity_inc_s)
+
+    def enable(self, mode: int, cycles: int = 150) -> None:
+        """Operational, ``mode``, and the 402 states walked to operation enabled over SDO."""
+        self.write_ok(0x6060, 0, mode, 1)
+        self.nmt(0x01)
+        for command in (CMD_SHUTDOWN, CMD_SWITCH_ON, CMD_ENABLE_OPERATION):
+            self.write_ok(0x6040, 0, command, 2)
+            self.step()
+        assert self.state() is PowerState.OPERATION_ENABLED
+        self.step(cycles)  # the brake opens
+
+    def state(self) -> PowerState:
+        """The drive's power state (a call, so that type checkers do not pin it)."""
+        return self.drive.device.state
+
+    def nmt_state(self) -> NmtState:
+        """The drive's NMT state."""
+        return self.drive.nmt_state
+
+    def braked(self) -> bool:
+        """The holding brake acts on the plant."""
+        return self.drive.brake_engaged
+
+    def statusword(self) -> int:
+        """The statusword of the last TPDO1."""
+        return int(struct.unpack_from("<H", self.of(0x180 + self.node)[-1])[0])
+
+    def emcy(self, frames: list[can.Message] | None = None) -> list[tuple[int, int]]:
+        """(error code, error register) of every EMCY kept (or of ``frames``)."""
+        return [(int.from_bytes(d[0:2], "little"), d[2]) for d in self.of(0x80 + self.node,
+                                                                          frames)]

@@ -1,0 +1,243 @@
+"""Every injectable fault, with the drive's reaction as the bus sees it."""
+
+from __future__ import annotations
+
+import statistics
+import struct
+from collections.abc import Iterator
+from dataclasses import replace
+
+import pytest
+from drive_rig import DriveRig
+
+from dbc.cia402 import (
+    CMD_ENABLE_OPERATION,
+    CMD_FAULT_RESET,
+    SW_INTERNAL_LIMIT,
+    SW_WARNING,
+    PowerState,
+    state_from_statusword,
+)
+from drive_emulator.config import main_drive_config
+from drive_emulator.faults import Fault, FaultInjector, FaultKind
+from drive_emulator.plant import CuttingLoad
+
+CSP = 8
+
+
+@pytest.fixture
+def rig(channel: str) -> Iterator[DriveRig]:
+    world = DriveRig(channel, replace(main_drive_config(), start_position_m=0.3),
+                     master_heartbeat_ms=100)
+    yield world
+    world.close()
+
+
+def _holding(rig: DriveRig) -> int:
+    """Operational, CSP, enabled, holding its position with RPDO2; the target."""
+    rig.enable(CSP, cycles=0)
+    target = rig.drive.position_increments()
+    rig.step(150, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    return target
+
+
+def _state(rig: DriveRig) -> PowerState:
+    return state_from_statusword(rig.statusword())
+
+
+def test_dropped_rpdos_at_a_seeded_rate_are_counted_and_deterministic(channel: str) -> None:
+    counts = []
+    for run in range(2):
+        world = DriveRig(f"{channel}-{run}")
+        injector = FaultInjector(world.drive, [Fault(FaultKind.DROP, cob_ids=(0x201,),
+                                                     rate=0.3)], seed=11)
+        world.nmt(0x01)
+        world.step(200, rpdo=world.rpdo1(0x06))
+        counts.append(injector.counts["rx drop"])
+        assert world.state() is PowerState.READY_TO_SWITCH_ON
+        world.close()
+    assert counts[0] == counts[1] and 40 < counts[0] < 80
+
+
+def test_dropped_tpdos_never_reach_the_bus(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.DROP, direction="tx", cob_ids=(0x181,),
+                                    duration_s=0.0505)])
+    rig.nmt(0x01)
+    assert rig.of(0x181, rig.step(50)) == []
+    assert len(rig.of(0x181, rig.step(10))) == 10
+
+
+def test_delayed_tpdos_arrive_late(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, direction="tx", cob_ids=(0x181,),
+                                    delay_ms=3.0)])
+    rig.nmt(0x01)
+    frames = rig.step(10)
+    stamps = [round(m.timestamp * 1e3) for m in frames if m.arbitration_id == 0x181]
+    assert stamps == list(range(4, 11))  # the TPDO of SYNC k arrives at k + 3 ms
+
+
+def test_delayed_requests_are_answered_late(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, cob_ids=(0x601,), delay_ms=2.0)])
+    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    assert rig.service() == []
+    rig.step(1, sync=False)
+    assert rig.of(0x581, rig.step(1, sync=False)) == [bytes.fromhex("4300100092010200")]
+
+
+def test_duplicated_sdo_request_is_answered_twice(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.DUPLICATE, cob_ids=(0x601,))])
+    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    assert rig.of(0x581, rig.service()) == [bytes.fromhex("4300100092010200")] * 2
+
+
+def test_corrupted_rpdo_is_refused_with_emcy_8210(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(0x201,),
+                                    corruption="truncate")])
+    rig.nmt(0x01)
+    frames = rig.step(5, rpdo=rig.rpdo1(0x06))
+    assert rig.emcy(frames) == [(0x8210, 0x11)]
+    assert rig.state() is PowerState.SWITCH_ON_DISABLED
+
+
+def test_corrupted_sdo_request_gets_an_abort(rig: DriveRig) -> None:
+    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(0x601,),
+                                    corruption="truncate")], seed=3)
+    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    answer = rig.of(0x581, rig.service())[0]
+    assert answer[0] == 0x80 and struct.unpack_from("<I", answer, 4)[0] == 0x06070010
+
+
+def test_sync_loss_faults_stops_and_brakes(rig: DriveRig) -> None:
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.SYNC_LOSS, start_s=0.0, duration_s=0.5)])
+    frames = rig.step(200, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.emcy(frames) == [(0x8700, 0x11)]
+    assert rig.state() is PowerState.FAULT
+    assert rig.braked() and rig.read(0x60FE, 1) & 1
+    assert rig.read(0x603F) == 0x8700
+
+
+def test_heartbeat_loss_faults_and_reset_succeeds_once_it_is_back(rig: DriveRig) -> None:
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.HEARTBEAT_LOSS, duration_s=0.6)])
+    frames = rig.step(400, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.emcy(frames) == [(0x8130, 0x11)]
+    assert _state(rig) is PowerState.FAULT
+    rig.step(2, rpdo=rig.rpdo2(CMD_FAULT_RESET, target))
+    assert _state(rig) is PowerState.FAULT  # still no heartbeat
+    rig.step(300, rpdo=rig.rpdo2(0, target))
+    frames = rig.step(2, rpdo=rig.rpdo2(CMD_FAULT_RESET, target))
+    assert _state(rig) is PowerState.SWITCH_ON_DISABLED
+    assert rig.emcy(frames) == [(0x0000, 0x00)]
+
+
+def test_encoder_noise_shows_in_the_position_without_a_fault(rig: DriveRig) -> None:
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.ENCODER_NOISE, noise_inc=200.0)], seed=5)
+    frames = rig.step(500, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    positions = [struct.unpack_from("<i", d, 2)[0] for d in rig.of(0x181, frames)]
+    assert 120 < statistics.pstdev(positions) < 300
+    assert rig.emcy(frames) == []
+    assert abs(rig.drive.model.position_m - 0.3) < 1e-5
+
+
+def test_encoder_glitch_is_an_encoder_fault(rig: DriveRig) -> None:
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.ENCODER_GLITCH, glitch_inc=5_000_000,
+                                    duration_s=0.002)])
+    frames = rig.step(100, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.emcy(frames)[0] == (0x7305, 0x81)
+    assert rig.state() is PowerState.FAULT
+
+
+def test_overheat_warns_then_faults_and_reset_waits_for_cooling(rig: DriveRig) -> None:
+    target = _holding(rig)
+    injector = FaultInjector(rig.drive, [Fault(FaultKind.OVERHEAT, i2t_load=0.95)])
+    rig.step(5, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.statusword() & SW_WARNING and _state(rig) is PowerState.OPERATION_ENABLED
+    injector.inject(Fault(FaultKind.OVERHEAT, start_s=0.005, i2t_load=1.05))
+    frames = rig.step(100, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.emcy(frames) == [(0x2310, 0x03)]
+    assert _state(rig) is PowerState.FAULT
+    rig.step(2, rpdo=rig.rpdo2(CMD_FAULT_RESET, target))
+    assert _state(rig) is PowerState.FAULT  # still hot
+    injector.inject(Fault(FaultKind.OVERHEAT, start_s=0.110, i2t_load=0.5))
+    rig.step(5, rpdo=rig.rpdo2(0, target))
+    rig.step(2, rpdo=rig.rpdo2(CMD_FAULT_RESET, target))
+    assert _state(rig) is PowerState.SWITCH_ON_DISABLED
+    assert not rig.statusword() & SW_WARNING
+
+
+def test_tool_jam_holds_the_torque_limit_then_motor_blocked_stops_it(channel: str) -> None:
+    config = replace(main_drive_config(cutting=CuttingLoad(seed=1)), start_position_m=0.1)
+    rig = DriveRig(channel, config, master_heartbeat_ms=100)
+    try:
+        injector = FaultInjector(rig.drive, [Fault(FaultKind.TOOL_JAM, at_position_mm=180.0,
+                                                   extra_force_n=300_000.0)])
+        rig.enable(9)
+        jammed_at = None
+        for _ in range(3000):
+            frames = rig.step(rpdo=rig.rpdo3(CMD_ENABLE_OPERATION, 20_000_000))  # 100 mm/s
+            if jammed_at is None and injector.active:
+                jammed_at = rig.cycles
+            if jammed_at is not None and rig.cycles == jammed_at + 100:
+                assert rig.statusword() & SW_INTERNAL_LIMIT  # at the torque limit
+            if rig.emcy(frames):
+                break
+        assert jammed_at is not None
+        assert rig.emcy(frames) == [(0x7121, 0x03)]
+        assert 500 <= rig.cycles - jammed_at <= 600
+        rig.step(300)
+        assert rig.state() is PowerState.FAULT and rig.braked()
+        assert 0.180 < rig.drive.model.position_m < 0.185  # stopped at the jam
+        assert rig.drive.model.peak_cutting_force_n < 320_000.0
+    finally:
+        rig.close()
+
+
+def test_error_passive_warns_with_emcy_8120_and_clears(rig: DriveRig) -> None:
+    rig.nmt(0x01)
+    FaultInjector(rig.drive, [Fault(FaultKind.ERROR_PASSIVE, start_s=0.002, duration_s=0.05)])
+    frames = rig.step(10)
+    assert rig.emcy(frames) == [(0x8120, 0x11)]
+    assert rig.statusword() & SW_WARNING
+    frames = rig.step(50)
+    assert rig.emcy(frames) == [(0x0000, 0x00)]
+    assert not rig.statusword() & SW_WARNING
+    assert rig.state() is PowerState.SWITCH_ON_DISABLED
+
+
+def test_bus_off_silences_the_drive_and_recovers_with_emcy_8140(rig: DriveRig) -> None:
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.BUS_OFF, start_s=0.0, duration_s=0.3)])
+    frames = rig.step(290, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert frames == []
+    assert rig.state() is PowerState.FAULT and rig.braked()
+    frames = rig.step(20, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.emcy(frames) == [(0x8140, 0x11)]
+    assert _state(rig) is PowerState.FAULT
+    assert rig.read(0x603F) == 0x8140
+
+
+def test_fault_at_a_ram_position(rig: DriveRig) -> None:
+    rig.enable(9)
+    injector = FaultInjector(rig.drive, [Fault(FaultKind.SYNC_LOSS, at_position_mm=305.0)])
+    rig.step(100, rpdo=rig.rpdo3(CMD_ENABLE_OPERATION, 4_000_000))  # up at 20 mm/s
+    assert injector.active == []
+    frames = rig.step(300, rpdo=rig.rpdo3(CMD_ENABLE_OPERATION, 4_000_000))
+    assert injector.active and (0x8700, 0x11) in rig.emcy(frames)
+    assert 0.305 < rig.drive.model.position_m < 0.306
+
+
+def test_tool_jam_needs_a_cutting_load(rig: DriveRig) -> None:
+    injector = FaultInjector(rig.drive)
+    with pytest.raises(Exception, match="cutting load"):
+        injector.inject(Fault(FaultKind.TOOL_JAM, extra_force_n=1e5))
+
+
+def test_detach_gives_the_drive_its_bus_back(rig: DriveRig) -> None:
+    bus = rig.drive.bus
+    injector = FaultInjector(rig.drive, [Fault(FaultKind.DROP)])
+    injector.detach()
+    assert rig.drive.bus is bus and rig.drive.injector is None
+    assert rig.read(0x1000) == 0x00020192
