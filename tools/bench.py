@@ -32,7 +32,9 @@ from transports.lockstep import LockstepBus, free_channel
 PERIOD_NS = 1_000_000
 COMPUTE_OFFSET_NS = 600_000
 """The firmware computes this long after SYNC (as the real-time runner waits for TPDOs), so
-frames delayed by less than this still make the cycle."""
+frames delayed by less than this still make the cycle. The drives are serviced again at that
+point only while a fault injector may be holding frames back: otherwise nothing can reach them
+in between, and one plant call per period gives the same result."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
 
@@ -188,7 +190,8 @@ class LockstepBench:
             self.trace.sample_plant(drives[0], drives[1] if len(drives) > 1 else None)
         self.clock.advance_to_ns(now_ns + COMPUTE_OFFSET_NS)
         for drive in drives:
-            drive.service()
+            if drive.injector is not None:
+                drive.service()
         fw.cycle()
         log_bus = self.log_bus
         while (msg := log_bus.recv(0.0)) is not None:

@@ -143,6 +143,9 @@ class LockstepBus(can.BusABC):
         receive here ever waits): a ``timeout`` of None on an empty queue raises
         :class:`LockstepError`, since nothing else can run while this thread waits.
         """
+        queue = self._queue
+        if self._filters is None and queue:  # the common case, without a call
+            return queue.popleft()
         msg, _ = self._recv_internal(timeout)
         return msg
 
