@@ -132,11 +132,11 @@ class Sequencer:
         """Finish the running cycle, then stop."""
         self.stop_requested = True
 
-    def tick(self, clamp_closed: bool | None) -> None:
-        """Advance one period; ``clamp_closed`` is the clamp sensor (None: no sensor)."""
+    def tick(self, clamp_closed: bool | None, dt_s: float | None = None) -> None:
+        """Advance one period (or ``dt_s``); ``clamp_closed`` is the clamp sensor (None: none)."""
         if self.finished or self.error is not None:
             return
-        dt = self.period_s
+        dt = self.period_s if dt_s is None else dt_s
         step_rate = dt / FEED_RAMP_S
         previous_rate = self.feed_rate
         if self.feed_rate < self.feed_target:

@@ -16,6 +16,16 @@ from rich.console import Console
 COMMAND_MODULES = (
     "tools.bench_cmd",
     "tools.compare_cmd",
+    "tools.emulate_cmd",
+    "tools.control_cmd",
+    "tools.dashboard",
+    "tools.replay",
+    "tools.decode",
+    "tools.plot",
+    "tools.busload_cmd",
+    "tools.tune_cmd",
+    "tools.study_cmd",
+    "tools.report_cmd",
 )
 
 

@@ -1,0 +1,126 @@
+"""The 1 kHz loop across processes: SYNC jitter, missed deadlines and late TPDOs.
+
+Runs a real-time bench session (``broach emulate`` and ``broach control`` as separate
+processes, the machine cycling without end) for ``--seconds`` and prints the firmware's timing
+figures against the goals of DESIGN §8: SYNC jitter p99 ≤ 100 µs, missed deadlines ≤ 0.1 %.
+The loop keeps running through a fault (the axes then stand quick-stopped), so that the
+figures always cover the whole time; the faults are printed at the end.
+
+Usage::
+
+    python benchmarks/realtime_loop.py [--seconds 60] [--interface unixcan] [--channel C]
+                                       [--pin] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Final
+
+from tools.realtime_bench import SessionOptions, run_session
+
+GOAL_P99_US: Final = 100
+GOAL_MISS_RATE: Final = 0.001
+
+
+def _distribution(figures: dict[str, Any], name: str) -> str:
+    return " ".join(f"{label} {figures[f'{name}_{key}_us']:>6} µs" for label, key in
+                    (("p50", "p50"), ("p99", "p99"), ("p99.9", "p999"), ("max", "max")))
+
+
+def _verdict(ok: bool) -> str:
+    return "meets the goal" if ok else "misses the goal"
+
+
+def report(summary: dict[str, Any], seconds: float) -> list[str]:
+    """The lines the benchmark prints."""
+    timing = summary["timing"]
+    emulator = summary["emulator"] or {}
+    system = summary["system"]
+    lines = [
+        f"1 kHz loop across processes on {summary['interface']}:{summary['channel']}, "
+        f"{seconds:g} s, {system['cpus']} CPUs",
+        f"firmware scheduling  {_grant(system['firmware_scheduling'])}",
+        f"emulator scheduling  {_grant(system['emulator_scheduling'])}",
+    ]
+    qlen = system["unix_max_dgram_qlen"]
+    if qlen:
+        lines.append(f"unix datagram queue  {qlen['note']}")
+    lines += [
+        f"SYNC period jitter   {_distribution(timing, 'sync_jitter')}",
+        f"SYNC lateness        {_distribution(timing, 'sync_lateness')}",
+        f"SYNC to all TPDOs    {_distribution(timing, 'tpdo_wait')}",
+        f"firmware cycle()     {_distribution(timing, 'compute')}",
+    ]
+    if emulator:
+        lines.append(f"emulator SYNC read   {_distribution(emulator, 'sync_receive')}")
+    missed = timing["overruns"]
+    rate = timing["missed_deadline_rate"]
+    lines += [
+        f"deadlines {timing['deadlines']}, missed {missed} ({100 * rate:.3f} %: "
+        f"{timing['skipped_syncs']} SYNC slots skipped, longest run "
+        f"{timing['max_consecutive_overruns']}), cycles with a late or missing TPDO "
+        f"{timing['missed_tpdo_cycles']}",
+    ]
+    for node, counts in timing["tpdo"].items():
+        lines.append(f"  node {node} TPDO1: on time {counts['on_time']}, late {counts['late']}, "
+                     f"missing {counts['missing']}")
+    lines += [
+        f"goal p99 jitter <= {GOAL_P99_US} µs: {timing['sync_jitter_p99_us']} µs, "
+        f"{_verdict(timing['sync_jitter_p99_us'] <= GOAL_P99_US)}",
+        f"goal misses <= {100 * GOAL_MISS_RATE:g} %: {100 * rate:.3f} %, "
+        f"{_verdict(rate <= GOAL_MISS_RATE)}",
+        f"machine cycles completed {summary['machine_cycles_completed']}, faults: "
+        f"{', '.join(summary['faults']) or 'none'}",
+    ]
+    return lines
+
+
+def _grant(grant: dict[str, Any] | None) -> str:
+    if not grant:
+        return "unknown"
+    parts = [f"SCHED_FIFO {grant['sched_fifo_priority']}"
+             if grant["sched_fifo_priority"] is not None else "SCHED_OTHER"]
+    if grant.get("cpus"):
+        parts.append(f"CPUs {grant['cpus']}")
+    if grant.get("memory_locked"):
+        parts.append("memory locked")
+    if grant.get("cpu_latency_limit_us") is not None:
+        parts.append(f"CPU wake-up latency <= {grant['cpu_latency_limit_us']} µs")
+    return ", ".join(parts + list(grant.get("notes", [])))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the session and print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of the run")
+    parser.add_argument("--interface", default=None, help="default: vcan0 if present, else unixcan")
+    parser.add_argument("--channel", default=None)
+    parser.add_argument("--pin", action="store_true",
+                        help="pin the firmware to the last CPU and the emulator to the first")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default: temporary)")
+    args = parser.parse_args(argv)
+    last_cpu = (os.cpu_count() or 1) - 1
+    pin_control = ("--cpu", str(last_cpu)) if args.pin else ()
+    through = ("--run-through-faults",)  # a fault (a starved host) must not end the measurement
+    pin_emulate = ("--cpu", "0") if args.pin else ()
+    with tempfile.TemporaryDirectory(prefix="realtime-loop-") as scratch:
+        options = SessionOptions(
+            out_dir=args.out or Path(scratch), interface=args.interface, channel=args.channel,
+            cycles=0, duration_s=args.seconds, control_args=(*through, *pin_control),
+            emulate_args=pin_emulate,
+        )
+        summary = run_session(options, timeout_s=args.seconds + 120.0)
+    if summary["timing"] is None:
+        print("the firmware wrote no timing; faults:", ", ".join(summary["faults"]))
+        return 1
+    print("\n".join(report(summary, args.seconds)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,349 @@
+"""Both emulated drives in real time on a python-can bus, serviced by a background thread.
+
+::
+
+    import can, drive_emulator
+
+    with drive_emulator.attach(can.Bus(interface="socketcan", channel="vcan0")) as drives:
+        ...  # node 1 (main) and node 2 (lift) answer any CANopen master on the bus
+
+One thread reads the bus and hands every frame to each drive's own view of it, as a shared
+bus would (a drive also sees what the other sends); then it services both drives, which
+brings their plants up to the wall clock and answers the frames. It wakes on every frame and
+at least every ``service_period_ns`` without one (except in the few hundred µs around the
+next expected SYNC, which it waits for, as a drive's cycle locked to SYNC would), so the
+plants keep moving in real time between SYNCs and the drives' own SYNC-loss and
+heartbeat-loss supervision keeps running when the master falls silent.
+
+A SYNC is handled as of its time on the bus (the frame's timestamp), so the drives sample
+their plants at the SYNC as real drives do, whatever the thread's wake-up latency; only their
+answer comes that much later. When the thread was held up and several SYNCs wait, only the
+latest is passed on: answering the others would put samples on the bus that are already
+stale, and a TPDO that would go out more than 0.8 ms after its SYNC is dropped.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from types import TracebackType
+from typing import Any, Final
+
+import can
+
+from drive_emulator.attach_io import DriveView, ServiceClock, ServiceStats
+from drive_emulator.config import DriveConfig, lift_drive_config, main_drive_config
+from drive_emulator.drive import ERROR_CODES, ServoDrive
+from drive_emulator.plant import BroachParams, CuttingLoad, WorkpieceParams
+from transports.clock import (
+    CpuLatencyRequest,
+    RealtimeGrant,
+    WallClock,
+    enter_realtime,
+)
+
+LOG = logging.getLogger(__name__)
+
+COB_SYNC: Final = 0x080
+ANSWER_WITHIN_NS: Final = 800_000  # a TPDO later than this after its SYNC is not sent
+MAX_DRAIN_FRAMES: Final = 256
+STOP_TIMEOUT_S: Final = 5.0
+LONG_GAP_NS: Final = 1_000_000
+LIFT_PARKED_M: Final = 0.700  # top of the 700 mm lift stroke, on its home cam
+MAX_SYNC_AGE_NS: Final = 5_000_000
+SYNC_GUARD_NS: Final = 300_000
+MIN_SYNC_PERIOD_NS, MAX_SYNC_PERIOD_NS = 500_000, 2_000_000
+
+
+def default_drives(seed: int = 1, material_factor: float = 1.0) -> tuple[DriveConfig, ...]:
+    """The main drive (node 1) with a workpiece to cut, ram at the bottom, and the lift drive
+    (node 2), parked up where the machine leaves it between cycles."""
+    cutting = CuttingLoad(BroachParams(), WorkpieceParams(material_factor=material_factor),
+                          seed=seed)
+    lift = replace(lift_drive_config(), start_position_m=LIFT_PARKED_M)
+    return main_drive_config(cutting), lift
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """What :func:`attach` runs and how.
+
+    Attributes:
+        drives: the drives on the bus, each with its own node-ID.
+        service_period_ns: service the drives at least this often when no frame arrives.
+        priority: SCHED_FIFO priority for the service thread; None stays SCHED_OTHER.
+        cpus: CPUs to pin the service thread to; None leaves its affinity alone.
+        cpu_latency_us: keep CPUs out of idle states slower than this to wake from while
+            running (PM QoS); None leaves them alone.
+        lock_memory: lock the process's memory in RAM (mlockall, process-wide).
+        manage_gc: freeze start-up objects and keep automatic collection off while running
+            (process-wide: for a process that does nothing else, such as ``broach emulate``).
+    """
+
+    drives: tuple[DriveConfig, ...] = field(default_factory=default_drives)
+    service_period_ns: int = 200_000
+    priority: int | None = None
+    cpus: tuple[int, ...] | None = None
+    cpu_latency_us: int | None = None
+    lock_memory: bool = False
+    manage_gc: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.drives:
+            raise ValueError("EmulatorConfig.drives must hold at least one drive")
+        nodes = [drive.node_id for drive in self.drives]
+        if len(set(nodes)) != len(nodes):
+            raise ValueError(f"EmulatorConfig.drives have duplicate node-IDs: {nodes}")
+        if not 10_000 <= self.service_period_ns <= 1_000_000:
+            raise ValueError("EmulatorConfig.service_period_ns must be 10_000..1_000_000, "
+                             f"got {self.service_period_ns}")
+
+
+class EmulatedDrives:
+    """The drives of an :class:`EmulatorConfig` on one bus, in real time once started.
+
+    Attributes:
+        drives: the :class:`ServoDrive` objects (after :meth:`start`).
+        stats: how regularly they were serviced.
+        error: what ended the service thread, None while it runs or when stopped.
+        on_failure: called from the service thread when an error ends it.
+    """
+
+    def __init__(self, bus: can.BusABC, config: EmulatorConfig | None = None,
+                 clock: WallClock | None = None) -> None:
+        self.bus = bus
+        self.config = config or EmulatorConfig()
+        self.clock = clock or WallClock()
+        self.drives: tuple[ServoDrive, ...] = ()
+        self.peak_cutting_force_n: list[float] = []
+        self.stats = ServiceStats()
+        self.grant: RealtimeGrant | None = None
+        self.error: BaseException | None = None
+        self.on_failure: Callable[[], None] | None = None
+        self.notes: list[str] = []
+        self._drive_clock = ServiceClock(self.clock)
+        self._last_sync_ns: int | None = None
+        self._sync_period_ns = 0
+        self._views: list[DriveView] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def running(self) -> bool:
+        """The service thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> EmulatedDrives:
+        """Power the drives on (each sends its boot-up message) and start servicing them."""
+        if self._thread is not None:
+            raise RuntimeError("the emulated drives were started already")
+        self._views = [DriveView(self.bus, cfg.node_id, self.clock) for cfg in self.config.drives]
+        for view in self._views:
+            view.peers = [other for other in self._views if other is not view]
+        self.drives = tuple(ServoDrive(view, self._drive_clock, cfg)
+                            for view, cfg in zip(self._views, self.config.drives, strict=True))
+        self.peak_cutting_force_n = [0.0] * len(self.drives)
+        self._thread = threading.Thread(target=self._serve, name="drive-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """Stop servicing (the drives fall silent, as if powered off); safe to call twice."""
+        self._stop.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout_s)
+            if thread.is_alive():
+                LOG.error("drive emulator thread did not stop within %g s", timeout_s)
+        for view in self._views:
+            view.shutdown()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until the service thread ends (stopped or failed); True if it has."""
+        thread = self._thread
+        if thread is None:
+            return True
+        thread.join(timeout_s)
+        return not thread.is_alive()
+
+    def __enter__(self) -> EmulatedDrives:
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------------ the thread
+    def _serve(self) -> None:
+        cfg = self.config
+        self.grant = enter_realtime(cfg.priority, cfg.cpus, lock=cfg.lock_memory)
+        self.notes = list(self.grant.notes)
+        latency = None if cfg.cpu_latency_us is None else CpuLatencyRequest(cfg.cpu_latency_us)
+        if latency is not None and not latency.granted:
+            self.notes.append(latency.note)
+        for note in self.notes:
+            LOG.warning("drive emulator: %s", note)
+        gc_was_enabled = gc.isenabled()
+        if cfg.manage_gc:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        try:
+            self._loop()
+        except BaseException as exc:  # reported by stop()'s caller through .error
+            self.error = exc
+            LOG.exception("drive emulator stopped by an error")
+            if self.on_failure is not None:
+                self.on_failure()
+        finally:
+            if latency is not None:
+                latency.close()
+            if cfg.manage_gc:
+                gc.unfreeze()
+                if gc_was_enabled:
+                    gc.enable()
+
+    def _loop(self) -> None:
+        bus, clock, views = self.bus, self.clock, self._views
+        period_ns = self.config.service_period_ns
+        stats, stop = self.stats, self._stop
+        last_ns = clock.now_ns()
+        next_ns = last_ns
+        while not stop.is_set():
+            remaining_ns = next_ns - clock.now_ns()
+            msg = bus.recv(remaining_ns / 1e9 if remaining_ns > 0 else 0.0)
+            now_ns = clock.now_ns()
+            batch: list[can.Message] = []
+            while msg is not None:
+                batch.append(msg)
+                if len(batch) >= MAX_DRAIN_FRAMES:
+                    break
+                msg = bus.recv(0.0)
+            last_sync = max((i for i, frame in enumerate(batch)
+                             if frame.arbitration_id == COB_SYNC), default=-1)
+            for index, frame in enumerate(batch):
+                if frame.arbitration_id == COB_SYNC and index != last_sync:
+                    stats.stale_syncs += 1  # answering it now would only send stale samples
+                    continue
+                for view in views:
+                    view.put(frame)
+                if index == last_sync:
+                    self._service_at_sync(frame.timestamp, now_ns)
+            self._service(None)
+            gap_ns = now_ns - last_ns
+            if gap_ns > stats.max_gap_ns:
+                stats.max_gap_ns = gap_ns
+            if gap_ns > LONG_GAP_NS:
+                stats.gaps_over_1ms += 1
+            stats.services += 1
+            stats.frames += len(batch)
+            last_ns = now_ns
+            next_ns = self._next_service_ns(now_ns + period_ns)
+
+    def _next_service_ns(self, due_ns: int) -> int:
+        """``due_ns``, unless it falls next to the SYNC expected then: wait for that instead.
+
+        A drive's own cycle free-runs only when SYNC stops; serviced just before a SYNC that
+        is a little late, the drive would run a free cycle and then the SYNC's a few µs apart.
+        """
+        last, period = self._last_sync_ns, self._sync_period_ns
+        if last is None or not MIN_SYNC_PERIOD_NS <= period <= MAX_SYNC_PERIOD_NS:
+            return due_ns
+        expected_ns = last + period
+        if expected_ns - SYNC_GUARD_NS <= due_ns < expected_ns + period // 2:
+            return expected_ns + period // 2
+        return due_ns
+
+    def _service_at_sync(self, sync_timestamp_s: float, received_ns: int) -> None:
+        """Service the drives as of the SYNC's time on the bus, as real drives sample at SYNC.
+
+        The frame's timestamp (the sender's or the kernel's, in epoch seconds) says how long
+        ago the SYNC was on the bus; an implausible age (another timebase) is replaced by the
+        time since the frame was read.
+        """
+        clock = self.clock
+        now_ns = clock.now_ns()  # read together with the epoch time: one moment, two timebases
+        age_ns = round((clock.epoch_s() - sync_timestamp_s) * 1e9)
+        age_ns = age_ns if 0 <= age_ns <= MAX_SYNC_AGE_NS else now_ns - received_ns
+        self.stats.sync_receive.add(age_ns // 1000)
+        sync_ns = now_ns - age_ns
+        if self._last_sync_ns is not None:
+            self._sync_period_ns = sync_ns - self._last_sync_ns
+        self._last_sync_ns = sync_ns
+        for view in self._views:
+            view.answer_by_ns = sync_ns + ANSWER_WITHIN_NS
+        self._service(sync_ns)
+        for view in self._views:
+            view.answer_by_ns = None
+        self.stats.sync_answer.add((clock.now_ns() - received_ns) // 1000)
+
+    def _service(self, at_ns: int | None) -> None:
+        """Service every drive with its clock at ``at_ns`` (None: the wall clock's present)."""
+        self._drive_clock.pinned_ns = at_ns
+        peaks = self.peak_cutting_force_n
+        with self._lock:
+            for index, drive in enumerate(self.drives):
+                drive.service()
+                force_n = drive.model.peak_cutting_force_n
+                if force_n > peaks[index]:
+                    peaks[index] = force_n
+        self._drive_clock.pinned_ns = None
+
+    # --------------------------------------------------------------------------- report
+    def summary(self) -> dict[str, Any]:
+        """The drives' states, EMCYs and the service figures, as JSON-ready values."""
+        with self._lock:
+            drives = [_drive_summary(drive) | {"peak_cutting_force_n": peak_n}
+                      for drive, peak_n in zip(self.drives, self.peak_cutting_force_n,
+                                               strict=True)]
+        stats = self.stats
+        return {
+            "drives": drives,
+            "services": stats.services,
+            "frames_received": stats.frames,
+            "service_period_us": self.config.service_period_ns // 1000,
+            "max_service_gap_us": stats.max_gap_ns // 1000,
+            "service_gaps_over_1ms": stats.gaps_over_1ms,
+            "stale_syncs_dropped": stats.stale_syncs,
+            "late_answers_dropped": sum(view.late_answers for view in self._views),
+            **stats.sync_receive.figures("sync_receive"),
+            **stats.sync_answer.figures("sync_answer"),
+            "scheduling": self.grant.as_dict() if self.grant is not None else None,
+            "notes": self.notes,
+            "error": repr(self.error) if self.error is not None else None,
+        }
+
+
+def _drive_summary(drive: ServoDrive) -> dict[str, Any]:
+    model = drive.model
+    return {
+        "node_id": drive.node_id,
+        "nmt_state": drive.nmt_state.name.lower(),
+        "power_state": drive.device.state.value,
+        "statusword": drive.statusword(),
+        "error_code": drive.error_code,
+        "sync_count": drive.sync_count,
+        "frames_ignored": drive.frames_ignored,
+        "position_m": model.position_m,
+        "velocity_m_s": model.velocity_m_s,
+        "emcy": [{"monotonic_ns": t_ns, "code": code,
+                  "meaning": ERROR_CODES.get(code, ("unknown",))[0]}
+                 for t_ns, code in drive.emcy_log],
+    }
+
+
+def attach(bus: can.BusABC, config: EmulatorConfig | None = None) -> EmulatedDrives:
+    """Both emulated drives (or those of ``config``) on ``bus``; start them, or use ``with``.
+
+    Args:
+        bus: Any python-can bus (``socketcan`` on vcan0/can0, ``unixcan``, ``virtual``...);
+            it stays the caller's: stopping the drives does not shut it down.
+        config: Drives and service settings; default :class:`EmulatorConfig`.
+    """
+    return EmulatedDrives(bus, config)

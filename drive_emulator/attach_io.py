@@ -1,0 +1,102 @@
+"""The service thread's plumbing: each drive's view of the shared bus, its clock, its figures.
+
+:class:`DriveView` is one drive's bus: the frames the service thread read for it, and sends
+that the other drives see too (as on a shared bus); :class:`ServiceClock` is the drives' clock,
+which the thread pins to a SYNC's time on the bus while they answer it; :class:`ServiceStats`
+says how regularly the drives were serviced.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import can
+
+from transports.clock import Histogram, WallClock
+
+COB_TPDO_FIRST, COB_TPDO_LAST = 0x181, 0x4FF
+
+
+class ServiceClock:
+    """The drives' clock: the wall clock, or a moment the service thread pins it to."""
+
+    def __init__(self, wall: WallClock) -> None:
+        self.wall = wall
+        self.pinned_ns: int | None = None
+        self._last_ns = wall.now_ns()
+
+    def now_ns(self) -> int:
+        """The pinned moment or the present; never earlier than a time already read."""
+        now_ns = self.pinned_ns if self.pinned_ns is not None else self.wall.now_ns()
+        self._last_ns = max(self._last_ns, now_ns)
+        return self._last_ns
+
+
+class DriveView(can.BusABC):
+    """One drive's view of the shared bus: frames queued by the service thread.
+
+    While the drive answers a SYNC, :attr:`answer_by_ns` is the latest moment its TPDOs may
+    go out: one that would go later (the thread was held up meanwhile) is dropped and counted
+    in :attr:`late_answers`, as a real drive, which never answers a SYNC a period late, would
+    simply have missed it; sent, it would be taken for the answer to a later SYNC.
+    """
+
+    def __init__(self, bus: can.BusABC, node_id: int, clock: WallClock) -> None:
+        self._bus = bus
+        self._clock = clock
+        self._frames: deque[can.Message] = deque()
+        self.peers: list[DriveView] = []
+        self.answer_by_ns: int | None = None
+        self.late_answers = 0
+        super().__init__(channel=bus.channel_info)
+        self.channel_info = f"node {node_id} view of {bus.channel_info}"
+
+    def put(self, msg: can.Message) -> None:
+        """Queue a frame for this drive."""
+        self._frames.append(msg)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send on the real bus; the other drives on it see the frame too."""
+        answer_by_ns = self.answer_by_ns
+        if (answer_by_ns is not None and COB_TPDO_FIRST <= msg.arbitration_id <= COB_TPDO_LAST
+                and self._clock.now_ns() > answer_by_ns):
+            self.late_answers += 1
+            return
+        self._bus.send(msg, timeout)
+        for peer in self.peers:
+            peer.put(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        frames = self._frames
+        return (frames.popleft() if frames else None), False
+
+    def shutdown(self) -> None:
+        """Forget the queued frames; the real bus stays open (it belongs to the caller)."""
+        self._frames.clear()
+        super().shutdown()
+
+
+@dataclass
+class ServiceStats:
+    """How regularly the drives were serviced and how fast they answered SYNC.
+
+    Attributes:
+        services: service rounds (both drives each).
+        frames: frames read from the bus.
+        max_gap_ns: longest time between two rounds.
+        gaps_over_1ms: rounds that came more than 1 ms after the previous one.
+        sync_receive: SYNC on the bus (its timestamp) to read by the thread, µs.
+        sync_answer: SYNC read to every drive serviced (their TPDOs sent), µs.
+        stale_syncs: SYNCs not passed on because a later one was already waiting (the thread
+            was held up): the drives answer the latest SYNC only, as they would have missed
+            the others.
+    """
+
+    services: int = 0
+    frames: int = 0
+    max_gap_ns: int = 0
+    gaps_over_1ms: int = 0
+    stale_syncs: int = 0
+    sync_receive: Histogram = field(default_factory=Histogram)
+    sync_answer: Histogram = field(default_factory=Histogram)

@@ -1,0 +1,285 @@
+"""The real-time runner, its timing statistics and the drives attached in a thread (in-process)."""
+
+from __future__ import annotations
+
+import itertools
+import uuid
+from collections.abc import Iterator
+
+import can
+import pytest
+
+import drive_emulator
+from controller_fw.config import FirmwareConfig
+from controller_fw.realtime import RealtimeOptions, RealtimeRunner
+from controller_fw.status import Phase
+from controller_fw.timing import TimingStats
+from dbc import load_contract
+from drive_emulator.attach import EmulatorConfig, default_drives
+from tools.cli import main
+from transports.clock import Histogram, WallClock
+
+PERIOD_NS = 1_000_000
+TIMEOUT_S = 10.0
+
+
+@pytest.fixture
+def virtual_channel() -> str:
+    """A python-can ``virtual`` channel no other test uses."""
+    return f"rt-{uuid.uuid4().hex}"
+
+
+@pytest.fixture
+def observer(virtual_channel: str) -> Iterator[can.BusABC]:
+    """A bus that watches the test's virtual channel."""
+    bus = can.Bus(interface="virtual", channel=virtual_channel)
+    yield bus
+    bus.shutdown()
+
+
+def _frames(bus: can.BusABC) -> list[can.Message]:
+    frames = []
+    while (msg := bus.recv(0.0)) is not None:
+        frames.append(msg)
+    return frames
+
+
+def _wait_for(bus: can.BusABC, cob_id: int, timeout_s: float = TIMEOUT_S) -> can.Message:
+    clock = WallClock()
+    give_up_ns = clock.now_ns() + round(timeout_s * 1e9)
+    while (remaining_ns := give_up_ns - clock.now_ns()) > 0:
+        msg = bus.recv(remaining_ns / 1e9)
+        if msg is not None and msg.arbitration_id == cob_id:
+            return msg
+    raise AssertionError(f"no frame 0x{cob_id:03X} within {timeout_s} s")
+
+
+# ------------------------------------------------------------------------------- statistics
+def test_histogram_percentiles_are_those_of_the_sorted_samples() -> None:
+    histogram = Histogram()
+    samples = [*range(1, 1001), 25_000]  # one beyond the last bin
+    for value in samples:
+        histogram.add(value)
+    assert histogram.percentile(0.5) == 501
+    assert histogram.percentile(0.99) == 991
+    assert histogram.max_us == 25_000
+    assert histogram.figures("x")["x_max_us"] == 25_000
+    assert histogram.percentile(1.0) == 25_000
+    assert Histogram().percentile(0.99) == 0
+
+
+def test_sync_jitter_is_the_period_deviation_and_lateness_the_deadline_miss() -> None:
+    stats = TimingStats(PERIOD_NS)
+    stats.record_sync(0, 10_000)  # 10 µs late
+    stats.record_sync(PERIOD_NS, PERIOD_NS + 40_000)  # period 1.030 ms
+    stats.record_sync(3 * PERIOD_NS, 3 * PERIOD_NS, slots=2)  # one slot skipped, period 2 T
+    assert stats.lateness.max_us == 40
+    assert stats.jitter.count == 2
+    assert stats.jitter.max_us == 40  # |2.960 ms - 2 T| for the skipped slot
+    assert stats.take_window() == (40, 40)
+    assert stats.take_window() == (0, 0)
+
+
+def test_consecutive_missed_deadlines_form_runs_that_end_with_a_met_one() -> None:
+    stats = TimingStats(PERIOD_NS)
+    assert stats.record_deadline(met=False) == 1
+    assert stats.record_deadline(met=False, skipped_slots=3) == 5
+    assert stats.record_deadline(met=True) == 0
+    assert stats.record_deadline(met=True, skipped_slots=2) == 2
+    assert stats.overruns == 7
+    assert stats.skipped_syncs == 5
+    assert stats.max_consecutive_overruns == 5
+    assert stats.consecutive_overruns == 0
+
+
+def test_tpdo_outcomes_are_counted_per_drive() -> None:
+    stats = TimingStats(PERIOD_NS)
+    stats.record_tpdos(on_time={1, 2}, late=set(), expected={1, 2})
+    stats.record_tpdos(on_time={1}, late={2}, expected={1, 2})
+    stats.record_tpdos(on_time=set(), late=set(), expected={1, 2})
+    summary = stats.summary()
+    assert summary["tpdo"] == {"1": {"on_time": 2, "late": 0, "missing": 1},
+                               "2": {"on_time": 1, "late": 1, "missing": 1}}
+    assert summary["missed_tpdo_cycles"] == 2
+
+
+def test_ctrl_timing_carries_the_window_p99_max_overruns_and_missed_tpdos() -> None:
+    codec = load_contract().codec("CTRL_TIMING")
+    stats = TimingStats(PERIOD_NS)
+    for k in range(101):
+        stats.record_sync(k * PERIOD_NS, k * PERIOD_NS + (70_000 if k == 50 else 0))
+    stats.record_deadline(met=False, skipped_slots=2)
+    stats.record_tpdos(on_time=set(), late=set(), expected={1})
+    p99_us, max_us, overruns, missed = codec.decode(stats.timing_frame(codec))
+    assert (p99_us, max_us, overruns, missed) == (70, 70, 3, 1)
+
+
+# ----------------------------------------------------------------------------- the runner
+def _runner(channel: str, options: RealtimeOptions) -> tuple[RealtimeRunner, can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    return RealtimeRunner(bus, FirmwareConfig(), options), bus
+
+
+@pytest.mark.realtime
+def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
+    virtual_channel: str, observer: can.BusABC
+) -> None:
+    options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
+                              max_duration_ns=300_000_000, stop_linger_ns=0)
+    runner, bus = _runner(virtual_channel, options)
+    try:
+        report = runner.run()
+    finally:
+        runner.view.shutdown()
+        bus.shutdown()
+    frames = _frames(observer)
+    syncs = [msg.timestamp for msg in frames if msg.arbitration_id == 0x080]
+    assert report.stopped_by == "duration reached"
+    assert runner.firmware.status.phase is Phase.ESTOP  # still booting: nothing answered
+    assert len(syncs) == report.timing["cycles"]
+    assert 250 <= len(syncs) <= 302
+    periods_s = sorted(b - a for a, b in itertools.pairwise(syncs))
+    assert periods_s[len(periods_s) // 2] == pytest.approx(1e-3, abs=1e-4)
+    assert periods_s[0] > 0.5e-3  # slots that passed are skipped, never sent in a burst
+    timing = [msg for msg in frames if msg.arbitration_id == 0x3FF]
+    assert len(timing) == report.timing["cycles"] // 100
+    assert report.timing["deadlines"] == report.timing["cycles"] + report.timing["skipped_syncs"]
+    assert set(report.as_dict()["scheduling"]) >= {"sched_fifo_priority", "notes"}
+
+
+@pytest.mark.realtime
+def test_missed_deadlines_are_counted_and_n_in_a_row_fault_the_firmware(
+    virtual_channel: str, observer: can.BusABC
+) -> None:
+    options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
+                              max_consecutive_overruns=4, stop_linger_ns=20_000_000,
+                              max_duration_ns=2_000_000_000)
+    runner, bus = _runner(virtual_channel, options)
+    firmware, clock = runner.firmware, WallClock()
+    real_cycle = firmware.cycle
+
+    def overloaded_cycle() -> None:  # 1.5 periods of compute while booting, then normal
+        real_cycle()
+        if firmware.status.phase is not Phase.FAULT:
+            clock.sleep_until_ns(clock.now_ns() + 1_500_000, spin_ns=1_500_000)
+
+    firmware.cycle = overloaded_cycle  # type: ignore[method-assign]
+    try:
+        report = runner.run()
+    finally:
+        runner.view.shutdown()
+        bus.shutdown()
+    assert firmware.status.phase is Phase.FAULT
+    assert firmware.status.fault is not None
+    assert "consecutive missed deadlines" in firmware.status.fault
+    assert report.stopped_by == "fault"
+    assert report.timing["overruns"] >= 4
+    assert report.timing["max_consecutive_overruns"] >= 4
+    syncs = [msg.timestamp for msg in _frames(observer) if msg.arbitration_id == 0x080]
+    assert min(b - a for a, b in itertools.pairwise(syncs)) > 0.5e-3
+
+
+@pytest.mark.realtime
+def test_the_loop_can_run_through_a_fault_until_its_duration(virtual_channel: str) -> None:
+    options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
+                              max_consecutive_overruns=1, run_through_faults=True,
+                              max_duration_ns=200_000_000, stop_linger_ns=0)
+    runner, bus = _runner(virtual_channel, options)
+    runner.firmware.fail("a fault at the start")
+    try:
+        report = runner.run()
+    finally:
+        runner.view.shutdown()
+        bus.shutdown()
+    assert runner.firmware.status.phase is Phase.FAULT
+    assert report.stopped_by == "duration reached"
+    assert report.timing["deadlines"] >= 150
+
+
+def test_a_stop_request_ends_the_run_after_an_emergency_stop(virtual_channel: str) -> None:
+    options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
+                              stop_linger_ns=10_000_000, max_duration_ns=5_000_000_000)
+    runner, bus = _runner(virtual_channel, options)
+    runner.request("estop")
+    try:
+        report = runner.run()
+    finally:
+        runner.view.shutdown()
+        bus.shutdown()
+    assert report.stopped_by == "emergency stop requested"
+    assert runner.firmware.status.phase is Phase.ESTOP
+    assert report.timing["cycles"] < 100
+    with pytest.raises(ValueError, match="unknown request"):
+        runner.request("pause")
+
+
+# ----------------------------------------------------------------------- attached drives
+@pytest.mark.realtime
+def test_attached_drives_boot_and_answer_sdo_and_sync(virtual_channel: str,
+                                                      observer: can.BusABC) -> None:
+    bus = can.Bus(interface="virtual", channel=virtual_channel)
+    try:
+        with drive_emulator.attach(bus) as drives:
+            assert drives.running
+            for node in (1, 2):
+                assert _wait_for(observer, 0x700 + node).data == b"\x00"  # boot-up
+            observer.send(can.Message(arbitration_id=0x602, is_extended_id=False,
+                                      data=b"\x40\x00\x10\x00\x00\x00\x00\x00"))
+            answer = _wait_for(observer, 0x582)
+            assert int.from_bytes(answer.data[4:8], "little") == 0x00020192  # CiA 402 servo
+            observer.send(can.Message(arbitration_id=0x000, is_extended_id=False, data=b"\x01\x01"))
+            observer.send(can.Message(arbitration_id=0x080, is_extended_id=False, data=b""))
+            assert len(_wait_for(observer, 0x181).data) == 8
+        assert drives.wait(timeout_s=0.0)  # the service thread has ended
+        summary = drives.summary()
+    finally:
+        bus.shutdown()
+    assert [drive["node_id"] for drive in summary["drives"]] == [1, 2]
+    assert summary["drives"][0]["nmt_state"] == "operational"
+    assert summary["sync_answer_max_us"] >= 0
+    assert summary["error"] is None
+
+
+@pytest.mark.realtime
+def test_the_service_loop_keeps_running_when_the_bus_falls_silent(virtual_channel: str,
+                                                                  observer: can.BusABC) -> None:
+    bus = can.Bus(interface="virtual", channel=virtual_channel)
+    config = EmulatorConfig(service_period_ns=200_000)
+    try:
+        with drive_emulator.attach(bus, config) as drives:
+            _wait_for(observer, 0x702)
+            before = drives.stats.services
+            clock = WallClock()
+            give_up_ns = clock.now_ns() + round(TIMEOUT_S * 1e9)
+            while drives.stats.services < before + 100 and clock.now_ns() < give_up_ns:
+                observer.recv(0.01)  # waits; nobody sends
+            assert drives.stats.services >= before + 100
+    finally:
+        bus.shutdown()
+
+
+def test_attach_rejects_duplicate_node_ids() -> None:
+    cfg = default_drives()[0]
+    with pytest.raises(ValueError, match="duplicate node-IDs"):
+        EmulatorConfig(drives=(cfg, cfg))
+
+
+# --------------------------------------------------------------------------- command lines
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["control", "-i", "virtual", "-c", "x", "--cycles", "-1"], "--cycles must be >= 0"),
+        (["control", "-i", "virtual", "-c", "x", "--config", "/nonexistent/fw.toml"],
+         "/nonexistent/fw.toml"),
+        (["control", "-i", "virtual", "-c", "x", "--spin-us", "-5"], "spin_ns must be >= 0"),
+        (["emulate", "-i", "virtual", "-c", "x", "--service-period-us", "5"],
+         "--service-period-us must be 10..1000"),
+        (["emulate", "-i", "virtual", "-c", "x", "--sync-loss-factor", "1"],
+         "--sync-loss-factor must be >= 1.5"),
+        (["bench", "--realtime", "--cycles", "-2"], "--cycles must be >= 0"),
+    ],
+)
+def test_bad_real_time_options_exit_2_naming_them(argv: list[str], message: str,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    assert message in capsys.readouterr().out

@@ -1,0 +1,214 @@
+"""``broach control``: the controller firmware in real time at 1 kHz on a CAN bus.
+
+Brings the drives up and runs ``--cycles`` machine cycles (0: until stopped) with SYNC at
+absolute deadlines (:mod:`controller_fw.realtime`). The first SIGINT finishes the running
+machine cycle, a second one (or SIGTERM) quick-stops every axis; the loop then keeps SYNC
+going until the quick stops have run, and ends. ``--summary`` writes the firmware's figures
+and the loop's timing as JSON; CTRL_TIMING carries the timing on the bus every 100 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+from dataclasses import replace
+from pathlib import Path
+from types import FrameType
+from typing import Any, Final
+
+from rich.console import Console
+from rich.table import Table
+
+from controller_fw.config import FirmwareConfig
+from controller_fw.errors import FirmwareError
+from controller_fw.firmware import Firmware
+from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
+from controller_fw.status import Phase
+from tools.args import positive_float
+from tools.emulate_cmd import add_realtime_options, bus_stats
+from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
+from tools.procs import die_with_parent
+
+DEFAULT_PRIORITY: Final = 80
+STROKE_MAX_MM: Final = 1235.0
+EXIT_INTERRUPTED: Final = 130
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``control`` to the ``broach`` subcommands."""
+    parser = sub.add_parser(
+        "control", help="run the controller firmware in real time on a CAN bus",
+        description="Run the controller firmware at 1 kHz against the wall clock: bring the "
+        "drives up and run machine cycles, SYNC at absolute deadlines.",
+    )
+    add_bus_options(parser)
+    parser.add_argument("--config", type=Path, default=None,
+                        help="firmware configuration (TOML); default: the built-in one")
+    parser.add_argument("--cycles", type=int, default=None,
+                        help="machine cycles to run, 0 = until stopped (default: the config's)")
+    parser.add_argument("--stroke-mm", type=positive_float("stroke-mm", STROKE_MAX_MM),
+                        default=None, help="main stroke, mm (default: the config's)")
+    parser.add_argument("--cut-speed", type=positive_float("cut-speed", 300.0), default=None,
+                        metavar="MM_S", help="cutting speed, mm/s (default: the config's)")
+    parser.add_argument("--return-speed", type=positive_float("return-speed", 300.0),
+                        default=None, metavar="MM_S", help="return speed, mm/s")
+    parser.add_argument("--no-lift", action="store_true",
+                        help="main stroke only: no lift axis, no clamp")
+    parser.add_argument("--duration", type=positive_float("duration", 86_400.0), default=None,
+                        metavar="S", help="quick-stop and end after S seconds")
+    loop = parser.add_argument_group("loop timing")
+    loop.add_argument("--spin-us", type=int, default=200,
+                      help="busy-wait before each deadline, µs (default 200)")
+    loop.add_argument("--tpdo-wait-us", type=int, default=600,
+                      help="latest cycle() after SYNC when TPDOs are missing, µs (default 600)")
+    loop.add_argument("--max-overruns", type=int, default=10,
+                      help="consecutive missed deadlines that fault the firmware (default 10)")
+    loop.add_argument("--run-through-faults", action="store_true",
+                      help="with --duration: keep the loop (and its timing figures) going after "
+                      "a fault until the duration, the axes quick-stopped")
+    add_realtime_options(parser, DEFAULT_PRIORITY)
+    parser.set_defaults(handler=run)
+
+
+def firmware_config(args: argparse.Namespace) -> FirmwareConfig:
+    """The configuration the options describe (``--config`` first, then the overrides)."""
+    if args.config is not None:
+        from controller_fw.config_file import load_config
+
+        config = load_config(args.config)
+    else:
+        config = FirmwareConfig()
+    if args.no_lift:
+        config = replace(config, lift=None)
+    if args.cycles is not None:
+        config = replace(config, cycles=args.cycles)
+    stroke = config.stroke
+    if args.stroke_mm is not None:
+        stroke = replace(stroke, stroke_m=args.stroke_mm / 1e3)
+    if args.cut_speed is not None:
+        stroke = replace(stroke, cut=replace(stroke.cut, velocity_m_s=args.cut_speed / 1e3))
+    if args.return_speed is not None:
+        stroke = replace(stroke, ret=replace(stroke.ret, velocity_m_s=args.return_speed / 1e3))
+    return replace(config, stroke=stroke)
+
+
+def realtime_options(args: argparse.Namespace) -> RealtimeOptions:
+    """The loop options the command line describes."""
+    return RealtimeOptions(
+        spin_ns=args.spin_us * 1000, tpdo_wait_ns=args.tpdo_wait_us * 1000,
+        max_consecutive_overruns=args.max_overruns,
+        priority=None if args.no_rt else args.priority,
+        cpus=tuple(args.cpu) if args.cpu else None,
+        cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
+        max_duration_ns=None if args.duration is None else round(args.duration * 1e9),
+        run_through_faults=args.run_through_faults,
+    )
+
+
+def run(args: argparse.Namespace, console: Console) -> int:
+    """Run the firmware; 0 when done, 1 on a fault, 2 on bad options, 130 when interrupted."""
+    if args.parent_pid is not None:
+        die_with_parent(args.parent_pid)
+    if args.cycles is not None and args.cycles < 0:
+        console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
+        return 2
+    try:
+        config = firmware_config(args)
+        options = realtime_options(args)
+    except (FirmwareError, ValueError) as exc:  # a bad file, key or option value
+        console.print(f"[red]{exc}")
+        return 2
+    try:
+        bus = open_bus(args)
+    except BusOpenError as exc:
+        console.print(f"[red]{exc}")
+        return 1
+    where = describe_bus(args)
+    try:
+        runner = RealtimeRunner(bus, config, options)
+        interrupts = 0
+
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            nonlocal interrupts
+            interrupts += 1
+            first_sigint = signum == signal.SIGINT and interrupts == 1
+            runner.request("finish" if first_sigint else "estop")
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            console.print(f"controller on {where}: {config.cycles or 'endless'} machine "
+                          f"cycle(s); Ctrl-C finishes the cycle, twice quick-stops")
+            report = runner.run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            runner.view.shutdown()
+        stats = bus_stats(bus)
+    finally:
+        bus.shutdown()
+    summary = {"bus": where, "bus_stats": stats, "firmware": firmware_summary(runner.firmware),
+               "realtime": report.as_dict()}
+    if args.summary is not None:
+        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+    _print(console, runner.firmware, report)
+    return exit_code(runner.firmware, report)
+
+
+def exit_code(firmware: Firmware, report: RealtimeReport) -> int:
+    """0 when done (or stopped by ``--duration``), 1 on a fault, 130 when interrupted."""
+    phase = firmware.status.phase
+    if phase is Phase.FAULT:
+        return 1
+    if report.stopped_by in ("done", "duration reached", "finish requested"):
+        return 0
+    return EXIT_INTERRUPTED
+
+
+def firmware_summary(firmware: Firmware) -> dict[str, Any]:
+    """The firmware's own figures: phase, fault, cycles, drives, as JSON-ready values."""
+    status, sequencer = firmware.status, firmware.sequencer
+    drives = []
+    for drive in firmware.drives:
+        feedback, scaling = drive.feedback, drive.scaling
+        drives.append({
+            "node_id": drive.node_id, "axis": drive.axis.name, "nmt_state": drive.nmt_state,
+            "tpdo1_received_cycles": feedback.received_cycles,
+            "tpdo1_missed_cycles": feedback.missed_cycles,
+            "emcy": [{"code": code, "error_register": register} for code, register in drive.emcy],
+            "mm_per_increment": scaling.metres_per_increment * 1e3 if scaling else None,
+        })
+    return {
+        "phase": status.phase.value, "fault": status.fault,
+        "fault_monotonic_ns": status.fault_ns, "cycles": status.cycle,
+        "sync_overruns": status.sync_overruns, "run_start_monotonic_ns": status.run_start_ns,
+        "done_monotonic_ns": status.done_ns, "messages": status.messages,
+        "machine_cycles_completed": sequencer.cycles_completed,
+        "planned_cycle_s": sequencer.planned_cycle_s,
+        "step_durations_s": [list(step) for step in sequencer.step_durations_s],
+        "drives": drives,
+    }
+
+
+def _print(console: Console, firmware: Firmware, report: RealtimeReport) -> None:
+    t = report.timing
+    table = Table(title="controller, real time")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    rows = [
+        ("phase", firmware.status.phase.value),
+        ("machine cycles completed", str(firmware.sequencer.cycles_completed)),
+        ("ended by", report.stopped_by),
+        ("SYNC jitter p50 / p99 / p99.9 / max",
+         f"{t['sync_jitter_p50_us']} / {t['sync_jitter_p99_us']} / "
+         f"{t['sync_jitter_p999_us']} / {t['sync_jitter_max_us']} µs"),
+        ("missed deadlines", f"{t['overruns']} of {t['deadlines']} "
+                             f"({100 * t['missed_deadline_rate']:.3f} %)"),
+        ("cycles with a late or missing TPDO", str(t["missed_tpdo_cycles"])),
+        ("compute p50 / max", f"{t['compute_p50_us']} / {t['compute_max_us']} µs"),
+        ("scheduling", report.grant.describe()),
+        ("fault", firmware.status.fault or "none"),
+    ]
+    for name, value in rows:
+        table.add_row(name, value)
+    console.print(table)

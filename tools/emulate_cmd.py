@@ -1,0 +1,151 @@
+"""``broach emulate``: both emulated drives in real time on a CAN bus until stopped.
+
+Node 1 (main, with a workpiece to cut) and node 2 (lift) answer any CANopen master on the bus
+(``broach control``, a real controller, canopen's tools); SIGINT or SIGTERM stops them
+cleanly. ``--summary`` writes the drives' states, EMCYs and service figures as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import signal
+import threading
+from dataclasses import replace
+from functools import partial
+from pathlib import Path
+from typing import Final
+
+import can
+from rich.console import Console
+from rich.table import Table
+
+from drive_emulator.attach import EmulatorConfig, attach, default_drives
+from tools.args import positive_float, seed
+from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
+from tools.procs import die_with_parent
+from transports.clock import RealtimeGrant
+
+STOP_SIGNALS: Final = {signal.SIGINT, signal.SIGTERM}
+DEFAULT_PRIORITY: Final = 70
+
+
+def add_realtime_options(parser: argparse.ArgumentParser, default_priority: int) -> None:
+    """``--priority``, ``--no-rt``, ``--cpu`` and the session plumbing options."""
+    group = parser.add_argument_group("real time")
+    group.add_argument("--priority", type=int, default=default_priority,
+                       help=f"SCHED_FIFO priority to ask for (default {default_priority})")
+    group.add_argument("--no-rt", action="store_true",
+                       help="stay SCHED_OTHER (do not ask for SCHED_FIFO)")
+    group.add_argument("--cpu", type=int, action="append", default=None, metavar="N",
+                       help="pin the real-time thread to CPU N (repeatable)")
+    group.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    group.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    group.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``emulate`` to the ``broach`` subcommands."""
+    parser = sub.add_parser(
+        "emulate", help="run both emulated drives in real time on a CAN bus until stopped",
+        description="Run the emulated main (node 1) and lift (node 2) drives against the wall "
+        "clock on a CAN bus (vcan0, can0, unixcan...) until SIGINT or SIGTERM.",
+    )
+    add_bus_options(parser)
+    parser.add_argument("--seed", type=seed, default=1,
+                        help="seed of the workpiece's per-tooth scatter (default 1)")
+    parser.add_argument("--material-factor", type=positive_float("material-factor", 3.0),
+                        default=1.0, help="workpiece material factor Kw (default 1.0)")
+    parser.add_argument("--no-lift", action="store_true", help="emulate the main drive only")
+    parser.add_argument("--sync-loss-factor", type=positive_float("sync-loss-factor", 1000.0),
+                        default=None, metavar="F",
+                        help="SYNC missing for F cycle periods (0x1006) is SYNC loss "
+                        "(default: the drives' own, 3)")
+    parser.add_argument("--service-period-us", type=int, default=200,
+                        help="service the drives at least this often, µs (default 200)")
+    add_realtime_options(parser, DEFAULT_PRIORITY)
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace, console: Console) -> int:
+    """Emulate until stopped; 1 if the bus cannot be opened or the emulator failed."""
+    if args.parent_pid is not None:
+        die_with_parent(args.parent_pid)
+    if not 10 <= args.service_period_us <= 1000:
+        console.print(f"[red]--service-period-us must be 10..1000, got {args.service_period_us}")
+        return 2
+    drives = default_drives(args.seed, args.material_factor)
+    if args.sync_loss_factor is not None:
+        if args.sync_loss_factor < 1.5:
+            console.print(f"[red]--sync-loss-factor must be >= 1.5, got {args.sync_loss_factor}")
+            return 2
+        drives = tuple(replace(cfg, sync_loss_factor=args.sync_loss_factor) for cfg in drives)
+    config = EmulatorConfig(
+        drives=drives[:1] if args.no_lift else drives,
+        service_period_ns=args.service_period_us * 1000,
+        priority=None if args.no_rt else args.priority,
+        cpus=tuple(args.cpu) if args.cpu else None, manage_gc=True,
+        cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
+    )
+    try:
+        bus = open_bus(args)
+    except BusOpenError as exc:
+        console.print(f"[red]{exc}")
+        return 1
+    where = describe_bus(args)
+    # The main thread blocks in sigwait: it never wakes to take the GIL from the service
+    # thread (on a loaded machine a waking SCHED_OTHER thread can hold that one up for ms).
+    previous_mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        emulator = attach(bus, config)
+        main_thread = threading.main_thread().ident
+        assert main_thread is not None
+        emulator.on_failure = partial(signal.pthread_kill, main_thread, signal.SIGTERM)
+        emulator.start()
+        try:
+            nodes = ", ".join(f"node {cfg.node_id}" for cfg in config.drives)
+            console.print(f"emulating {nodes} on {where} (pid {os.getpid()}); "
+                          "Ctrl-C or SIGTERM stops")
+            if args.ready_file is not None:
+                args.ready_file.write_text(f"{os.getpid()}\n")
+            signal.sigwait(STOP_SIGNALS)
+        finally:
+            emulator.stop()
+        summary = emulator.summary()
+        summary["bus_stats"] = bus_stats(bus)
+    finally:
+        bus.shutdown()
+        while signal.sigtimedwait(STOP_SIGNALS, 0) is not None:
+            pass  # a second stop signal must not kill the process once the mask is lifted
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
+    summary["bus"] = where
+    if args.summary is not None:
+        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+    _print(console, summary, emulator.grant)
+    return 1 if summary["error"] else 0
+
+
+def bus_stats(bus: can.BusABC) -> dict[str, int] | None:
+    """The bus's own counters (``unixcan`` has them: frames sent, dropped, gaps), if any."""
+    stats = getattr(bus, "stats", None)
+    if stats is None or not dataclasses.is_dataclass(stats) or isinstance(stats, type):
+        return None
+    return {field.name: getattr(stats, field.name) for field in dataclasses.fields(stats)}
+
+
+def _print(console: Console, summary: dict[str, object], grant: RealtimeGrant | None) -> None:
+    table = Table(title="emulated drives")
+    for column in ("node", "NMT", "power state", "SYNCs", "EMCY"):
+        table.add_column(column)
+    drives = summary["drives"]
+    assert isinstance(drives, list)
+    for drive in drives:
+        emcy = ", ".join(f"0x{e['code']:04X} {e['meaning']}" for e in drive["emcy"]) or "none"
+        table.add_row(str(drive["node_id"]), drive["nmt_state"], drive["power_state"],
+                      str(drive["sync_count"]), emcy)
+    console.print(table)
+    console.print(f"services {summary['services']}, longest gap "
+                  f"{summary['max_service_gap_us']} µs; "
+                  f"{grant.describe() if grant is not None else 'not started'}")

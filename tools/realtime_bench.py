@@ -1,0 +1,387 @@
+"""``broach bench --realtime``: emulator and firmware as separate processes at 1 kHz.
+
+A session puts the CAN log recorder on the bus (a thread of this process), starts
+``broach emulate`` and waits until its drives are up, then starts ``broach control`` (and
+``broach dashboard`` when asked and available), all children in one process group that dies
+with this process. It runs until the firmware ends (N machine cycles done, a fault, its
+``--duration``) or it is stopped, then tears down in order (firmware, emulator, the rest),
+removes the ``unixcan`` sockets it leaves, and writes ``summary.json`` from the children's
+summaries and the CAN log.
+
+The bus is ``--interface/--channel`` when given, else SocketCAN ``vcan0`` when the machine
+has it, else the cross-process ``unixcan`` bus on a channel of its own, with the Unix
+datagram queue deepened for the session where permitted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import select
+import signal
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any, Final
+
+import can
+from rich.console import Console
+
+from tools.procs import (
+    MachineLock,
+    ProcessGroup,
+    QlenChange,
+    raise_unix_dgram_qlen,
+    remove_unixcan_channel,
+    vcan0_present,
+)
+from tools.realtime_log import BusRecorder, Predicate
+from tools.realtime_summary import print_summary, session_summary
+from transports.unixcan import default_directory
+
+SESSION_QLEN: Final = 256
+READY_TIMEOUT_S: Final = 60.0
+FIRMWARE_STOP_TIMEOUT_S: Final = 10.0
+CHILD_STOP_TIMEOUT_S: Final = 5.0
+POLL_S: Final = 0.05
+
+
+class SessionError(RuntimeError):
+    """A bench session could not be started; the message says which part and why."""
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """What a real-time bench session runs.
+
+    Attributes:
+        out_dir: run folder: can.log, summary.json, each child's summary and output.
+        interface: python-can interface; None picks vcan0 or unixcan.
+        channel: channel on that interface; None: vcan0, or a fresh unixcan channel.
+        cycles: machine cycles the firmware runs (0: until stopped).
+        stroke_mm, cut_speed_mm_s, return_speed_mm_s: overrides of the firmware's stroke.
+        seed, material_factor: the workpiece of the emulated main drive.
+        config_path: firmware configuration (TOML) for ``broach control --config``.
+        no_lift: main stroke only, no lift drive.
+        duration_s: the firmware quick-stops and ends after this long.
+        dashboard: also start ``broach dashboard`` on the bus, in this terminal.
+        log_formats: CAN log suffixes (``.log``, ``.blf``).
+        sync_loss_factor: the drives' SYNC-loss detection in cycle periods (None: theirs, 3).
+        max_overruns: consecutive missed deadlines that fault the firmware (None: its 10).
+            Both defaults tolerate the 3–8 ms a shared virtual machine's host takes a vCPU
+            away about once a second, which would otherwise stop the machine.
+        lock_timeout_s: wait this long for another real-time session on this machine to end
+            (None: do not wait for one, run alongside).
+        control_args, emulate_args: further options for the two children.
+    """
+
+    out_dir: Path
+    interface: str | None = None
+    channel: str | None = None
+    cycles: int = 1
+    stroke_mm: float | None = None
+    cut_speed_mm_s: float | None = None
+    return_speed_mm_s: float | None = None
+    seed: int = 1
+    material_factor: float = 1.0
+    config_path: Path | None = None
+    no_lift: bool = False
+    duration_s: float | None = None
+    dashboard: bool = False
+    log_formats: tuple[str, ...] = (".log",)
+    sync_loss_factor: float | None = 20.0
+    max_overruns: int | None = 20
+    lock_timeout_s: float | None = 600.0
+    control_args: tuple[str, ...] = ()
+    emulate_args: tuple[str, ...] = field(default_factory=tuple)
+
+
+def choose_bus(interface: str | None, channel: str | None) -> tuple[str, str]:
+    """(interface, channel): as given, else vcan0 when present, else a fresh unixcan channel."""
+    if interface is not None:
+        if channel is None:
+            channel = "vcan0" if interface == "socketcan" else f"bench-{os.getpid()}"
+        return interface, channel
+    if channel == "vcan0" or (channel is None and vcan0_present()):
+        return "socketcan", channel or "vcan0"
+    return "unixcan", channel or f"bench-{os.getpid()}-{secrets.token_hex(3)}"
+
+
+class RealtimeSession:
+    """One bench session: start, watch the bus, stop; usable as a context manager."""
+
+    def __init__(self, options: SessionOptions) -> None:
+        self.options = options
+        self.interface, self.channel = choose_bus(options.interface, options.channel)
+        self.out_dir = options.out_dir
+        self.group = ProcessGroup()
+        self.bus: can.BusABC | None = None
+        self.recorder: BusRecorder | None = None
+        self.qlen: QlenChange | None = None
+        self.notes: list[str] = []
+        self.summary: dict[str, Any] | None = None
+        self.lock = MachineLock()
+        self._stopped = False
+
+    def _path(self, name: str) -> Path:
+        return self.out_dir / name
+
+    def _cli(self, command: str, *args: str) -> list[str]:
+        return [sys.executable, "-m", "tools.cli", command, "--interface", self.interface,
+                "--channel", self.channel, *args]
+
+    # ---------------------------------------------------------------------------- start
+    def start(self) -> RealtimeSession:
+        """Start the recorder, the emulator (and wait until it is up), then the firmware."""
+        opts = self.options
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if opts.lock_timeout_s is not None:
+            try:
+                waited_s = self.lock.acquire(opts.lock_timeout_s)
+            except TimeoutError as exc:
+                raise SessionError(str(exc)) from exc
+            if waited_s >= 1.0:
+                self.notes.append(f"waited {waited_s:.0f} s for another real-time session")
+        for name in ("emulator.json", "firmware.json", "emulator.ready", "summary.json"):
+            self._path(name).unlink(missing_ok=True)
+        if self.interface == "unixcan":
+            self.qlen = raise_unix_dgram_qlen(SESSION_QLEN)
+            self.notes.append(self.qlen.note)
+        try:
+            self.bus = can.Bus(interface=self.interface, channel=self.channel)
+        except Exception as exc:  # each interface raises its own errors
+            raise SessionError(f"cannot open {self.interface}:{self.channel}: {exc}") from exc
+        writers: list[can.Listener] = [can.Logger(self._path(f"can{suffix}"))
+                                       for suffix in opts.log_formats]
+        self.recorder = BusRecorder(self.bus, writers).start()
+        parent = ("--parent-pid", str(os.getpid()))
+        self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
+                         output=self._path("emulator.out"))
+        self._wait_ready()
+        self.group.spawn("firmware", self._cli("control", *parent, *self._control_args()),
+                         output=self._path("firmware.out"))
+        if opts.dashboard:
+            self._start_dashboard()
+        return self
+
+    def _emulate_args(self) -> list[str]:
+        opts = self.options
+        args = ["--seed", str(opts.seed), "--material-factor", repr(opts.material_factor),
+                "--summary", str(self._path("emulator.json")),
+                "--ready-file", str(self._path("emulator.ready"))]
+        if opts.no_lift:
+            args.append("--no-lift")
+        if opts.sync_loss_factor is not None:
+            args += ["--sync-loss-factor", repr(opts.sync_loss_factor)]
+        return [*args, *opts.emulate_args]
+
+    def _control_args(self) -> list[str]:
+        opts = self.options
+        args = ["--cycles", str(opts.cycles), "--summary", str(self._path("firmware.json"))]
+        for flag, value in (("--stroke-mm", opts.stroke_mm), ("--cut-speed", opts.cut_speed_mm_s),
+                            ("--return-speed", opts.return_speed_mm_s),
+                            ("--duration", opts.duration_s)):
+            if value is not None:
+                args += [flag, repr(value)]
+        if opts.config_path is not None:
+            args += ["--config", str(opts.config_path)]
+        if opts.no_lift:
+            args.append("--no-lift")
+        if opts.max_overruns is not None:
+            args += ["--max-overruns", str(opts.max_overruns)]
+        return [*args, *opts.control_args]
+
+    def _wait_ready(self) -> None:
+        ready, waiter = self._path("emulator.ready"), threading.Event()
+        for _ in range(round(READY_TIMEOUT_S / POLL_S)):
+            if ready.exists():
+                return
+            if not self.group.alive("emulator"):
+                raise SessionError("the emulator ended during start-up (exit code "
+                                   f"{self.group.exit_codes()['emulator']}); see "
+                                   f"{self._path('emulator.out')}")
+            waiter.wait(POLL_S)
+        raise SessionError(f"the emulator was not up within {READY_TIMEOUT_S:g} s")
+
+    def _start_dashboard(self) -> None:
+        from tools.cli import COMMAND_MODULES
+
+        if "tools.dashboard" not in COMMAND_MODULES:
+            self.notes.append("--dashboard: this installation has no `broach dashboard`")
+            return
+        self.group.spawn("dashboard", self._cli("dashboard"), own_group=False)
+
+    # ---------------------------------------------------------------------------- watch
+    def wait_for_frame(self, predicate: Predicate, timeout_s: float,
+                       since_s: float | None = None) -> can.Message | None:
+        """The first frame (from now, or from ``since_s``) for which ``predicate`` holds."""
+        assert self.recorder is not None, "the session is not started"
+        return self.recorder.wait_for(predicate, timeout_s, since_s)
+
+    def send(self, msg: can.Message) -> None:
+        """Send a frame on the session's bus (as a test or service tool would)."""
+        assert self.bus is not None, "the session is not started"
+        self.bus.send(msg)
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Signal child ``name`` (``emulator``, ``firmware``, ``dashboard``)."""
+        self.group.signal(name, sig)
+
+    def wait_child(self, name: str, timeout_s: float | None) -> int | None:
+        """Wait until child ``name`` ends or the timeout; its exit code (None: still running).
+
+        The wait blocks in one system call (no polling), so this thread does not wake to take
+        the interpreter lock from the recorder thread while the session runs.
+        """
+        child = self.group.children[name]
+        if hasattr(os, "pidfd_open"):
+            try:
+                fd = os.pidfd_open(child.pid)
+            except OSError:  # reaped already
+                return child.poll()
+            try:
+                select.select([fd], [], [], timeout_s)
+            finally:
+                os.close(fd)
+            return child.poll()
+        try:
+            return child.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+    # ----------------------------------------------------------------------------- stop
+    def stop(self) -> dict[str, Any]:
+        """Tear everything down in order and write ``summary.json``; safe to call twice."""
+        if self._stopped and self.summary is not None:
+            return self.summary
+        self._stopped = True
+        group = self.group
+        try:
+            group.terminate("firmware", FIRMWARE_STOP_TIMEOUT_S)
+            group.terminate("emulator", CHILD_STOP_TIMEOUT_S)
+            if "dashboard" in group.children:  # Ctrl-C: it restores the terminal and quits
+                group.signal("dashboard", signal.SIGINT)
+                self.wait_child("dashboard", CHILD_STOP_TIMEOUT_S)
+                group.terminate("dashboard", CHILD_STOP_TIMEOUT_S)
+        finally:
+            group.close(CHILD_STOP_TIMEOUT_S)
+            recorder_info = self._close_bus()
+            if self.interface == "unixcan":
+                removed = remove_unixcan_channel(default_directory(), self.channel)
+                if removed:
+                    self.notes.append(f"removed {len(removed)} stale unixcan socket(s)")
+            if self.qlen is not None:
+                self.qlen.restore()
+            self.lock.release()
+        self.summary = session_summary(self, recorder_info)
+        self._path("summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
+        return self.summary
+
+    def _close_bus(self) -> dict[str, Any]:
+        info: dict[str, Any] = {}
+        if self.recorder is not None:
+            self.recorder.stop()
+            info["frames"] = self.recorder.frames
+            info["longest_lag_ms"] = round(self.recorder.max_lag_s * 1e3, 1)
+            info["longest_lag_at_s"] = self.recorder.max_lag_at_s
+            info["error"] = repr(self.recorder.error) if self.recorder.error else None
+        if self.bus is not None:
+            stats = getattr(self.bus, "stats", None)
+            if stats is not None:
+                info["receive_gaps"] = stats.receive_gaps
+            self.bus.shutdown()
+        return info
+
+    def __enter__(self) -> RealtimeSession:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.stop()
+
+
+class StopRequestedError(Exception):
+    """A stop signal arrived while the session ran."""
+
+
+def run_session(options: SessionOptions, timeout_s: float | None = None) -> dict[str, Any]:
+    """Run a whole session: start, wait for the firmware to end, tear down; the summary.
+
+    :class:`StopRequestedError`, raised by a signal handler meanwhile, ends the wait early; the
+    session is then torn down as usual and the summary notes it.
+    """
+    session = RealtimeSession(options)
+    try:
+        session.start()
+        session.wait_child("firmware", timeout_s)
+    except StopRequestedError:
+        session.notes.append("stopped by a signal")
+    finally:
+        summary = session.stop()
+    return summary
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--realtime`` and its bus and dashboard options, for ``broach bench``."""
+    group = parser.add_argument_group("real time (--realtime)")
+    group.add_argument("--realtime", action="store_true",
+                       help="run emulator and firmware as separate processes at 1 kHz "
+                       "against the wall clock (--duration is then wall time)")
+    group.add_argument("--interface", default=None,
+                       help="python-can interface (default: socketcan on vcan0 if present, "
+                       "else unixcan)")
+    group.add_argument("--channel", default=None,
+                       help="channel (default: vcan0, or a fresh unixcan channel)")
+    group.add_argument("--dashboard", action="store_true",
+                       help="also show the dashboard on the session's bus")
+    group.add_argument("--sync-loss-factor", type=float, default=20.0, metavar="F",
+                       help="drives: SYNC missing for F periods is SYNC loss (default 20, "
+                       "for hosts that are not real-time; the drives' own is 3)")
+    group.add_argument("--max-overruns", type=int, default=20, metavar="N",
+                       help="firmware: N missed deadlines in a row fault it (default 20)")
+
+
+def run_from_args(args: argparse.Namespace, console: Console) -> int:
+    """``broach bench --realtime``: run a session, print its table; 1 on a fault."""
+    if args.cycles < 0:
+        console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
+        return 2
+    formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
+    out_dir = args.out or Path("runs") / f"bench-rt-{datetime.now():%Y%m%d-%H%M%S}"
+    interface, channel = choose_bus(args.interface, args.channel)
+    options = SessionOptions(
+        out_dir=out_dir, interface=interface, channel=channel, cycles=args.cycles,
+        stroke_mm=args.stroke_mm, cut_speed_mm_s=args.cut_speed,
+        return_speed_mm_s=args.return_speed, seed=args.seed,
+        material_factor=args.material_factor, no_lift=getattr(args, "stroke_only", False),
+        duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
+        sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
+    )
+    interrupted = False
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        nonlocal interrupted
+        if not interrupted:  # the first signal ends the wait; teardown is not interrupted
+            interrupted = True
+            raise StopRequestedError
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        console.print(f"real-time bench on {interface}:{channel}, run folder {out_dir}")
+        summary = run_session(options)
+    except SessionError as exc:
+        console.print(f"[red]{exc}")
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print_summary(console, summary, out_dir)
+    if interrupted:
+        return 130
+    return 1 if summary["faults"] else 0

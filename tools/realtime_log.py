@@ -1,0 +1,271 @@
+"""The bench session's own bus: a recorder writing the CAN log, and speeds from a log.
+
+:class:`BusRecorder` reads one bus and hands every frame to python-can writers
+(``can.Logger``), and lets the session wait for a frame that satisfies a condition.
+
+:func:`axis_moves_from_log` measures an axis's moves from nothing but its TPDO1 positions and
+their timestamps in a CAN log, as one would on a real machine: the longest move up and the
+longest move down, each with its mean speed on the constant-speed plateau (a least-squares
+slope of position over time, the acceleration ends trimmed) and its speed ripple.
+"""
+
+from __future__ import annotations
+
+import gc
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import can
+import numpy as np
+
+from tools.log_io import read_log
+from transports.clock import enter_realtime
+
+Predicate = Callable[[can.Message], bool]
+
+MOVING_MM_S: Final = 5.0
+VELOCITY_SPAN_S: Final = 0.02
+HISTORY_FRAMES: Final = 20_000
+RECORDER_PRIORITY: Final = 10
+WRITER_PRIORITY: Final = 5
+RECEIVE_POLL_S: Final = 0.05
+WRITE_POLL_S: Final = 0.05
+WRITE_BATCH_FRAMES: Final = 64
+STOP_TIMEOUT_S: Final = 10.0
+SWITCH_INTERVAL_S: Final = 1e-4
+MAX_DRAIN_FRAMES: Final = 10_000
+TRIM_FRACTION: Final = 0.15
+TRIM_MIN_MM: Final = 40.0
+MIN_PLATEAU_FRACTION: Final = 0.3
+
+
+class BusRecorder:
+    """Records every frame of ``bus`` with ``writers`` (python-can listeners such as
+    ``can.Logger``) from two background threads.
+
+    The receive thread only drains the socket (at a real-time priority where permitted) into
+    a queue and serves :meth:`wait_for`; the write thread hands the frames to the writers, so
+    a file write held up by the disk (writeback throttling can take tens of ms) never keeps
+    the socket from being read. While it records, the interpreter hands its lock between
+    threads every 0.1 ms instead of every 5 ms: the receive thread gives the lock up at every
+    read from the socket, and would otherwise wait up to 5 ms for it each time the write
+    thread is busy, falling behind the bus. The garbage collector is kept out meanwhile
+    (objects frozen, automatic collection off): in a large process such as a test run, one
+    of its full collections stops every thread for tens of ms.
+    """
+
+    def __init__(self, bus: can.BusABC, writers: list[can.Listener]) -> None:
+        self.bus = bus
+        self.writers = writers
+        self.frames = 0
+        self.max_lag_s = 0.0
+        self.max_lag_at_s = 0.0
+        self.error: BaseException | None = None
+        self._history: deque[can.Message] = deque(maxlen=HISTORY_FRAMES)
+        self._queue: deque[can.Message] = deque()
+        self._queued = threading.Condition()
+        self._waiters: list[tuple[Predicate, list[can.Message], threading.Event]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._switch_interval_s = sys.getswitchinterval()
+        self._gc_was_enabled = gc.isenabled()
+        self._received_all = False
+        self._receiver = threading.Thread(target=self._receive, name="can-recorder-rx",
+                                          daemon=True)
+        self._writer = threading.Thread(target=self._write, name="can-recorder-write",
+                                        daemon=True)
+
+    def start(self) -> BusRecorder:
+        """Start recording."""
+        self._switch_interval_s = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._gc_was_enabled = gc.isenabled()
+        gc.freeze()
+        gc.disable()
+        self._writer.start()
+        self._receiver.start()
+        return self
+
+    def stop(self) -> None:
+        """Record what is waiting on the bus, write it all, then close the writers."""
+        self._stop.set()
+        self._receiver.join(STOP_TIMEOUT_S)
+        self._writer.join(STOP_TIMEOUT_S)
+        for writer in self.writers:
+            writer.stop()
+        sys.setswitchinterval(self._switch_interval_s)
+        gc.unfreeze()
+        if self._gc_was_enabled:
+            gc.enable()
+
+    def wait_for(self, predicate: Predicate, timeout_s: float,
+                 since_s: float | None = None) -> can.Message | None:
+        """The first frame that satisfies ``predicate``, None after ``timeout_s``.
+
+        Frames count from now on, or from ``since_s`` (a frame timestamp, epoch seconds) when
+        given, among the last frames received. The predicate runs in the receive thread for
+        every new frame; keep it cheap.
+        """
+        found: list[can.Message] = []
+        event = threading.Event()
+        waiter = (predicate, found, event)
+        with self._lock:
+            if since_s is not None:
+                for msg in self._history:
+                    if msg.timestamp >= since_s and predicate(msg):
+                        return msg
+            self._waiters.append(waiter)
+        event.wait(timeout_s)
+        with self._lock:
+            if waiter in self._waiters:
+                self._waiters.remove(waiter)
+        return found[0] if found else None
+
+    def _receive(self) -> None:
+        bus, queue, queued = self.bus, self._queue, self._queued
+        enter_realtime(RECORDER_PRIORITY)  # above the machine's ordinary load, if permitted
+        try:
+            drained = 0
+            while True:
+                stopping = self._stop.is_set()  # then: what is queued in the socket, no more
+                msg = bus.recv(0.0 if stopping else RECEIVE_POLL_S)
+                if msg is None or drained > MAX_DRAIN_FRAMES:
+                    if stopping:
+                        return
+                    continue
+                drained += stopping
+                self.frames += 1
+                lag_s = time.time() - msg.timestamp
+                if lag_s > self.max_lag_s:
+                    self.max_lag_s = lag_s
+                    self.max_lag_at_s = msg.timestamp
+                queue.append(msg)
+                if len(queue) >= WRITE_BATCH_FRAMES:
+                    with queued:
+                        queued.notify()
+                with self._lock:
+                    self._history.append(msg)
+                    if self._waiters:
+                        self._notify(msg)
+        except BaseException as exc:  # a closed bus ends the recording
+            self.error = exc
+        finally:
+            with queued:
+                self._received_all = True
+                queued.notify()
+
+    def _write(self) -> None:
+        queue, queued, writers = self._queue, self._queued, self.writers
+        # Real-time too (below the receiver): preempted by ordinary load while it holds the
+        # interpreter lock, this thread would stall the receiver with it.
+        enter_realtime(WRITER_PRIORITY)
+        try:
+            while True:
+                with queued:
+                    if not queue and not self._received_all:
+                        queued.wait(WRITE_POLL_S)
+                    done = self._received_all
+                while queue:
+                    msg = queue.popleft()
+                    for writer in writers:
+                        writer.on_message_received(msg)
+                if done and not queue:
+                    return
+        except BaseException as exc:  # a full disk ends the writing
+            self.error = exc
+
+    def _notify(self, msg: can.Message) -> None:
+        for waiter in list(self._waiters):
+            predicate, found, event = waiter
+            if predicate(msg):
+                found.append(msg)
+                self._waiters.remove(waiter)
+                event.set()
+
+
+@dataclass(frozen=True)
+class Move:
+    """One move of an axis as the log shows it (positions in mm, speeds in mm/s)."""
+
+    direction: str
+    start_mm: float
+    end_mm: float
+    duration_s: float
+    plateau_speed_mm_s: float
+    plateau_ripple_pct: float
+    plateau_samples: int
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready values."""
+        return dict(vars(self))
+
+
+def tpdo1_positions(frames: Iterable[can.Message], node_id: int) -> tuple[Any, Any]:
+    """Timestamps (s) and raw positions (increments) of a drive's TPDO1 frames."""
+    cob_id = 0x180 + node_id
+    times: list[float] = []
+    positions: list[int] = []
+    for msg in frames:
+        if msg.arbitration_id == cob_id and len(msg.data) >= 6 and not msg.is_error_frame:
+            times.append(msg.timestamp)
+            positions.append(int.from_bytes(msg.data[2:6], "little", signed=True))
+    return np.asarray(times, dtype=float), np.asarray(positions, dtype=float)
+
+
+def _runs(mask: Any) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the True runs of a boolean array."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _measure(direction: str, t_s: Any, x_mm: Any, velocity: Any, start: int,
+             stop: int) -> Move | None:
+    x_start, x_end = float(x_mm[start]), float(x_mm[stop - 1])
+    length_mm = abs(x_end - x_start)
+    trim_mm = min(max(TRIM_FRACTION * length_mm, TRIM_MIN_MM),
+                  (1 - MIN_PLATEAU_FRACTION) / 2 * length_mm)
+    low, high = sorted((x_start, x_end))
+    window = slice(start, stop)
+    inside = (x_mm[window] >= low + trim_mm) & (x_mm[window] <= high - trim_mm)
+    t_plateau, x_plateau = t_s[window][inside], x_mm[window][inside]
+    if t_plateau.size < 3:
+        return None
+    slope = float(np.polyfit(t_plateau - t_plateau[0], x_plateau, 1)[0])
+    v_plateau = velocity[window][inside]
+    ripple = float(np.ptp(v_plateau) / abs(slope) * 100) if slope else float("nan")
+    return Move(direction, x_start, x_end, float(t_s[stop - 1] - t_s[start]), abs(slope),
+                ripple, int(t_plateau.size))
+
+
+def axis_moves(t_s: Any, position_mm: Any) -> dict[str, Move]:
+    """The longest move ``up`` and the longest move ``down`` of position samples."""
+    if t_s.size < 10:
+        return {}
+    order = np.argsort(t_s, kind="stable")
+    t_s, x_mm = t_s[order], position_mm[order]
+    dt = float(np.median(np.diff(t_s))) or 1e-3
+    span = max(1, round(VELOCITY_SPAN_S / dt / 2))
+    velocity = np.zeros_like(x_mm)
+    velocity[span:-span] = (x_mm[2 * span:] - x_mm[:-2 * span]) / (t_s[2 * span:] - t_s[:-2 * span])
+    moves: dict[str, Move] = {}
+    for direction, mask in (("up", velocity > MOVING_MM_S), ("down", velocity < -MOVING_MM_S)):
+        runs = _runs(mask)
+        if not runs:
+            continue
+        start, stop = max(runs, key=lambda run: abs(x_mm[run[1] - 1] - x_mm[run[0]]))
+        move = _measure(direction, t_s, x_mm, velocity, start, stop)
+        if move is not None:
+            moves[direction] = move
+    return moves
+
+
+def axis_moves_from_log(path: Path, node_id: int, mm_per_increment: float) -> dict[str, Move]:
+    """The longest moves up and down of drive ``node_id`` in the CAN log at ``path``."""
+    t_s, position_inc = tpdo1_positions(read_log(path), node_id)
+    return axis_moves(t_s, position_inc * mm_per_increment)

@@ -1,0 +1,172 @@
+"""The figures of a real-time bench session: summary.json and the table ``broach`` prints.
+
+The summary joins what each part wrote: the firmware's figures and the loop's timing
+(``firmware.json``), the drives' states and EMCYs (``emulator.json``), the speeds measured
+from the main drive's TPDO1 positions in the CAN log, and what the system permitted.
+An EMCY counts as a fault of the run when the drive sent it before the controller's loop
+ended; those after it (the drives noticing the controller is gone) are listed apart.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
+
+from rich.console import Console
+from rich.table import Table
+
+from controller_fw.units import MAIN_AXIS_SCALING
+from tools.log_io import ToolError
+from tools.procs import vcan0_present
+from tools.realtime_log import axis_moves_from_log
+
+if TYPE_CHECKING:
+    from tools.realtime_bench import RealtimeSession
+
+MAIN_NODE: Final = 1
+TIMING_KEYS: Final = (
+    "cycles", "deadlines", "overruns", "missed_deadline_rate", "missed_tpdo_cycles",
+    "sync_jitter_p50_us", "sync_jitter_p99_us", "sync_jitter_p999_us", "sync_jitter_max_us",
+    "sync_lateness_p99_us", "compute_p50_us", "compute_max_us",
+)
+EXPECTED_EXIT: Final = {"firmware": (0, 130), "emulator": (0,), "dashboard": (0, 130, -15)}
+
+
+def _load(path: Path) -> dict[str, Any] | None:
+    try:
+        loaded: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return loaded
+
+
+def _main_mm_per_increment(firmware: dict[str, Any] | None) -> float:
+    for drive in (firmware or {}).get("drives", []):
+        if drive.get("node_id") == MAIN_NODE and drive.get("mm_per_increment"):
+            return float(drive["mm_per_increment"])
+    return MAIN_AXIS_SCALING.metres_per_increment * 1e3
+
+
+def _emcy(emulator: dict[str, Any] | None, end_ns: int | None) -> tuple[list[str], list[str]]:
+    during: list[str] = []
+    after: list[str] = []
+    for drive in (emulator or {}).get("drives", []):
+        for entry in drive.get("emcy", []):
+            if entry["code"] == 0:
+                continue
+            text = f"node {drive['node_id']} EMCY 0x{entry['code']:04X} {entry['meaning']}"
+            late = end_ns is not None and entry["monotonic_ns"] > end_ns
+            (after if late else during).append(text)
+    return during, after
+
+
+def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[str, Any]:
+    """The session's summary from its children's files and its own observations."""
+    out = session.out_dir
+    firmware_file = _load(out / "firmware.json")
+    emulator = _load(out / "emulator.json")
+    firmware = firmware_file["firmware"] if firmware_file else None
+    timing = firmware_file["realtime"] if firmware_file else None
+    exit_codes = session.group.exit_codes()
+    faults: list[str] = []
+    if firmware is None:
+        faults.append("the firmware wrote no summary (it did not end by itself)")
+    elif firmware["phase"] == "fault":
+        faults.append(f"firmware: {firmware['fault']}")
+    if emulator is None:
+        faults.append("the emulator wrote no summary (it did not end by itself)")
+    during, after = _emcy(emulator, timing["end_monotonic_ns"] if timing else None)
+    faults += during
+    for name, code in exit_codes.items():
+        if code not in EXPECTED_EXIT.get(name, (0,)):
+            faults.append(f"{name} ended with exit code {code}")
+    summary: dict[str, Any] = {
+        "mode": "realtime", "interface": session.interface, "channel": session.channel,
+        "cycles_requested": session.options.cycles,
+        "phase": firmware["phase"] if firmware else None,
+        "machine_cycles_completed": firmware["machine_cycles_completed"] if firmware else 0,
+        "stopped_by": timing["stopped_by"] if timing else None,
+    }
+    summary |= _speeds(out / "can.log", _main_mm_per_increment(firmware))
+    summary |= {key: timing[key] for key in TIMING_KEYS} if timing else {}
+    summary |= {
+        "faults": faults,
+        "emcy_after_controller_stopped": after,
+        "system": {
+            "cpus": os.cpu_count(), "vcan0_present": vcan0_present(),
+            "unix_max_dgram_qlen": session.qlen.as_dict() if session.qlen else None,
+            "firmware_scheduling": timing["scheduling"] if timing else None,
+            "emulator_scheduling": emulator["scheduling"] if emulator else None,
+        },
+        "log": recorder | {"files": sorted(p.name for p in out.glob("can.*"))},
+        "exit_codes": exit_codes,
+        "pids": session.group.pids(),
+        "process_group": session.group.pgid,
+        "notes": session.notes,
+        "timing": timing,
+        "firmware": firmware,
+        "emulator": emulator,
+    }
+    return summary
+
+
+def _speeds(log_path: Path, mm_per_increment: float) -> dict[str, Any]:
+    nan = float("nan")
+    figures: dict[str, Any] = {"cut_speed_mean_mm_s": nan, "cut_speed_ripple_pct": nan,
+                               "return_speed_mean_mm_s": nan, "main_moves": {}}
+    if not log_path.exists():
+        return figures
+    try:
+        moves = axis_moves_from_log(log_path, MAIN_NODE, mm_per_increment)
+    except (ToolError, ValueError) as exc:
+        figures["main_moves_error"] = str(exc)
+        return figures
+    if "up" in moves:
+        figures["cut_speed_mean_mm_s"] = moves["up"].plateau_speed_mm_s
+        figures["cut_speed_ripple_pct"] = moves["up"].plateau_ripple_pct
+    if "down" in moves:
+        figures["return_speed_mean_mm_s"] = moves["down"].plateau_speed_mm_s
+    figures["main_moves"] = {name: move.as_dict() for name, move in moves.items()}
+    return figures
+
+
+def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> None:
+    """The session's table."""
+    table = Table(title=f"Real-time bench on {summary['interface']}:{summary['channel']}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    timing = summary.get("timing") or {}
+    system = summary["system"]
+    rows = [
+        ("machine cycles completed", f"{summary['machine_cycles_completed']} of "
+                                     f"{summary['cycles_requested'] or 'endless'}"),
+        ("firmware phase / ended by", f"{summary['phase']} / {summary['stopped_by']}"),
+        ("cut speed (log, plateau)", f"{summary['cut_speed_mean_mm_s']:.2f} mm/s"),
+        ("return speed (log, plateau)", f"{summary['return_speed_mean_mm_s']:.2f} mm/s"),
+    ]
+    if timing:
+        rows += [
+            ("SYNC jitter p50 / p99 / p99.9 / max",
+             f"{timing['sync_jitter_p50_us']} / {timing['sync_jitter_p99_us']} / "
+             f"{timing['sync_jitter_p999_us']} / {timing['sync_jitter_max_us']} µs"),
+            ("missed deadlines", f"{timing['overruns']} of {timing['deadlines']} "
+                                 f"({100 * timing['missed_deadline_rate']:.3f} %)"),
+            ("cycles with a late or missing TPDO", str(timing["missed_tpdo_cycles"])),
+        ]
+    for part in ("firmware", "emulator"):
+        grant = system[f"{part}_scheduling"]
+        if grant:
+            text = f"SCHED_FIFO {grant['sched_fifo_priority']}" if grant[
+                "sched_fifo_priority"] is not None else "SCHED_OTHER"
+            rows.append((f"{part} scheduling", "; ".join([text, *grant["notes"]])))
+    qlen = system["unix_max_dgram_qlen"]
+    if qlen:
+        rows.append(("unix datagram queue", qlen["note"]))
+    rows.append(("CAN log", f"{summary['log'].get('frames', 0)} frames"))
+    rows.append(("faults", ", ".join(summary["faults"]) or "none"))
+    for name, value in rows:
+        table.add_row(name, value)
+    console.print(table)
+    console.print(f"run folder: {out_dir}")
