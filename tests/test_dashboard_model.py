@@ -11,10 +11,10 @@ import numpy.typing as npt
 import pytest
 
 from dbc import frame_bits_nominal, frame_bits_worst_case, load_contract
+from dbc.emcy import emcy_meaning, error_register_text
 from drive_emulator.drive import ERROR_CODES
 from tools.bench import BenchOptions, LockstepBench, run_bench
 from tools.dashboard import ModelListener
-from dbc.emcy import emcy_meaning, error_register_text
 from tools.dashboard_model import BusModel
 from tools.log_io import load_log
 
