@@ -8,14 +8,15 @@ import numpy as np
 
 from tools.trace import STEP_CODES, Trace
 
-RETURN_PLATEAU_TOLERANCE_MM_S = 0.01
+PLATEAU_TOLERANCE_MM_S = 0.01
 
 
 def stroke_summary(trace: Trace) -> dict[str, Any]:
     """Cut and return speeds, cutting force, tracking error, torque and power of a stroke.
 
-    The cut window is every cycle of the up-stroke in which the broach is cutting (cutting
-    force > 0); the return plateau is every cycle whose reference runs at the return speed.
+    The cut window (the cutting plateau) is every cycle of the up-stroke in which the broach is
+    cutting (cutting force > 0) while the reference runs at cutting speed; the return plateau
+    is every cycle whose reference runs at the return speed.
     Tracking error is the firmware's own: reference minus the motor-encoder position in ram
     millimetres. ``ram_error_*`` is the reference minus the true ram position (screw
     compression under load included), which no sensor on the bus measures.
@@ -25,10 +26,13 @@ def stroke_summary(trace: Trace) -> dict[str, Any]:
     ram_v = trace.column("ram_velocity_mm_s")
     ref_v = trace.column("ref_velocity_mm_s")
     cut = (phase == STEP_CODES["cut"]) & (force_n > 0)
+    if cut.any():  # the plateau: cutting while the reference runs at cutting speed
+        cut_speed = float(np.max(ref_v[cut]))
+        cut &= np.abs(ref_v - cut_speed) < PLATEAU_TOLERANCE_MM_S
     ret = phase == STEP_CODES["return"]
     if ret.any():
         return_speed = float(np.min(ref_v[ret]))
-        ret &= np.abs(ref_v - return_speed) < RETURN_PLATEAU_TOLERANCE_MM_S
+        ret &= np.abs(ref_v - return_speed) < PLATEAU_TOLERANCE_MM_S
     error = trace.column("error_mm")
     ram_error = trace.column("ref_position_mm") - trace.column("ram_position_mm")
     torque = trace.column("motor_torque_nm")
