@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import signal
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float, seed
+from tools.args import positive_float, seed, sigterm_as_interrupt
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
 from tools.realtime_bench import add_realtime_arguments, run_from_args
 
@@ -57,10 +55,6 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
         controller=getattr(args, "controller", "asmpid"), cycles=args.cycles,
         machine_cycle=not args.stroke_only,
     )
-
-
-def _terminate(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
 
 
 def _usage_error(message: str) -> int:
@@ -116,14 +110,12 @@ def run(args: argparse.Namespace, console: Console) -> int:
     if args.realtime:
         return run_from_args(args, console)
     options = options_from_args(args)
-    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        result = run_bench(options)
+        with sigterm_as_interrupt():
+            result = run_bench(options)
     except KeyboardInterrupt:
         console.print(f"interrupted; what ran is in {options.out_dir}")
         return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     s = result.summary
     what = "stroke" if args.stroke_only else "machine cycle"
     table = Table(title=f"Broaching {what}, lockstep, {s['controller']}, seed {args.seed}")

@@ -8,7 +8,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float
+from tools.args import positive_float, sigterm_as_interrupt
 from tools.bench_cmd import STROKE_MAX_MM
 from tools.tune_cmd import (
     INTERRUPTED,
@@ -16,7 +16,6 @@ from tools.tune_cmd import (
     engine_from_args,
     integer,
     out_dir_from_args,
-    sigterm_as_interrupt,
 )
 from tools.tuning.engines import EngineError
 from tools.tuning.scenarios import FULL_STROKE_MM

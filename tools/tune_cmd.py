@@ -4,17 +4,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float, seed
+from tools.args import positive_float, seed, sigterm_as_interrupt
 from tools.bench import CONTROLLERS
 from tools.bench_cmd import STROKE_MAX_MM
 from tools.tuning.engines import ENGINE_NAMES, Engine, EngineError, make_engine
@@ -41,20 +38,6 @@ def integer(name: str, low: int = 1) -> Callable[[str], int]:
 
     parse.__name__ = name
     return parse
-
-
-@contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops a sweep like Ctrl-C: the workers are stopped, the checkpoint kept."""
-
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def add_sweep_options(parser: argparse.ArgumentParser, budget: int) -> None:
