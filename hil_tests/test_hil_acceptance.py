@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import pytest
@@ -10,8 +11,10 @@ from hil_tests.measure import STEP_CUT, STEP_RETURN, CycleMeter
 from hil_tests.rig import Rig, RigSpec
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
+from tools.realtime_summary import host_starved
 
 CYCLES = 2
+ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
 # shared 2-core VM here: ≈ 0.4 % missed deadlines, SYNC jitter p99 ≈ 50 µs) a missed cycle
 # holds the last torque for a period, which shows in the peak error and the torque-based
@@ -23,19 +26,32 @@ TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
 _RUN: dict[str, CycleMeter | str] = {}
 
 
+def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
+    """Predicate: every cycle's return and lift-up step has been seen on the bus."""
+    return lambda rig: (len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= CYCLES
+                        and meter.step_counts().get(9, 0) >= CYCLES)
+
+
 @pytest.fixture
 def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
     """One run of the machine cycles per module, shared by its tests (also when it failed)."""
-    if "run" not in _RUN:
+    for attempt in range(1, ATTEMPTS + 1):
+        if "run" in _RUN:
+            break
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=CYCLES, seed=4))
         meter = CycleMeter()
         rig.add_listener(meter)
-        done = rig.run_until(lambda r: len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= CYCLES
-                             and meter.step_counts().get(9, 0) >= CYCLES, timeout_s=90.0)
-        _RUN["run"] = meter if done else (
-            f"the machine cycles did not complete (steps seen {meter.step_counts()})\n"
-            f"{rig.describe()}"
-        )
+        done = rig.run_until(_cycles_done(meter), timeout_s=90.0)
+        if done:
+            _RUN["run"] = meter
+            break
+        report = rig.describe()
+        if rig.target != "lockstep" and host_starved(rig.close()) and attempt < ATTEMPTS:
+            warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
+                          "session; running it again", stacklevel=1)
+            continue
+        _RUN["run"] = (f"the machine cycles did not complete (steps seen "
+                       f"{meter.step_counts()})\n{report}")
     run = _RUN["run"]
     if isinstance(run, str):
         pytest.fail(run)

@@ -33,6 +33,7 @@ from dbc.cia402 import CMD_QUICK_STOP, SW_FAULT, PowerState, state_from_statuswo
 from drive_emulator.emcy import EMCY_HEARTBEAT, EMCY_SYNC_LOST
 from tools.procs import group_members, vcan0_present
 from tools.realtime_bench import RealtimeSession, SessionOptions, run_session
+from tools.realtime_summary import host_starved
 from transports.unixcan import ENV_DIRECTORY
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(900)]  # room to queue behind others
@@ -46,7 +47,6 @@ START_TIMEOUT_S = 60.0
 LOCK_TIMEOUT_S = 600.0  # real-time sessions on one machine take turns (tools.procs.MachineLock)
 COMMUNICATION_LOSS = (EMCY_SYNC_LOST, EMCY_HEARTBEAT)
 ATTEMPTS = 3
-STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost")
 
 
 @pytest.fixture
@@ -80,11 +80,7 @@ def _mid_cut(msg: can.Message) -> bool:
     return msg.arbitration_id == 0x181 and len(msg.data) == 8 and _ram_mm(msg) > CUTTING_MM
 
 
-def _starved(summary: dict[str, Any]) -> bool:
-    """The session failed because the host did not let it run: its own figures say so."""
-    timing = summary.get("timing") or {}
-    return (any(mark in fault for fault in summary["faults"] for mark in STARVED_FAULTS)
-            or timing.get("max_consecutive_overruns", 0) >= 10)
+_starved = host_starved
 
 
 def _retrying(tmp_path: Path, attempt: Callable[[Path], dict[str, Any] | None]

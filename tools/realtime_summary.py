@@ -170,3 +170,15 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
         table.add_row(name, value)
     console.print(table)
     console.print(f"run folder: {out_dir}")
+
+
+STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost")
+"""Faults that say the host did not let a session run, rather than a defect."""
+
+
+def host_starved(summary: dict[str, Any]) -> bool:
+    """The session failed because the host did not let it run: its own figures say so."""
+    timing = summary.get("timing") or {}
+    faults = summary.get("faults") or []
+    return (any(mark in fault for fault in faults for mark in STARVED_FAULTS)
+            or timing.get("max_consecutive_overruns", 0) >= 10)
