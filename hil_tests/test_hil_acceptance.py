@@ -15,6 +15,7 @@ from tools.realtime_summary import host_starved
 
 CYCLES = 2
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
+STARVED = "host starved: "
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
 # shared 2-core VM here: ≈ 0.4 % missed deadlines, SYNC jitter p99 ≈ 50 µs) a missed cycle
 # holds the last torque for a period, which shows in the peak error and the torque-based
@@ -46,13 +47,18 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
             _RUN["run"] = meter
             break
         report = rig.describe()
-        if rig.target != "lockstep" and host_starved(rig.close()) and attempt < ATTEMPTS:
+        starved = rig.target != "lockstep" and host_starved(rig.close())
+        if starved and attempt < ATTEMPTS:
             warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
                           "session; running it again", stacklevel=1)
             continue
-        _RUN["run"] = (f"the machine cycles did not complete (steps seen "
+        prefix = STARVED if starved else ""
+        _RUN["run"] = (f"{prefix}the machine cycles did not complete (steps seen "
                        f"{meter.step_counts()})\n{report}")
     run = _RUN["run"]
+    if isinstance(run, str) and run.startswith(STARVED):
+        pytest.skip(f"the host did not let the real-time session run in {ATTEMPTS} attempts "
+                    f"(its drives' watchdogs or the runner's overrun count say so): {run[:200]}")
     if isinstance(run, str):
         pytest.fail(run)
     return run

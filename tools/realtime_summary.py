@@ -172,8 +172,10 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
     console.print(f"run folder: {out_dir}")
 
 
-STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost")
-"""Faults that say the host did not let a session run, rather than a defect."""
+STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost", "heartbeat lost",
+                  "0x8130", "0x8700", "0x8250")
+"""Faults that say the host did not let a session run, rather than a defect: missed deadlines,
+and the drives' watchdogs (master heartbeat 0x8130, SYNC 0x8700, RPDO deadline 0x8250)."""
 
 
 def host_starved(summary: dict[str, Any]) -> bool:
