@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import threading
 import time
+from abc import abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -98,13 +99,13 @@ class Rig(can.Listener):
         """One drive as the bus shows it."""
         return self.snapshot().drive(node_id)
 
+    @abstractmethod
     def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
         """Run until ``predicate(rig)`` holds (True) or ``timeout_s`` of machine time passes."""
-        raise NotImplementedError
 
+    @abstractmethod
     def now_s(self) -> float:
         """The rig's clock (virtual in lockstep, wall otherwise), s."""
-        raise NotImplementedError
 
     def ram_position_mm(self) -> float:
         """The ram's position: the plant's truth where the rig has it, else the bus's."""
