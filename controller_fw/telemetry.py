@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING
 
 import can
 
+from controller_fw.control.base import clamp
 from controller_fw.status import Phase
 from dbc import Contract
 
@@ -17,10 +18,6 @@ CYCLE_STEPS = {
     "unclamp": 8, "lift_up": 9, "settle": 4, "top_dwell": 6, "bottom_dwell": 8,
 }
 STEP_HOMING, STEP_FAULT, STEP_PAUSED, STEP_ESTOP = 1, 10, 11, 12
-
-
-def _fit(value: float, low: float, high: float) -> float:
-    return low if value < low else high if value > high else value
 
 
 class Telemetry:
@@ -39,17 +36,17 @@ class Telemetry:
         if cycle % self.status_every == 0:
             data = self.status_codec.encode((
                 self.cycle_step(), fw.sequencer.cycles_completed % 65536,
-                _fit(round(fw.output.error_mm, 4), -3.2768, 3.2767),
-                _fit(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
+                clamp(round(fw.output.error_mm, 4), -3.2768, 3.2767),
+                clamp(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
             ))
             self._send(self.status_codec.frame_id, data)
         if cycle % self.asmpid_every == 0 and fw.controller.name == "asmpid":
             internals = fw.controller.internals()
             data = self.asmpid_codec.encode((
-                _fit(round(internals.get("s_mm_s", 0.0), 2), -327.68, 327.67),
-                _fit(round(internals.get("kp", 0.0), 2), 0.0, 655.35),
-                _fit(round(internals.get("ki", 0.0), 1), 0.0, 6553.5),
-                _fit(round(internals.get("kd", 0.0), 4), 0.0, 6.5535),
+                clamp(round(internals.get("s_mm_s", 0.0), 2), -327.68, 327.67),
+                clamp(round(internals.get("kp", 0.0), 2), 0.0, 655.35),
+                clamp(round(internals.get("ki", 0.0), 1), 0.0, 6553.5),
+                clamp(round(internals.get("kd", 0.0), 4), 0.0, 6.5535),
             ))
             self._send(self.asmpid_codec.frame_id, data)
 

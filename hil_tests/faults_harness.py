@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from hil_tests.measure import STEP_CUT
 from hil_tests.rig import Rig
 
-STEP_CUT = 5
 MID_CUT_MM = 400.0
 STANDSTILL_MM_PER_10MS = 0.005
 SAFE_STATES = ("switch on disabled", "fault", "quick stop active", "fault reaction active")

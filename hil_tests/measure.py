@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from controller_fw.telemetry import CYCLE_STEPS
 from dbc import MAIN_NODE_ID, load_contract
 from tools.decode import AXIS_SCALES
 
-STEP_CUT, STEP_RETURN = 5, 7
+STEP_CUT, STEP_RETURN = CYCLE_STEPS["cut"], CYCLE_STEPS["return"]
 PLATEAU_TRIM = 0.15  # ignore the first and last 15 % of a step: acceleration and braking
 
 

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp
+from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
 from controller_fw.errors import ConfigError
 
 Bounds = tuple[float, float]
@@ -139,8 +139,7 @@ class Asmpid:
         if p.derivative_filter_hz is None:
             ds = raw_ds
         else:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * p.derivative_filter_hz * dt_s)
-            ds = self.ds_dt_mm_s2 + alpha * (raw_ds - self.ds_dt_mm_s2)
+            ds = low_pass(self.ds_dt_mm_s2, raw_ds, p.derivative_filter_hz, dt_s)
         integral = self.s_integral_mm + s * dt_s
 
         if p.boundary_layer_mm_s is None:

@@ -8,6 +8,7 @@ rated torque, ready for 0x6071.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -59,3 +60,9 @@ class PositionController(Protocol):
 def clamp(value: float, low: float, high: float) -> float:
     """Limit ``value`` to ``[low, high]``."""
     return low if value < low else high if value > high else value
+
+
+def low_pass(previous: float, sample: float, cutoff_hz: float, dt_s: float) -> float:
+    """One step of a first-order low-pass filter with cut-off ``cutoff_hz``."""
+    alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
+    return previous + alpha * (sample - previous)

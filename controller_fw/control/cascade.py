@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp
+from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
 from controller_fw.errors import ConfigError
 
 
@@ -118,9 +118,8 @@ class Cascade:
         if p.velocity_filter_hz is None or self._fresh:
             velocity = velocity_mm_s
         else:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * p.velocity_filter_hz * dt_s)
-            velocity = self.velocity_filtered_mm_s + alpha * (
-                velocity_mm_s - self.velocity_filtered_mm_s)
+            velocity = low_pass(self.velocity_filtered_mm_s, velocity_mm_s,
+                                p.velocity_filter_hz, dt_s)
         self._fresh = False
         velocity_error = velocity_ref - velocity
         integral = self.velocity_integral_mm + velocity_error * dt_s

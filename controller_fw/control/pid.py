@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp
+from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
 from controller_fw.errors import ConfigError
 
 DERIVATIVE_SOURCES = ("error", "measurement")
@@ -107,8 +107,7 @@ class Pid:
         if p.derivative_filter_hz is None or self._fresh:
             derivative = raw_mm_s
         else:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * p.derivative_filter_hz * dt_s)
-            derivative = self.derivative_mm_s + alpha * (raw_mm_s - self.derivative_mm_s)
+            derivative = low_pass(self.derivative_mm_s, raw_mm_s, p.derivative_filter_hz, dt_s)
         self._fresh = False
         u_p = p.kp_permille_per_mm * error_mm
         u_i = self.u_i_permille + p.ki_permille_per_mm_per_s * error_mm * dt_s
