@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 
@@ -33,6 +34,14 @@ def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
                         and meter.step_counts().get(9, 0) >= CYCLES)
 
 
+def _session_faults(session: dict[str, Any]) -> str:
+    """What a session reported when it ended: its faults and the longest stalls."""
+    faults = "; ".join(session.get("faults") or []) or "no fault reported"
+    stalls = session.get("host_stalls") or {}
+    shown = ", ".join(f"{name} {ms:.1f}" for name, ms in stalls.items() if ms is not None)
+    return f"{faults}; {shown}" if shown else faults
+
+
 @pytest.fixture
 def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
     """One run of the machine cycles per module, shared by its tests (also when it failed)."""
@@ -47,18 +56,20 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
             _RUN["run"] = meter
             break
         report = rig.describe()
-        starved = rig.target != "lockstep" and host_starved(rig.close())
+        session = rig.close()
+        starved = rig.target != "lockstep" and host_starved(session)
+        why = _session_faults(session)
         if starved and attempt < ATTEMPTS:
             warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
-                          "session; running it again", stacklevel=1)
+                          f"session ({why}); running it again", stacklevel=1)
             continue
         prefix = STARVED if starved else ""
-        _RUN["run"] = (f"{prefix}the machine cycles did not complete (steps seen "
+        _RUN["run"] = (f"{prefix}the machine cycles did not complete ({why}; steps seen "
                        f"{meter.step_counts()})\n{report}")
     run = _RUN["run"]
     if isinstance(run, str) and run.startswith(STARVED):
         pytest.skip(f"the host did not let the real-time session run in {ATTEMPTS} attempts "
-                    f"(its drives' watchdogs or the runner's overrun count say so): {run[:200]}")
+                    f"(its own figures say so): {run.splitlines()[0]}")
     if isinstance(run, str):
         pytest.fail(run)
     return run

@@ -17,6 +17,7 @@ from controller_fw.timing import TimingStats
 from dbc import load_contract
 from drive_emulator.attach import EmulatorConfig, default_drives
 from tools.cli import main
+from tools.realtime_summary import host_stalls, host_starved
 from transports.clock import Histogram, WallClock
 
 PERIOD_NS = 1_000_000
@@ -283,3 +284,34 @@ def test_bad_real_time_options_exit_2_naming_them(argv: list[str], message: str,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
     assert message in capsys.readouterr().out
+
+
+# ----------------------------------------------------------- starved host or defect
+def _failed_session(fault: str, firmware_missed: int = 0, emulator_gap_us: int = 0
+                    ) -> dict[str, object]:
+    timing = {"max_consecutive_overruns": firmware_missed, "period_us": 1000}
+    return {"faults": [fault],
+            "host_stalls": host_stalls(timing, {"max_service_gap_us": emulator_gap_us})}
+
+
+def test_host_stalls_are_the_longest_missed_run_and_service_gap_in_ms() -> None:
+    stalls = host_stalls({"max_consecutive_overruns": 7, "period_us": 1000},
+                         {"max_service_gap_us": 12_500})
+    assert stalls == {"firmware_longest_missed_ms": 7.0, "emulator_longest_gap_ms": 12.5}
+    assert host_stalls(None, None) == {"firmware_longest_missed_ms": None,
+                                       "emulator_longest_gap_ms": None}
+
+
+@pytest.mark.parametrize(("session", "starved"), [
+    (_failed_session("firmware: node 1 (main): no TPDO1 for 10 cycles"), True),
+    (_failed_session("node 2 EMCY 0x8700 sync controller: SYNC lost"), True),
+    (_failed_session("firmware: main following error 0.7 mm", firmware_missed=12), True),
+    (_failed_session("firmware: main following error 0.7 mm", emulator_gap_us=9_000), True),
+    (_failed_session("firmware: main following error 0.7 mm", firmware_missed=2,
+                     emulator_gap_us=1_200), False),
+    (_failed_session("firmware: main torque command saturated for 0.3 s"), False),
+])
+def test_a_failed_session_counts_as_starved_only_when_its_own_figures_say_so(
+    session: dict[str, object], starved: bool
+) -> None:
+    assert host_starved(session) is starved

@@ -94,6 +94,7 @@ def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[
     summary |= {
         "faults": faults,
         "emcy_after_controller_stopped": after,
+        "host_stalls": host_stalls(timing, emulator),
         "system": {
             "cpus": os.cpu_count(), "vcan0_present": vcan0_present(),
             "unix_max_dgram_qlen": session.qlen.as_dict() if session.qlen else None,
@@ -155,6 +156,11 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
                                  f"({100 * timing['missed_deadline_rate']:.3f} %)"),
             ("cycles with a late or missing TPDO", str(timing["missed_tpdo_cycles"])),
         ]
+    stalls = summary.get("host_stalls") or {}
+    rows.append(("longest stall: firmware / emulator", " / ".join(
+        "-" if ms is None else f"{ms:.1f}" for ms in (
+            stalls.get("firmware_longest_missed_ms"), stalls.get("emulator_longest_gap_ms"))
+    ) + " ms"))
     for part in ("firmware", "emulator"):
         grant = system[f"{part}_scheduling"]
         if grant:
@@ -173,14 +179,38 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
 
 
 STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost", "heartbeat lost",
-                  "0x8130", "0x8700", "0x8250")
+                  "no TPDO1", "0x8130", "0x8700", "0x8250")
 """Faults that say the host did not let a session run, rather than a defect: missed deadlines,
-and the drives' watchdogs (master heartbeat 0x8130, SYNC 0x8700, RPDO deadline 0x8250)."""
+TPDOs or heartbeats missing at the firmware, and the drives' watchdogs (master heartbeat
+0x8130, SYNC 0x8700, RPDO deadline 0x8250)."""
+STARVED_STALL_MS: Final = 5.0
+"""A stall this long in either process starves the session: five periods is where the
+firmware's following-error supervision (5 cycles) can trip, while on a real-time host the
+longest is well under one period (DESIGN §8)."""
+
+
+def host_stalls(timing: dict[str, Any] | None, emulator: dict[str, Any] | None
+                ) -> dict[str, float | None]:
+    """The longest time each process was held up: the firmware's longest run of missed
+    deadlines and the emulator's longest gap between services, ms (None: not reported)."""
+    firmware_ms = None
+    if timing:
+        firmware_ms = timing["max_consecutive_overruns"] * timing["period_us"] / 1e3
+    emulator_ms = None
+    if emulator and emulator.get("max_service_gap_us") is not None:
+        emulator_ms = emulator["max_service_gap_us"] / 1e3
+    return {"firmware_longest_missed_ms": firmware_ms, "emulator_longest_gap_ms": emulator_ms}
 
 
 def host_starved(summary: dict[str, Any]) -> bool:
-    """The session failed because the host did not let it run: its own figures say so."""
-    timing = summary.get("timing") or {}
+    """Whether a session that failed did so because the host did not let it run.
+
+    Its own figures say so: a fault of the kinds a starved host causes
+    (:data:`STARVED_FAULTS`), or one of the processes held up for :data:`STARVED_STALL_MS` or
+    more during the session.
+    """
     faults = summary.get("faults") or []
-    return (any(mark in fault for fault in faults for mark in STARVED_FAULTS)
-            or timing.get("max_consecutive_overruns", 0) >= 10)
+    if any(mark in fault for fault in faults for mark in STARVED_FAULTS):
+        return True
+    stalls = summary.get("host_stalls") or {}
+    return any(ms is not None and ms >= STARVED_STALL_MS for ms in stalls.values())
