@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import can
+import pytest
 
 LOG_BYTES_BEFORE_STOP = 200_000
 WAIT_STEP_S = 0.05
@@ -29,7 +30,10 @@ def _wait_for_log(child: subprocess.Popen[str], log: Path) -> None:
         raise AssertionError(f"the bench ended before it was stopped: {child.returncode}")
 
 
-def test_sigterm_mid_run_leaves_complete_logs_and_a_summary(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_mid_run_leaves_complete_logs_and_a_summary(
+    sig: signal.Signals, tmp_path: Path
+) -> None:
     out = tmp_path / "run"
     child = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "bench", "--out", str(out), "--log-format", "both"],
@@ -37,7 +41,7 @@ def test_sigterm_mid_run_leaves_complete_logs_and_a_summary(tmp_path: Path) -> N
     )
     try:
         _wait_for_log(child, out / "can.log")
-        os.kill(child.pid, signal.SIGTERM)
+        os.kill(child.pid, sig)
         assert child.wait(timeout=60) == 130
     finally:
         if child.poll() is None:
@@ -47,5 +51,5 @@ def test_sigterm_mid_run_leaves_complete_logs_and_a_summary(tmp_path: Path) -> N
     assert summary["faults"][0] == "interrupted"
     frames = list(can.LogReader(out / "can.log"))
     blf = list(can.LogReader(out / "can.blf"))
-    assert len(frames) == len(blf) > 1000
+    assert len(frames) == len(blf) > 1000  # the stop comes between cycles, never mid-frame
     assert [m.arbitration_id for m in frames] == [m.arbitration_id for m in blf]

@@ -141,7 +141,10 @@ def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
     assert 250 <= len(syncs) <= 302
     periods_s = sorted(b - a for a, b in itertools.pairwise(syncs))
     assert periods_s[len(periods_s) // 2] == pytest.approx(1e-3, abs=1e-4)
-    assert periods_s[0] > 0.5e-3  # slots that passed are skipped, never sent in a burst
+    # slots that passed are skipped, never sent in a burst (µs apart): a SYNC up to
+    # max_sync_late_ns late and the next on time are at least 0.5 ms apart, less the
+    # host's timestamping jitter
+    assert periods_s[0] > 0.3e-3
     timing = [msg for msg in frames if msg.arbitration_id == 0x3FF]
     assert len(timing) == report.timing["cycles"] // 100
     assert report.timing["deadlines"] == report.timing["cycles"] + report.timing["skipped_syncs"]

@@ -25,6 +25,7 @@ from controller_fw.status import Phase
 from drive_emulator.config import lift_drive_config, main_drive_config
 from drive_emulator.drive import ERROR_CODES, ServoDrive
 from drive_emulator.plant import AxisParams, BroachParams, CuttingLoad, WorkpieceParams
+from tools.args import StopRequest, interrupts_at_cycle_ends
 from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
@@ -201,14 +202,17 @@ class LockstepBench:
                 writer.on_message_received(msg)
         return now_ns
 
-    def run(self, writers: list[can.Listener]) -> float:
-        """Run until the cycles are done, a fault, or the duration; return wall seconds."""
+    def run(self, writers: list[can.Listener], stop: StopRequest | None = None) -> float:
+        """Run until the cycles are done, a fault, the duration or ``stop`` is requested
+        (checked at the end of each cycle, so every log has every frame of the cycles run);
+        return wall seconds."""
         fw, trace = self.firmware, self.trace
         if not self.drives:
             raise ValueError("a bench run needs its drives (with_drive=True)")
         status = fw.status
+        stop = stop or StopRequest()
         started = time.perf_counter()
-        while self.cycles < self.max_cycles:
+        while self.cycles < self.max_cycles and not stop.requested:
             now_ns = self.step(writers)
             if status.phase is Phase.RUN or status.phase is Phase.DONE:
                 trace.record(now_ns / 1e9, fw)
@@ -220,35 +224,32 @@ class LockstepBench:
 def run_bench(options: BenchOptions) -> BenchResult:
     """Run the bench; write its folder when ``options.out_dir`` is set.
 
-    Interrupted (KeyboardInterrupt, which ``broach bench`` also makes of SIGTERM), the logs
-    are closed complete, the summary and trace of what ran are written with
-    ``"interrupted": true``, and the interrupt is raised again.
+    Interrupted (Ctrl-C or SIGTERM, taken at the end of a cycle), the logs are closed
+    complete, the summary and trace of what ran are written with ``"interrupted": true``,
+    and KeyboardInterrupt is raised.
     """
     bench = LockstepBench(options)
     writers: list[can.Listener] = []
     out_dir = options.out_dir
-    started = time.perf_counter()
-    interrupted = False
-    try:
+    with interrupts_at_cycle_ends() as stop:
+        try:
+            if out_dir is not None:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                writers = [can.Logger(out_dir / f"can{suffix}") for suffix in options.log_formats]
+            wall_s = bench.run(writers, stop)
+            interrupted = stop.requested
+        finally:
+            for writer in writers:
+                writer.stop()
+            bench.close()
+        summary = _summary(bench, wall_s)
+        summary["interrupted"] = interrupted
+        if interrupted:
+            summary["faults"] = ["interrupted", *summary["faults"]]
         if out_dir is not None:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            writers = [can.Logger(out_dir / f"can{suffix}") for suffix in options.log_formats]
-        wall_s = bench.run(writers)
-    except KeyboardInterrupt:
-        interrupted = True
-        wall_s = time.perf_counter() - started
-    finally:
-        for writer in writers:
-            writer.stop()
-        bench.close()
-    summary = _summary(bench, wall_s)
-    summary["interrupted"] = interrupted
-    if interrupted:
-        summary["faults"] = ["interrupted", *summary["faults"]]
-    if out_dir is not None:
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        bench.trace.save_npz(str(out_dir / "trace.npz"))
-    if interrupted:
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            bench.trace.save_npz(str(out_dir / "trace.npz"))
+    if stop.requested:
         raise KeyboardInterrupt
     return BenchResult(summary, bench.trace, bench.firmware, bench.drives, out_dir)
 
