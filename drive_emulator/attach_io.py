@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from transports.acceptance import AcceptanceFilter
 from transports.clock import Histogram, WallClock
 
 COB_TPDO_FIRST, COB_TPDO_LAST = 0x181, 0x4FF
@@ -46,6 +47,7 @@ class DriveView(can.BusABC):
         self._bus = bus
         self._clock = clock
         self._frames: deque[can.Message] = deque()
+        self._acceptance: AcceptanceFilter | None = None
         self.peers: list[DriveView] = []
         self.answer_by_ns: int | None = None
         self.late_answers = 0
@@ -53,8 +55,13 @@ class DriveView(can.BusABC):
         self.channel_info = f"node {node_id} view of {bus.channel_info}"
 
     def put(self, msg: can.Message) -> None:
-        """Queue a frame for this drive."""
-        self._frames.append(msg)
+        """Queue a frame for this drive, if its acceptance filters let it through."""
+        acceptance = self._acceptance
+        if acceptance is None or acceptance.accepts(msg):
+            self._frames.append(msg)
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        self._acceptance = AcceptanceFilter(self, filters) if filters else None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send on the real bus; the other drives on it see the frame too."""
@@ -69,7 +76,7 @@ class DriveView(can.BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         frames = self._frames
-        return (frames.popleft() if frames else None), False
+        return (frames.popleft() if frames else None), True  # filtered when queued
 
     def shutdown(self) -> None:
         """Forget the queued frames; the real bus stays open (it belongs to the caller)."""

@@ -45,6 +45,7 @@ from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
 from drive_emulator.sdo import SdoServer
 from drive_emulator.supervision import Supervisor
+from transports.acceptance import standard_id_filters
 from transports.clock import Clock
 
 __all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive"]
@@ -94,6 +95,7 @@ class ServoDrive:
         self.sdo = SdoServer(store, config.sdo_timeout_ms * 1_000_000)
         self.watchdogs = Watchdogs(config.sync_loss_factor)
         self.injector: ServiceHook | None = None
+        self._accepted_ids: frozenset[int] = frozenset()
         self.encoder_error_inc: Callable[[], float] | None = None
         self.nmt = NmtSlave(self)
         self.controlword = 0
@@ -200,20 +202,33 @@ class ServoDrive:
         self.sync_period_s = self.watchdogs.sync_period_ns / 1e9
 
     def rebuild_dispatch(self) -> None:
-        """Which handler answers which COB-ID in the present NMT state and configuration."""
+        """Which handler answers which COB-ID in the present NMT state and configuration.
+
+        The bus's acceptance filters pass every COB-ID the drive answers in some NMT state:
+        other nodes' traffic never reaches the drive, and what reaches it in a state that does
+        not answer it (an RPDO in pre-operational, SYNC when stopped) counts as ignored (0x2101).
+        """
+        node_id = self.node_id
+        sync_id = self.store.get(0x1005, 0) & 0x7FF
+        consumer_node = self.watchdogs.consumer_node
+        heartbeat_ids = (HEARTBEAT_BASE + consumer_node,) if consumer_node else ()
         dispatch: dict[int, FrameHandler] = {COB_NMT: self.nmt.on_command}
         state = self.nmt.state
         if state is not NmtState.STOPPED:
-            dispatch[SDO_RX_BASE + self.node_id] = self._on_sdo
-            sync_id = self.store.get(0x1005, 0) & 0x7FF
+            dispatch[SDO_RX_BASE + node_id] = self._on_sdo
             dispatch[sync_id] = self._on_sync
         if state is NmtState.OPERATIONAL:
             for cob_id, rx in self.pdos.rx.items():
                 dispatch.setdefault(cob_id, partial(self._on_rpdo, rx))
-        consumer_node = self.watchdogs.consumer_node
-        if consumer_node:
-            dispatch.setdefault(HEARTBEAT_BASE + consumer_node, self._on_heartbeat)
+        for cob_id in heartbeat_ids:
+            dispatch.setdefault(cob_id, self._on_heartbeat)
         self._dispatch = dispatch
+        pdos: PdoSet | None = getattr(self, "pdos", None)  # None while PdoSet is being built
+        accepted = frozenset((COB_NMT, SDO_RX_BASE + node_id, sync_id,
+                              *(pdos.rx if pdos is not None else ()), *heartbeat_ids))
+        if accepted != self._accepted_ids:
+            self._accepted_ids = accepted
+            self.bus.set_filters(standard_id_filters(accepted))
 
     # -------------------------------------------------------------------------------- service
     def service(self) -> None:

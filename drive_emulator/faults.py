@@ -72,7 +72,7 @@ class FaultyBus(can.BusABC):
         self._ready: deque[can.Message] = deque()
         self._held: list[tuple[int, int, can.Message]] = []
         self._order = itertools.count()
-        super().__init__(channel=self.channel_info)
+        super().__init__(channel=self.channel_info, can_filters=inner.filters)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send through the injector's tx faults."""
@@ -102,6 +102,10 @@ class FaultyBus(can.BusABC):
                 ready.extend(frames[1:])
                 return frames[0], False
         return None, False
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """The drive's acceptance filters are the inner bus's: what they refuse never comes."""
+        self.inner.set_filters(filters)
 
     def shutdown(self) -> None:
         """Leave the inner bus open: it belongs to whoever opened it."""

@@ -129,7 +129,8 @@ def test_history_keeps_the_newest_eight(rig: DriveRig) -> None:
 
 
 def test_write_only_counter_reset_clears_the_diagnostics(rig: DriveRig) -> None:
-    rig.send(0x123, b"\x01")
+    rig.send(0x123, b"\x01")  # another node's traffic: the acceptance filter refuses it
+    rig.send(0x200 + rig.node, bytes(6))  # its own RPDO1, but pre-operational: ignored
     rig.service()
     assert rig.read(0x2101) == 1
     rig.write_ok(0x2103, 0, 1, 1)

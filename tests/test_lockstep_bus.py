@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from transports.lockstep import LockstepBus, LockstepError, channel_clock, free_channel
 
@@ -71,6 +75,62 @@ def test_filters_apply(channel: str) -> None:
         got = b.recv(0.0)
         assert got is not None and got.arbitration_id == 0x181
         assert b.recv(0.0) is None
+
+
+_FILTER = st.fixed_dictionaries(
+    {"can_id": st.integers(0, 0x1FFF_FFFF),
+     "can_mask": st.sampled_from([0x7FF, 0x1FFF_FFFF, 0x700, 0x7F0, 0x0, 0x1FFF_F800])
+                 | st.integers(0, 0x1FFF_FFFF)},
+    optional={"extended": st.booleans()},
+)
+def _frames(filters: list[Any]) -> st.SearchStrategy[list[can.Message]]:
+    """Frames whose IDs are often a filter's own (its low 11 bits, or all of it)."""
+    near = [f["can_id"] & 0x7FF for f in filters] + [f["can_id"] for f in filters]
+    standard = st.sampled_from([i & 0x7FF for i in near]) | st.integers(0, 0x7FF)
+    extended = st.sampled_from(near) | st.integers(0, 0x1FFF_FFFF)
+    return st.lists(st.one_of(
+        st.builds(lambda i: can.Message(arbitration_id=i, is_extended_id=False), standard),
+        st.builds(lambda i: can.Message(arbitration_id=i, is_extended_id=True), extended),
+        st.just(can.Message(is_error_frame=True, is_extended_id=False)),
+    ), min_size=1, max_size=12)
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data(), filters=st.lists(_FILTER, min_size=1, max_size=4))
+def test_filters_pass_exactly_what_python_can_software_filtering_passes(
+    data: st.DataObject, filters: list[Any]
+) -> None:
+    """python-can's ``virtual`` bus filters in software (BusABC.recv): the reference."""
+    channel = free_channel("filters")
+    with LockstepBus(channel=channel) as a, LockstepBus(channel=channel) as b, \
+            can.Bus(interface="virtual", channel=channel) as va, \
+            can.Bus(interface="virtual", channel=channel, can_filters=filters) as vb:
+        b.set_filters(filters)
+        frames = data.draw(_frames(filters))
+        for msg in frames:
+            a.send(msg)
+            va.send(msg)
+        expected = []
+        for _ in frames:  # recv(0.0) gives up after one refused frame: one call per frame
+            if (passed := vb.recv(0.0)) is not None:
+                expected.append((passed.arbitration_id, passed.is_extended_id,
+                                 passed.is_error_frame))
+        got = []
+        while (queued := b.recv(0.0)) is not None:
+            got.append((queued.arbitration_id, queued.is_extended_id, queued.is_error_frame))
+        assert got == expected
+
+
+def test_new_filters_drop_the_queued_frames_they_refuse(channel: str) -> None:
+    with LockstepBus(channel=channel) as a, LockstepBus(channel=channel) as b:
+        for cob_id in (0x181, 0x182, 0x181):
+            a.send(_frame(cob_id))
+        b.set_filters([{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}])
+        assert [b.recv(0.0).arbitration_id for _ in range(2)] == [0x181, 0x181]  # type: ignore[union-attr]
+        assert b.recv(0.0) is None
+        b.set_filters(None)  # no filters: everything again
+        a.send(_frame(0x182))
+        assert b.recv(0.0) is not None
 
 
 def test_a_receiver_that_never_reads_drops_and_counts(channel: str) -> None:

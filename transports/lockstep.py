@@ -11,6 +11,12 @@ which it was sent. Everything runs in one thread, so a receive never waits: an e
 answers at once, and a blocking ``recv()`` (no timeout) on an empty queue raises instead of
 hanging forever.
 
+Filters (``can_filters``, :meth:`~can.BusABC.set_filters`) act as a CAN controller's
+acceptance filters: a frame a receiver's filters refuse is never queued to it, so a receiver
+that filters pays nothing for the traffic it does not want. ``set_filters`` also drops the
+queued frames the new filters refuse, so a receiver sees exactly what python-can's software
+filtering would give it.
+
 Open it like any other bus::
 
     bus = can.Bus(interface="lockstep", channel="bench-1")
@@ -23,6 +29,7 @@ from typing import Any
 
 import can
 
+from transports.acceptance import AcceptanceFilter
 from transports.clock import NS_PER_S, VirtualClock
 
 DEFAULT_MAX_QUEUE_FRAMES = 1_000_000
@@ -103,6 +110,7 @@ class LockstepBus(can.BusABC):
             medium = _channels[channel] = _Channel(channel)
         self._medium: _Channel = medium
         self._queue: deque[can.Message] = deque()
+        self._acceptance: AcceptanceFilter | None = None
         self._receive_own = receive_own_messages
         self._max_queue = max_queue_frames
         self.frames_dropped = 0
@@ -130,6 +138,9 @@ class LockstepBus(can.BusABC):
         for bus in medium.buses:
             if bus is self and not self._receive_own:
                 continue
+            acceptance = bus._acceptance
+            if acceptance is not None and not acceptance.accepts(msg):
+                continue
             queue = bus._queue
             if len(queue) < bus._max_queue:
                 queue.append(msg)
@@ -137,30 +148,34 @@ class LockstepBus(can.BusABC):
                 bus.frames_dropped += 1
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        """Return the next queued frame that passes the filters, or None at once.
+        """Return the next queued frame (every one passed the filters), or None at once.
 
         Same contract as :meth:`can.BusABC.recv`, without its wall-clock bookkeeping (no
         receive here ever waits): a ``timeout`` of None on an empty queue raises
         :class:`LockstepError`, since nothing else can run while this thread waits.
         """
         queue = self._queue
-        if self._filters is None and queue:  # the common case, without a call
+        if queue:
             return queue.popleft()
         msg, _ = self._recv_internal(timeout)
         return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         queue = self._queue
-        while queue:
-            msg = queue.popleft()
-            if self._filters is None or self._matches_filters(msg):
-                return msg, True
+        if queue:
+            return queue.popleft(), True
         if timeout is None:
             raise LockstepError(
                 f"blocking recv() on empty {self.channel_info}: nothing else runs while this "
                 "thread waits; pass a timeout"
             )
         return None, False
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """Filters set: frames they refuse are no longer queued, nor kept if queued."""
+        acceptance = self._acceptance = AcceptanceFilter(self, filters) if filters else None
+        if acceptance is not None and self._queue:
+            self._queue = deque(msg for msg in self._queue if acceptance.accepts(msg))
 
     def shutdown(self) -> None:
         """Leave the channel; the channel disappears with its last bus."""
@@ -176,3 +191,4 @@ class LockstepBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         return [{"interface": "lockstep", "channel": name} for name in _channels]
+
