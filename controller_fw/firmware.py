@@ -25,6 +25,7 @@ from controller_fw.telemetry import Telemetry
 from dbc import CONTROLLER_NODE_ID, Contract, load_contract
 from dbc.cia402 import CMD_ENABLE_OPERATION, CMD_QUICK_STOP
 from transports.clock import Clock
+from transports.frames import data_frame
 
 COB_SYNC = 0x080
 GRAVITY_M_S2 = 9.80665
@@ -278,5 +279,4 @@ class Firmware:
         self._force_estimate_n += FORCE_FILTER_ALPHA * (force_n - self._force_estimate_n)
 
     def _send(self, cob_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False,
-                                  check=False))
+        self.bus.send(data_frame(cob_id, data))

@@ -10,6 +10,7 @@ condition holds. Pause and resume scale the plan's time with a feed rate that ra
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.trajectory import Move, Segment
@@ -28,7 +29,7 @@ class Step:
     clamp: bool | None = None
     dwell_s: float = 0.0
 
-    @property
+    @cached_property
     def duration_s(self) -> float:
         """Planned duration: the longest move or the dwell."""
         durations = [self.dwell_s]
@@ -164,7 +165,9 @@ class Sequencer:
 
     def _sample(self, segment: Segment | None, last: Reference, rate: float,
                 rate_change: float) -> Reference:
-        if segment is None:
+        if segment is None:  # held: the last reference, at rest
+            if last.velocity_m_s == 0.0 and last.acceleration_m_s2 == 0.0:
+                return last
             return Reference(last.position_m, 0.0, 0.0)
         t = min(self.step_time_s, segment.duration_s)
         position, velocity, acceleration = segment.sample(t)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import can
-
 from controller_fw.control.base import clamp
 from controller_fw.status import Phase
 from dbc import Contract
+from transports.frames import data_frame
 
 if TYPE_CHECKING:
     from controller_fw.firmware import Firmware
@@ -67,5 +66,4 @@ class Telemetry:
         return CYCLE_STEPS.get(fw.sequencer.step.name, 0)
 
     def _send(self, cob_id: int, data: bytes) -> None:
-        self.firmware.bus.send(can.Message(arbitration_id=cob_id, data=data,
-                                           is_extended_id=False, check=False))
+        self.firmware.bus.send(data_frame(cob_id, data))

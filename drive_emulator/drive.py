@@ -47,6 +47,7 @@ from drive_emulator.sdo import SdoServer
 from drive_emulator.supervision import Supervisor
 from transports.acceptance import standard_id_filters
 from transports.clock import Clock
+from transports.frames import data_frame
 
 __all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive"]
 
@@ -413,6 +414,4 @@ class ServoDrive:
         """Transmit one frame (nothing while the CAN controller is bus-off)."""
         if self.bus_off:
             return
-        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data (a third faster than keywords)
-        self.bus.send(can.Message(0.0, cob_id, False, False, False, None, None, data))
+        self.bus.send(data_frame(cob_id, data))

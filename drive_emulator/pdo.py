@@ -117,10 +117,28 @@ class RxPdo:
         self.hooks = tuple((i, hooks[key]) for i, key in enumerate(layout.keys) if key in hooks)
 
 
+def _reader(pack: Callable[..., bytes], getters: tuple[Callable[[], int], ...]
+            ) -> Callable[[], bytes]:
+    """``pack`` of the getters' present values, without a list for the usual 1-4 objects."""
+    if len(getters) == 1:
+        (a,) = getters
+        return lambda: pack(a())
+    if len(getters) == 2:
+        a, b = getters
+        return lambda: pack(a(), b())
+    if len(getters) == 3:
+        a, b, c = getters
+        return lambda: pack(a(), b(), c())
+    if len(getters) == 4:
+        a, b, c, d = getters
+        return lambda: pack(a(), b(), c(), d())
+    return lambda: pack(*[getter() for getter in getters])
+
+
 class TxPdo:
     """One valid transmit PDO and its schedule state."""
 
-    __slots__ = ("cob_id", "countdown", "event_ns", "every_n", "getters", "inhibit_ns",
+    __slots__ = ("cob_id", "countdown", "data", "event_ns", "every_n", "inhibit_ns",
                  "last_data", "next_allowed_ns", "next_event_ns", "number", "pack",
                  "sync_start", "transmission_type", "waiting_for_start")
 
@@ -129,7 +147,9 @@ class TxPdo:
         self.number = number
         self.cob_id = cob_id
         self.pack = layout.codec.pack
-        self.getters = tuple(store.getter(index, sub) for index, sub in layout.keys)
+        # data(): the PDO's data with the mapped objects' present values
+        self.data = _reader(self.pack,
+                            tuple(store.getter(index, sub) for index, sub in layout.keys))
         self.transmission_type = store.get(comm, 2)
         self.every_n = max(self.transmission_type, 1)
         self.inhibit_ns = store.get(comm, 3) * 100_000
@@ -144,10 +164,6 @@ class TxPdo:
         self.last_data: bytes | None = None
         self.next_allowed_ns = 0
         self.next_event_ns = 0
-
-    def data(self) -> bytes:
-        """The PDO's data with the mapped objects' present values."""
-        return self.pack(*[getter() for getter in self.getters])
 
 
 class PdoSet:
@@ -234,9 +250,7 @@ class PdoSet:
     def apply(self, rx: RxPdo, data: bytes | bytearray) -> None:
         """Write an RPDO's values into the store and run the hooks of its objects."""
         decoded = rx.unpack(data)
-        values = self.store.values
-        for key, value in zip(rx.keys, decoded, strict=True):
-            values[key] = value
+        self.store.values.update(zip(rx.keys, decoded, strict=True))
         for position, hook in rx.hooks:
             hook(decoded[position])
 
@@ -277,7 +291,7 @@ class PdoSet:
             tx.countdown -= 1
             if tx.countdown <= 0:
                 tx.countdown = tx.every_n
-                send(tx.cob_id, tx.pack(*[getter() for getter in tx.getters]))
+                send(tx.cob_id, tx.data())
         for tx in self.tx_on_change:
             data = tx.data()
             if data != tx.last_data:

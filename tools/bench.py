@@ -231,6 +231,7 @@ def run_bench(options: BenchOptions) -> BenchResult:
     bench = LockstepBench(options)
     writers: list[can.Listener] = []
     out_dir = options.out_dir
+    started = time.perf_counter()
     with interrupts_at_cycle_ends() as stop:
         try:
             if out_dir is not None:
@@ -238,6 +239,9 @@ def run_bench(options: BenchOptions) -> BenchResult:
                 writers = [can.Logger(out_dir / f"can{suffix}") for suffix in options.log_formats]
             wall_s = bench.run(writers, stop)
             interrupted = stop.requested
+        except KeyboardInterrupt:  # raised by a listener, or where signals were not deferred
+            interrupted = stop.requested = True
+            wall_s = time.perf_counter() - started
         finally:
             for writer in writers:
                 writer.stop()

@@ -41,17 +41,22 @@ def standard_id_filters(ids: Iterable[int]) -> list[can.typechecking.CanFilter]:
 
 
 class AcceptanceFilter:
-    """The filters of one bus: :meth:`accepts` says whether a frame passes them."""
+    """The filters of one bus: :meth:`accepts` says whether a frame passes them.
 
-    __slots__ = ("_bus", "_ids")
+    Attributes:
+        standard_ids: the standard IDs accepted, when the filters name whole IDs (a data or
+            remote frame with a standard ID passes exactly when its ID is in it); else None.
+    """
+
+    __slots__ = ("_bus", "standard_ids")
 
     def __init__(self, bus: can.BusABC, filters: can.typechecking.CanFilters | None) -> None:
         self._bus = bus
-        self._ids = exact_standard_ids(filters) if filters else None
+        self.standard_ids = exact_standard_ids(filters) if filters else None
 
     def accepts(self, msg: can.Message) -> bool:
         """Whether ``msg`` passes the bus's filters (python-can's rules)."""
-        ids = self._ids
+        ids = self.standard_ids
         if ids is not None and not msg.is_extended_id and not msg.is_error_frame:
             return msg.arbitration_id in ids
         return self._bus._matches_filters(msg)

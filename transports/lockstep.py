@@ -135,12 +135,16 @@ class LockstepBus(can.BusABC):
         msg.timestamp = medium.clock._now_ns / NS_PER_S
         msg.channel = self._channel_name
         medium.frames_sent += 1
+        cob_id = msg.arbitration_id if not (msg.is_extended_id or msg.is_error_frame) else None
         for bus in medium.buses:
             if bus is self and not self._receive_own:
                 continue
             acceptance = bus._acceptance
-            if acceptance is not None and not acceptance.accepts(msg):
-                continue
+            if acceptance is not None:
+                ids = acceptance.standard_ids  # the common case without a call
+                if (cob_id not in ids) if ids is not None and cob_id is not None else (
+                        not acceptance.accepts(msg)):
+                    continue
             queue = bus._queue
             if len(queue) < bus._max_queue:
                 queue.append(msg)
