@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 from controller_fw.errors import ConfigError
 
@@ -48,9 +49,9 @@ class AxisScaling:
             if not isinstance(value, int) or value <= 0:
                 raise ConfigError(f"factor group {name} must be a positive integer, got {value!r}")
 
-    @property
+    @cached_property
     def metres_per_increment(self) -> float:
-        """Load travel per encoder increment, m."""
+        """Load travel per encoder increment, m (the factor group is fixed: computed once)."""
         motor_revs_per_inc = self.encoder_motor_revs / self.encoder_increments
         shaft_revs_per_motor_rev = self.gear_shaft_revs / self.gear_motor_revs
         feed_m_per_shaft_rev = self.feed_um * 1e-6 / self.feed_shaft_revs
