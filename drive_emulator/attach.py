@@ -36,7 +36,7 @@ import can
 
 from drive_emulator.attach_io import DriveView, ServiceClock, ServiceStats
 from drive_emulator.config import DriveConfig, lift_drive_config, main_drive_config
-from drive_emulator.drive import ERROR_CODES, ServoDrive
+from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.plant import BroachParams, CuttingLoad, WorkpieceParams
 from transports.clock import (
     CpuLatencyRequest,
@@ -141,6 +141,8 @@ class EmulatedDrives:
         """Power the drives on (each sends its boot-up message) and start servicing them."""
         if self._thread is not None:
             raise RuntimeError("the emulated drives were started already")
+        for cfg in self.config.drives:  # before real time: no compiler stall at a first move
+            compile_drive_kernels(cfg)
         self._views = [DriveView(self.bus, cfg.node_id, self.clock) for cfg in self.config.drives]
         for view in self._views:
             view.peers = [other for other in self._views if other is not view]

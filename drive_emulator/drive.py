@@ -49,7 +49,8 @@ from transports.acceptance import standard_id_filters
 from transports.clock import Clock
 from transports.frames import data_frame
 
-__all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive"]
+__all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive",
+           "compile_drive_kernels"]
 
 COB_NMT = 0x000
 SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE = 0x580, 0x600, 0x700
@@ -63,6 +64,16 @@ class ServiceHook(Protocol):
 
     def on_service(self, now_ns: int) -> None:
         """Called with the drive's time before the plant advances."""
+
+
+def compile_drive_kernels(config: DriveConfig) -> None:
+    """Compile (or load from numba's disk cache) the plant and loop kernels a drive of
+    ``config`` calls, on a throwaway plant: a drive about to run in real time must not stop
+    for the compiler at its first move (close to a second on a fresh install)."""
+    model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
+                      position_m=config.start_position_m)
+    MotionLoops(model, config.substep_s, 1.0, lambda: 0.0, lambda: 0.0,
+                config.speed_loop_bandwidth_hz, config.position_loop_gain_1_s).compile_ahead()
 
 
 class ServoDrive:

@@ -18,6 +18,7 @@ from enum import Enum
 
 from drive_emulator import loop_kernel as lk
 from drive_emulator.plant import AxisModel
+from drive_emulator.plant import kernel as kn
 
 
 class LoopMode(Enum):
@@ -161,6 +162,14 @@ class MotionLoops:
         return self.speed_reference_rad_s == self._speed_target_rad_s
 
     # ---------------------------------------------------------------------- integration
+    def compile_ahead(self) -> None:
+        """Compile (or load from numba's disk cache) both kernels ``advance`` calls, as it
+        calls them, on copies of the state: a drive running in real time must not wait for
+        the compiler at its first move (close to a second on a fresh install)."""
+        state, params, teeth, extra_n = self.model.kernel_inputs()
+        lk.loops_kernel(self._loop.copy(), state.copy(), params, teeth, extra_n, 1, True)
+        kn.advance_kernel(state.copy(), params, teeth, 0.0, 1, True, extra_n)
+
     def advance(self, substeps: int, brake_engaged: bool) -> None:
         """Integrate the plant over ``substeps`` substeps with the present command."""
         model = self.model

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
 import uuid
 from collections.abc import Iterator
 
@@ -266,6 +269,41 @@ def test_attach_rejects_duplicate_node_ids() -> None:
     cfg = default_drives()[0]
     with pytest.raises(ValueError, match="duplicate node-IDs"):
         EmulatorConfig(drives=(cfg, cfg))
+
+
+_SIGNATURES_SCRIPT = """
+import json, sys
+from drive_emulator import loop_kernel
+from drive_emulator.attach import default_drives
+from drive_emulator.drive import compile_drive_kernels
+from drive_emulator.plant import kernel
+from tools.bench import BenchOptions, LockstepBench
+
+def signatures():
+    return sorted(str(s) for f in (loop_kernel.loops_kernel, kernel.advance_kernel)
+                  for s in f.signatures)
+
+for cfg in default_drives():
+    compile_drive_kernels(cfg)
+ahead = signatures()
+bench = LockstepBench(BenchOptions(seed=1, machine_cycle=True))
+for _ in range(6000):  # boot, homing (speed loop) and the start of the cycle (CSP, CST)
+    bench.step()
+bench.close()
+json.dump({"ahead": ahead, "running": signatures(),
+           "step": bench.firmware.sequencer.step.name}, sys.stdout)
+"""
+
+
+def test_the_kernels_a_running_drive_calls_are_compiled_before_real_time() -> None:
+    """In a fresh interpreter: what ``compile_drive_kernels`` compiled is all that booting,
+    homing and running both drives needed (no compile later, in the real-time thread)."""
+    done = subprocess.run([sys.executable, "-c", _SIGNATURES_SCRIPT], capture_output=True,
+                          text=True, timeout=300, check=True)
+    result = json.loads(done.stdout)
+    assert result["step"] not in ("", "prepare", "clamp")  # the lift and main axes moved
+    assert result["ahead"]  # the kernels were compiled ahead ...
+    assert result["running"] == result["ahead"]  # ... and running needed nothing more
 
 
 # --------------------------------------------------------------------------- command lines
