@@ -7,7 +7,7 @@ loads the same structure from TOML.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from controller_fw.control import ControllerConfig
 from controller_fw.control.asmpid import AsmpidParams
@@ -251,3 +251,25 @@ class FirmwareConfig:
     def axes(self) -> tuple[AxisConfig, ...]:
         """The configured axes, main first."""
         return (self.main,) if self.lift is None else (self.main, self.lift)
+
+
+RPDO_COMM_FIRST, RPDO_COMM_LAST = 0x1400, 0x15FF
+RPDO_DEADLINE_SUBINDEX = 5  # the RPDO's event timer: its deadline in a receiving drive
+
+
+def with_rpdo_deadline(config: FirmwareConfig, deadline_ms: int) -> FirmwareConfig:
+    """``config`` with every RPDO deadline it writes to the drives (0x1400..0x15FF:5) set to
+    ``deadline_ms``; RPDOs it leaves unmonitored stay so."""
+    if not 1 <= deadline_ms <= 0xFFFF:
+        raise ConfigError(f"RPDO deadline must be 1..65535 ms, got {deadline_ms}")
+
+    def axis(cfg: AxisConfig) -> AxisConfig:
+        writes = tuple(
+            replace(write, value=deadline_ms)
+            if RPDO_COMM_FIRST <= write.index <= RPDO_COMM_LAST
+            and write.subindex == RPDO_DEADLINE_SUBINDEX else write
+            for write in cfg.writes)
+        return replace(cfg, writes=writes)
+
+    return replace(config, main=axis(config.main),
+                   lift=None if config.lift is None else axis(config.lift))

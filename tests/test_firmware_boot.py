@@ -13,7 +13,9 @@ from controller_fw.config import (
     SdoWrite,
     default_main_axis,
     default_main_writes,
+    with_rpdo_deadline,
 )
+from controller_fw.errors import ConfigError
 from controller_fw.status import Phase
 from dbc import load_contract
 from dbc.cia402 import PowerState, state_from_statusword
@@ -121,3 +123,22 @@ def test_sdo_abort_during_configuration_is_refused_with_the_code(
 def test_config_with_a_bad_value_names_it() -> None:
     with pytest.raises(Exception, match="boot_timeout_cycles"):
         replace(FirmwareConfig(), boot_timeout_cycles=0)
+
+
+def test_the_rpdo_deadline_option_reaches_every_drive_and_nothing_else() -> None:
+    default = FirmwareConfig()
+    config = with_rpdo_deadline(default, 20)
+    changed = [(axis.name, write.index, write.subindex, write.value)
+               for axis, before in zip(config.axes, default.axes, strict=True)
+               for write, old in zip(axis.writes, before.writes, strict=True) if write != old]
+    assert changed == [("main", 0x1400, 5, 20), ("lift", 0x1401, 5, 20)]
+    world = LockstepBench(BenchOptions(firmware=config, machine_cycle=True))
+    try:
+        _run_until(world, Phase.RUN, 3000)
+        assert world.firmware.status.phase is Phase.RUN
+        assert [drive.store.get(0x1400 + i, 5) for i, drive in enumerate(world.drives)] == [
+            20, 20]
+    finally:
+        world.close()
+    with pytest.raises(ConfigError, match=r"RPDO deadline must be 1\.\.65535 ms, got 0"):
+        with_rpdo_deadline(default, 0)

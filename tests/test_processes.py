@@ -157,7 +157,8 @@ def test_killing_the_emulator_mid_cut_brings_the_firmware_to_its_safe_state(
     killed: dict[Path, float] = {}
 
     def attempt(out: Path) -> dict[str, Any] | None:
-        with RealtimeSession(_options(out, config_path=config)) as session:
+        with RealtimeSession(_options(out, config_path=config,
+                                      feedback_loss_cycles=None)) as session:
             if _until_mid_cut(session):
                 killed[out] = time.time()
                 session.kill("emulator")

@@ -314,6 +314,8 @@ def test_the_kernels_a_running_drive_calls_are_compiled_before_real_time() -> No
         (["control", "-i", "virtual", "-c", "x", "--config", "/nonexistent/fw.toml"],
          "/nonexistent/fw.toml"),
         (["control", "-i", "virtual", "-c", "x", "--spin-us", "-5"], "spin_ns must be >= 0"),
+        (["control", "-i", "virtual", "-c", "x", "--feedback-loss-cycles", "0"],
+         "supervision.feedback_loss_cycles must be > 0, got 0"),
         (["emulate", "-i", "virtual", "-c", "x", "--service-period-us", "5"],
          "--service-period-us must be 10..1000"),
         (["emulate", "-i", "virtual", "-c", "x", "--sync-loss-factor", "1"],
@@ -325,6 +327,20 @@ def test_bad_real_time_options_exit_2_naming_them(argv: list[str], message: str,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
     assert message in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", [["control", "-i", "virtual", "-c", "x"],
+                                     ["bench", "--realtime"]])
+@pytest.mark.parametrize(("value", "message"), [
+    ("0", "rpdo-deadline-ms must be 1..65535, got 0"),
+    ("2.5", "rpdo-deadline-ms must be a whole number of ms, got '2.5'"),
+])
+def test_a_bad_rpdo_deadline_exits_2_naming_it(command: list[str], value: str, message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main([*command, "--rpdo-deadline-ms", value])
+    assert exited.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 # ----------------------------------------------------------- starved host or defect

@@ -28,6 +28,18 @@ def positive_float(name: str, high: float | None = None) -> Callable[[str], floa
     return parse
 
 
+def rpdo_deadline_ms(text: str) -> int:
+    """An RPDO deadline (event timer 0x1400:5): whole milliseconds, 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"rpdo-deadline-ms must be a whole number of ms, got {text!r}") from None
+    if not 1 <= value <= 0xFFFF:
+        raise argparse.ArgumentTypeError(f"rpdo-deadline-ms must be 1..65535, got {text}")
+    return value
+
+
 def seed(text: str) -> int:
     """A seed: an integer in 0..2**63-1 (decimal or 0x hex)."""
     try:

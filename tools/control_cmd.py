@@ -20,12 +20,12 @@ from typing import Any, Final
 from rich.console import Console
 from rich.table import Table
 
-from controller_fw.config import FirmwareConfig
+from controller_fw.config import RPDO_DEADLINE_MS, FirmwareConfig, with_rpdo_deadline
 from controller_fw.errors import FirmwareError
 from controller_fw.firmware import Firmware
 from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
 from controller_fw.status import Phase
-from tools.args import positive_float
+from tools.args import positive_float, rpdo_deadline_ms
 from tools.emulate_cmd import add_realtime_options, bus_stats
 from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
 from tools.procs import die_with_parent
@@ -64,6 +64,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                       help="latest cycle() after SYNC when TPDOs are missing, µs (default 600)")
     loop.add_argument("--max-overruns", type=int, default=10,
                       help="consecutive missed deadlines that fault the firmware (default 10)")
+    loop.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=None, metavar="MS",
+                      help="the drives' RPDO deadline monitoring (0x1400:5 ...) written at "
+                      f"boot, ms (default: the config's, {RPDO_DEADLINE_MS})")
+    loop.add_argument("--feedback-loss-cycles", type=int, default=None, metavar="N",
+                      help="cycles in a row without a drive's TPDO1 that stop the machine "
+                      "(default: the config's, 10)")
     loop.add_argument("--run-through-faults", action="store_true",
                       help="with --duration: keep the loop (and its timing figures) going after "
                       "a fault until the duration, the axes quick-stopped")
@@ -81,6 +87,11 @@ def firmware_config(args: argparse.Namespace) -> FirmwareConfig:
         config = FirmwareConfig()
     if args.no_lift:
         config = replace(config, lift=None)
+    if args.rpdo_deadline_ms is not None:
+        config = with_rpdo_deadline(config, args.rpdo_deadline_ms)
+    if args.feedback_loss_cycles is not None:
+        config = replace(config, supervision=replace(
+            config.supervision, feedback_loss_cycles=args.feedback_loss_cycles))
     if args.cycles is not None:
         config = replace(config, cycles=args.cycles)
     stroke = config.stroke

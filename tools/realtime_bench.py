@@ -33,6 +33,7 @@ from typing import Any, Final
 import can
 from rich.console import Console
 
+from tools.args import rpdo_deadline_ms
 from tools.procs import (
     MachineLock,
     ProcessGroup,
@@ -74,6 +75,9 @@ class SessionOptions:
         log_formats: CAN log suffixes (``.log``, ``.blf``).
         sync_loss_factor: the drives' SYNC-loss detection in cycle periods (None: theirs, 3).
         max_overruns: consecutive missed deadlines that fault the firmware (None: its 10).
+        rpdo_deadline_ms: the drives' RPDO deadline the firmware configures (None: its 10).
+        feedback_loss_cycles: cycles without a drive's TPDO1 that stop the machine (None: the
+            firmware configuration's, 10).
             Both defaults tolerate the 3–8 ms a shared virtual machine's host takes a vCPU
             away about once a second, which would otherwise stop the machine.
         lock_timeout_s: wait this long for another real-time session on this machine to end
@@ -97,6 +101,8 @@ class SessionOptions:
     log_formats: tuple[str, ...] = (".log",)
     sync_loss_factor: float | None = 20.0
     max_overruns: int | None = 20
+    rpdo_deadline_ms: int | None = 20
+    feedback_loss_cycles: int | None = 20
     lock_timeout_s: float | None = 600.0
     control_args: tuple[str, ...] = ()
     emulate_args: tuple[str, ...] = field(default_factory=tuple)
@@ -195,6 +201,10 @@ class RealtimeSession:
             args.append("--no-lift")
         if opts.max_overruns is not None:
             args += ["--max-overruns", str(opts.max_overruns)]
+        if opts.rpdo_deadline_ms is not None:
+            args += ["--rpdo-deadline-ms", str(opts.rpdo_deadline_ms)]
+        if opts.feedback_loss_cycles is not None:
+            args += ["--feedback-loss-cycles", str(opts.feedback_loss_cycles)]
         return [*args, *opts.control_args]
 
     def _wait_ready(self) -> None:
@@ -345,6 +355,12 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
                        "for hosts that are not real-time; the drives' own is 3)")
     group.add_argument("--max-overruns", type=int, default=20, metavar="N",
                        help="firmware: N missed deadlines in a row fault it (default 20)")
+    group.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=20, metavar="MS",
+                       help="drives: no RPDO for MS ms is an RPDO timeout (default 20, as "
+                       "--max-overruns; the firmware's own is 10)")
+    group.add_argument("--feedback-loss-cycles", type=int, default=20, metavar="N",
+                       help="firmware: N cycles without a drive's TPDO1 stop the machine "
+                       "(default 20; its own is 10)")
 
 
 def run_from_args(args: argparse.Namespace, console: Console) -> int:
@@ -362,6 +378,7 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
         material_factor=args.material_factor, no_lift=getattr(args, "stroke_only", False),
         duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
         sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
+        rpdo_deadline_ms=args.rpdo_deadline_ms, feedback_loss_cycles=args.feedback_loss_cycles,
     )
     interrupted = False
 
