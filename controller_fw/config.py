@@ -162,6 +162,9 @@ class SupervisionConfig:
         heartbeat_timeout_ms: a drive whose heartbeat is missing this long is lost.
         feedback_loss_cycles: consecutive cycles without a drive's TPDO1 that stop the machine.
         following_error_cycles: cycles above an axis's following-error limit that stop it.
+        overspeed_cycles: cycles in a row above an axis's speed limit that stop it (the speed
+            is a difference of two sampled positions: one sample's timing error alone must
+            not; the drive's own over-speed fault still acts at once).
         torque_saturation_s: the main torque command saturated this long stops the machine.
         standstill_speed_m_s: below this an axis counts as stopped.
     """
@@ -169,12 +172,13 @@ class SupervisionConfig:
     heartbeat_timeout_ms: int = 300
     feedback_loss_cycles: int = 10
     following_error_cycles: int = 5
+    overspeed_cycles: int = 3
     torque_saturation_s: float = 0.3
     standstill_speed_m_s: float = 0.0005
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_ms", "feedback_loss_cycles", "following_error_cycles",
-                     "torque_saturation_s", "standstill_speed_m_s"):
+                     "overspeed_cycles", "torque_saturation_s", "standstill_speed_m_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"supervision.{name} must be > 0, got {getattr(self, name)}")
 

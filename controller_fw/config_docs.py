@@ -99,7 +99,8 @@ RANGES: dict[str, dict[str, str]] = {
                            "clamp_dwell_s": _NON_NEGATIVE},
     "SupervisionConfig": {
         "heartbeat_timeout_ms": _POSITIVE, "feedback_loss_cycles": _POSITIVE,
-        "following_error_cycles": _POSITIVE, "torque_saturation_s": _POSITIVE,
+        "following_error_cycles": _POSITIVE, "overspeed_cycles": _POSITIVE,
+        "torque_saturation_s": _POSITIVE,
         "standstill_speed_m_s": _POSITIVE,
     },
     "ControllerConfig": {"type": '"asmpid", "pid" or "cascade"'},

@@ -25,6 +25,7 @@ class AxisWatch:
     """Counters of one axis between cycles."""
 
     following_error_cycles: int = 0
+    overspeed_cycles: int = 0
 
 
 class Supervisor:
@@ -62,10 +63,15 @@ class Supervisor:
         if not low <= position_m <= high:
             return (f"{drive.label} at {position_m * 1e3:.2f} mm, outside its soft limits "
                     f"{low * 1e3:g}..{high * 1e3:g} mm")
-        if abs(velocity_m_s) > axis.max_speed_m_s:
-            return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
-                    f"{axis.max_speed_m_s * 1e3:g} mm/s limit")
         watch = self.watch[drive.node_id]
+        if abs(velocity_m_s) > axis.max_speed_m_s:
+            watch.overspeed_cycles += 1
+            if watch.overspeed_cycles >= self.config.supervision.overspeed_cycles:
+                return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
+                        f"{axis.max_speed_m_s * 1e3:g} mm/s limit for "
+                        f"{watch.overspeed_cycles} cycles")
+        else:
+            watch.overspeed_cycles = 0
         if abs(error_m) > axis.following_error_limit_m:
             watch.following_error_cycles += 1
             if watch.following_error_cycles >= self.config.supervision.following_error_cycles:

@@ -12,7 +12,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from controller_fw.config import FirmwareConfig
+from controller_fw.node import RemoteDrive
 from controller_fw.status import Phase
+from controller_fw.supervision import Supervisor
+from dbc import load_contract
 from dbc.cia402 import PowerState
 from tools.bench import BenchOptions, LockstepBench
 
@@ -88,3 +92,19 @@ def test_lost_lift_drive_in_the_cut_quick_stops_the_main_axis() -> None:
         assert status.fault is not None and status.fault.startswith("node 2 (lift)")
         assert seconds <= STOP_BOUND_S + 0.011
         assert 0.0 <= travel_mm <= TRAVEL_BOUND_MM + 1.0
+
+
+def test_one_fast_sample_does_not_stop_the_machine_three_in_a_row_do() -> None:
+    """The speed is the difference of two sampled positions: a sample taken late on a busy
+    host reads fast once; over-speed for ``overspeed_cycles`` (3) cycles in a row stops."""
+    config = FirmwareConfig()
+    supervisor = Supervisor(config)
+    main = RemoteDrive(config.main, load_contract(), config.sdo_timeout_cycles)
+    limit_m_s = config.main.max_speed_m_s
+    fast, cruise = -1.05 * limit_m_s, -0.8 * limit_m_s
+    for speed in (fast, cruise, fast, fast, cruise):  # never three in a row
+        assert supervisor.motion(main, 0.5, speed, 0.0) is None
+    assert supervisor.motion(main, 0.5, fast, 0.0) is None
+    assert supervisor.motion(main, 0.5, fast, 0.0) is None
+    reason = supervisor.motion(main, 0.5, fast, 0.0)
+    assert reason == "node 1 (main) at -262.5 mm/s, above its 250 mm/s limit for 3 cycles"
