@@ -70,7 +70,6 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.requested = False
-        self.signal_name: str | None = None
 
 
 @contextmanager
@@ -88,7 +87,6 @@ def interrupts_at_cycle_ends() -> Iterator[StopRequest]:
 
     def request(signum: int, frame: FrameType | None) -> None:
         stop.requested = True
-        stop.signal_name = signal.Signals(signum).name
 
     previous = {sig: signal.signal(sig, request) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

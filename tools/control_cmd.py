@@ -20,7 +20,12 @@ from typing import Any, Final
 from rich.console import Console
 from rich.table import Table
 
-from controller_fw.config import RPDO_DEADLINE_MS, FirmwareConfig, with_rpdo_deadline
+from controller_fw.config import (
+    RPDO_DEADLINE_MS,
+    FirmwareConfig,
+    SupervisionConfig,
+    with_rpdo_deadline,
+)
 from controller_fw.errors import FirmwareError
 from controller_fw.firmware import Firmware
 from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
@@ -69,7 +74,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                       f"boot, ms (default: the config's, {RPDO_DEADLINE_MS})")
     loop.add_argument("--feedback-loss-cycles", type=int, default=None, metavar="N",
                       help="cycles in a row without a drive's TPDO1 that stop the machine "
-                      "(default: the config's, 10)")
+                      f"(default: the config's, {SupervisionConfig().feedback_loss_cycles})")
     loop.add_argument("--run-through-faults", action="store_true",
                       help="with --duration: keep the loop (and its timing figures) going after "
                       "a fault until the duration, the axes quick-stopped")

@@ -78,8 +78,8 @@ class SessionOptions:
         rpdo_deadline_ms: the drives' RPDO deadline the firmware configures (None: its 10).
         feedback_loss_cycles: cycles without a drive's TPDO1 that stop the machine (None: the
             firmware configuration's, 10).
-            Both defaults tolerate the 3–8 ms a shared virtual machine's host takes a vCPU
-            away about once a second, which would otherwise stop the machine.
+            These four defaults (20 periods) tolerate the stalls of several ms a shared
+            virtual machine's host causes, which would otherwise stop the machine.
         lock_timeout_s: wait this long for another real-time session on this machine to end
             (None: do not wait for one, run alongside).
         control_args, emulate_args: further options for the two children.
