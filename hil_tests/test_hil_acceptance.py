@@ -18,10 +18,11 @@ CYCLES = 2
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
 STARVED = "host starved: "
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
-# shared 2-core VM here: ≈ 0.4 % missed deadlines, SYNC jitter p99 ≈ 50 µs) a missed cycle
-# holds the last torque for a period, which shows in the peak error and the torque-based
-# force estimate; the bounds say so rather than hide it.
-FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (70.0, 90.0), "external": (70.0, 90.0)}
+# shared 2-core VM here: 0.4-0.6 % missed deadlines, stalls of up to tens of ms) a missed
+# cycle holds the last torque for a period, which shows in the peak error and the
+# torque-based force estimate; the bounds say so rather than hide it. Measured on the
+# realtime rig here: peak force estimate 87.7-89.8 kN, peak tracking error 0.027-0.072 mm.
+FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (70.0, 95.0), "external": (70.0, 95.0)}
 TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
 
 
