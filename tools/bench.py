@@ -23,7 +23,7 @@ from controller_fw.control import CONTROLLER_NAMES
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 from drive_emulator.config import lift_drive_config, main_drive_config
-from drive_emulator.drive import ERROR_CODES, ServoDrive
+from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.plant import AxisParams, BroachParams, CuttingLoad, WorkpieceParams
 from tools.args import StopRequest, interrupts_at_cycle_ends
 from tools.summary import stroke_end_metrics, stroke_summary
@@ -164,6 +164,7 @@ class LockstepBench:
         self.frames: list[can.Message] = []
 
     def _drive(self, config: Any) -> ServoDrive:
+        compile_drive_kernels(config)  # not in the run's wall time (a fresh install compiles)
         bus = LockstepBus(channel=self.channel)
         self.buses.append(bus)
         return ServoDrive(bus, self.clock, config)
