@@ -7,7 +7,7 @@ standstill on its own quick-stop deceleration and engages its brake, and the rea
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.node import RemoteDrive
@@ -21,11 +21,23 @@ def describe_emcy(code: int) -> str:
 
 
 @dataclass
+class RunCounter:
+    """How many cycles in a row a condition has held."""
+
+    cycles: int = 0
+
+    def count(self, holds: bool) -> int:
+        """This cycle's outcome; the length of the run it makes (0 once it does not hold)."""
+        self.cycles = self.cycles + 1 if holds else 0
+        return self.cycles
+
+
+@dataclass
 class AxisWatch:
     """Counters of one axis between cycles."""
 
-    following_error_cycles: int = 0
-    overspeed_cycles: int = 0
+    overspeed: RunCounter = field(default_factory=RunCounter)
+    following_error: RunCounter = field(default_factory=RunCounter)
 
 
 class Supervisor:
@@ -34,7 +46,7 @@ class Supervisor:
     def __init__(self, config: FirmwareConfig) -> None:
         self.config = config
         self.watch: dict[int, AxisWatch] = {a.node_id: AxisWatch() for a in config.axes}
-        self.saturated_cycles = 0
+        self.saturated = RunCounter()
 
     def drive_state(self, drive: RemoteDrive, now_ns: int) -> str | None:
         """Heartbeat, TPDO loss, drive fault or a drive that left operation enabled."""
@@ -63,29 +75,20 @@ class Supervisor:
         if not low <= position_m <= high:
             return (f"{drive.label} at {position_m * 1e3:.2f} mm, outside its soft limits "
                     f"{low * 1e3:g}..{high * 1e3:g} mm")
-        watch = self.watch[drive.node_id]
-        if abs(velocity_m_s) > axis.max_speed_m_s:
-            watch.overspeed_cycles += 1
-            if watch.overspeed_cycles >= self.config.supervision.overspeed_cycles:
-                return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
-                        f"{axis.max_speed_m_s * 1e3:g} mm/s limit for "
-                        f"{watch.overspeed_cycles} cycles")
-        else:
-            watch.overspeed_cycles = 0
-        if abs(error_m) > axis.following_error_limit_m:
-            watch.following_error_cycles += 1
-            if watch.following_error_cycles >= self.config.supervision.following_error_cycles:
-                return (f"{drive.label} following error {error_m * 1e3:.3f} mm above "
-                        f"{axis.following_error_limit_m * 1e3:g} mm for "
-                        f"{watch.following_error_cycles} cycles")
-        else:
-            watch.following_error_cycles = 0
+        watch, sup = self.watch[drive.node_id], self.config.supervision
+        cycles = watch.overspeed.count(abs(velocity_m_s) > axis.max_speed_m_s)
+        if cycles >= sup.overspeed_cycles:
+            return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
+                    f"{axis.max_speed_m_s * 1e3:g} mm/s limit for {cycles} cycles")
+        cycles = watch.following_error.count(abs(error_m) > axis.following_error_limit_m)
+        if cycles >= sup.following_error_cycles:
+            return (f"{drive.label} following error {error_m * 1e3:.3f} mm above "
+                    f"{axis.following_error_limit_m * 1e3:g} mm for {cycles} cycles")
         return None
 
     def torque(self, saturated: bool) -> str | None:
         """The main torque command saturated for too long (jam or overload)."""
-        self.saturated_cycles = self.saturated_cycles + 1 if saturated else 0
         limit_s = self.config.supervision.torque_saturation_s
-        if self.saturated_cycles * self.config.period_s >= limit_s:
+        if self.saturated.count(saturated) * self.config.period_s >= limit_s:
             return f"main torque command saturated for {limit_s:g} s (tool jam or overload)"
         return None
