@@ -1,8 +1,9 @@
 """The bus contract of the servo broaching machine.
 
-The DBC (`DBC_PATH`) describes every frame on the bus, the EDS (`EDS_PATH`)
-the object dictionary of the emulated CiA 402 drive; `load_contract` compiles a
-fast codec per frame and the bus-load functions say what a schedule costs.
+The machine description (`MACHINE_PATH`, `load_machine`) is the one source of the axes, the
+bus and the cycle; the DBC (`DBC_PATH`) describing every frame on the bus is written from it,
+the EDS (`EDS_PATH`) is the object dictionary of the emulated CiA 402 drive; `load_contract`
+compiles a fast codec per frame and the bus-load functions say what a schedule costs.
 """
 
 from dbc.busload import (
@@ -15,36 +16,33 @@ from dbc.busload import (
     frame_bits_worst_case,
 )
 from dbc.codec import FrameCodec, Number
-from dbc.contract import (
-    CONTROLLER_NODE_ID,
-    DBC_PATH,
-    EDS_PATH,
-    LIFT_NODE_ID,
-    MAIN_NODE_ID,
-    NODE_FRAME_KINDS,
-    Contract,
-    load_contract,
-)
-from dbc.errors import CodecError, ContractError
+from dbc.contract import DBC_PATH, EDS_PATH, Contract, contract_for, load_contract
+from dbc.errors import CodecError, ContractError, DescriptionError
+from dbc.machine import AxisSpec, MachineDescription
+from dbc.machine_file import MACHINE_PATH, load_machine
+from dbc.scaling import AxisScaling
 
 __all__ = [
-    "CONTROLLER_NODE_ID",
     "DBC_PATH",
     "EDS_PATH",
-    "LIFT_NODE_ID",
-    "MAIN_NODE_ID",
-    "NODE_FRAME_KINDS",
+    "MACHINE_PATH",
+    "AxisScaling",
+    "AxisSpec",
     "BusLoad",
     "BusLoadRow",
     "CodecError",
     "Contract",
     "ContractError",
+    "DescriptionError",
     "FrameCodec",
+    "MachineDescription",
     "Number",
     "ScheduledFrame",
     "bus_load",
+    "contract_for",
     "default_schedule",
     "frame_bits_nominal",
     "frame_bits_worst_case",
     "load_contract",
+    "load_machine",
 ]

@@ -1,8 +1,11 @@
 """Hot-path frame codec compiled once from a cantools message.
 
-A `FrameCodec` converts between data bytes and a tuple of physical values with
-cantools' rounding, range checks and int/float result types, at a fraction of
-the cost. Each frame gets one generated straight-line encoder and decoder:
+A `FrameCodec` converts between data bytes and physical values with cantools'
+rounding, range checks and int/float result types, at a fraction of the cost.
+`decode` returns a NamedTuple per frame whose fields are the signal names in
+snake case (`PositionActual` -> `position_actual`), so callers read values by
+name at the cost of a tuple; `decode_into` stores them as attributes of an
+object instead. Each frame gets one generated straight-line encoder and decoder:
 
 * struct path: every signal is little-endian, byte-aligned and 8/16/32/64 bits
   wide, so one precompiled `struct.Struct` packs the whole frame;
@@ -17,21 +20,31 @@ Multiplexed and container messages are not supported.
 
 from __future__ import annotations
 
+import keyword
 import math
+import re
 import struct
+from collections import namedtuple
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TypeAlias, cast
+from typing import Any, TypeAlias, cast
 
 from cantools.database.can import Message, Signal
 
 from dbc.errors import CodecError
 
-__all__ = ["FrameCodec", "Number"]
+__all__ = ["FrameCodec", "Number", "snake_case"]
 
 Number: TypeAlias = int | float
 Encoder: TypeAlias = Callable[[Sequence[Number]], bytes]
-Decoder: TypeAlias = Callable[[bytes | bytearray], tuple[Number, ...]]
+Decoder: TypeAlias = Callable[[bytes | bytearray], Any]
+DecoderInto: TypeAlias = Callable[[object, bytes | bytearray], None]
+_WORDS = re.compile(r"(?<=[a-z0-9])(?=[A-Z])|(?<=[A-Z])(?=[A-Z][a-z])")
+
+
+def snake_case(name: str) -> str:
+    """``PositionActual`` -> ``position_actual``, ``GainKP`` -> ``gain_kp``."""
+    return _WORDS.sub("_", name).lower()
 
 _INT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}
 _FLOAT_CODES = {16: "e", 32: "f", 64: "d"}
@@ -233,8 +246,10 @@ def _raw_expression(i: int, spec: _SignalSpec) -> str:
     return raw if spec.is_float else f"round({raw})"
 
 
-def _generate(layout: _Layout) -> tuple[Encoder, Decoder]:
-    """Generates the frame's straight-line encode and decode functions."""
+def _generate(layout: _Layout, fields: type[tuple[Any, ...]]
+              ) -> tuple[Encoder, Decoder, Decoder, DecoderInto]:
+    """Generates the frame's straight-line encode, decode (NamedTuple), decode to a plain
+    tuple and decode-into functions."""
     specs = layout.specs
     namespace: dict[str, object] = {
         "_errors": _ENCODE_ERRORS,
@@ -242,6 +257,8 @@ def _generate(layout: _Layout) -> tuple[Encoder, Decoder]:
         "_checked": layout.encode_checked,
         "_short": layout.short_data,
         "_from_bytes": int.from_bytes,
+        "_new": tuple.__new__,
+        "_fields": fields,
     }
     for i, spec in enumerate(specs):
         namespace[f"_spec{i}"] = spec
@@ -268,9 +285,15 @@ def _generate(layout: _Layout) -> tuple[Encoder, Decoder]:
         encode.append(f"            return _pack({converted})")
         decode = _struct_decode_source(specs)
     encode += ["    except _errors:", "        pass", "    return _checked(values)"]
-    source = "\n".join(encode + decode) + "\n"
+    names = getattr(fields, "_fields", ())
+    stores = [f"    obj.{name} = v{i}" for i, name in enumerate(names)] or ["    pass"]
+    into = ["def decode_into(obj, data):",
+            f"    ({''.join(f'v{i}, ' for i in range(len(names)))}) = decode_raw(data)"
+            if names else "    decode_raw(data)", *stores]
+    source = "\n".join(encode + decode + into) + "\n"
     exec(compile(source, f"<FrameCodec {layout.name}>", "exec"), namespace)
-    return cast(Encoder, namespace["encode"]), cast(Decoder, namespace["decode"])
+    return (cast(Encoder, namespace["encode"]), cast(Decoder, namespace["decode"]),
+            cast(Decoder, namespace["decode_raw"]), cast(DecoderInto, namespace["decode_into"]))
 
 
 def _physical_tuple(specs: Sequence[_SignalSpec]) -> str:
@@ -284,15 +307,19 @@ def _physical_tuple(specs: Sequence[_SignalSpec]) -> str:
 def _struct_decode_source(specs: Sequence[_SignalSpec]) -> list[str]:
     raws = "".join(f"r{i}, " for i in range(len(specs)))
     identity = all(spec.is_identity for spec in specs)
-    unpack = "return _unpack_from(data)" if identity else f"({raws}) = _unpack_from(data)"
-    return [
-        "def decode(data):",
-        "    try:",
-        f"        {unpack}",
-        "    except _struct_error:",
-        "        raise _short(data) from None",
-        f"    return {_physical_tuple(specs)}",
-    ]
+    lines = []
+    for name, wrap in (("decode", "_new(_fields, {})"), ("decode_raw", "{}")):
+        unpack = (f"return {wrap.format('_unpack_from(data)')}" if identity
+                  else f"({raws}) = _unpack_from(data)")
+        lines += [
+            f"def {name}(data):",
+            "    try:",
+            f"        {unpack}",
+            "    except _struct_error:",
+            "        raise _short(data) from None",
+            f"    return {wrap.format(_physical_tuple(specs))}",
+        ]
+    return lines
 
 
 def _bit_encode_body(specs: Sequence[_SignalSpec], length: int) -> list[str]:
@@ -319,8 +346,14 @@ def _bit_encode_body(specs: Sequence[_SignalSpec], length: int) -> list[str]:
 
 def _bit_decode_source(specs: Sequence[_SignalSpec], length: int) -> list[str]:
     """Source that extracts every raw value by shift and mask."""
+    return (_bit_decode_function("decode", "_new(_fields, {})", specs, length)
+            + _bit_decode_function("decode_raw", "{}", specs, length))
+
+
+def _bit_decode_function(name: str, wrap: str, specs: Sequence[_SignalSpec],
+                         length: int) -> list[str]:
     lines = [
-        "def decode(data):",
+        f"def {name}(data):",
         f"    if len(data) < {length}:",
         "        raise _short(data)",
         f"    little = _from_bytes(data[:{length}], 'little')",
@@ -334,7 +367,7 @@ def _bit_decode_source(specs: Sequence[_SignalSpec], length: int) -> list[str]:
             lines.append(f"    r{i} = _spec{i}.from_bits(r{i})")
         elif spec.is_signed:
             lines.append(f"    r{i} -= (r{i} >> {spec.length_bits - 1}) << {spec.length_bits}")
-    lines.append(f"    return {_physical_tuple(specs)}")
+    lines.append(f"    return {wrap.format(_physical_tuple(specs))}")
     return lines
 
 
@@ -347,6 +380,8 @@ class FrameCodec:
         length: Data length in bytes.
         signal_names: Signal names sorted by DBC start bit: the order of the
             values taken by `encode` and returned by `decode`.
+        field_names: The same in snake case: the fields of `decode`'s NamedTuple.
+        fields: The NamedTuple class of the decoded frame.
         struct_format: The `struct` format of the struct path, or None when the
             frame takes the bit path.
     """
@@ -368,9 +403,17 @@ class FrameCodec:
         ordered = sorted(message.signals, key=lambda signal: signal.start)
         specs = tuple(_SignalSpec.from_signal(signal, self.length) for signal in ordered)
         self.signal_names: tuple[str, ...] = tuple(spec.name for spec in specs)
+        self.field_names: tuple[str, ...] = tuple(_field_name(n) for n in self.signal_names)
+        if len(set(self.field_names)) != len(self.field_names):
+            raise CodecError(f"frame {self.name}: signal names {self.signal_names} repeat in "
+                             "snake case")
+        fields: type[tuple[Any, ...]] = namedtuple(  # type: ignore[misc]
+            _class_name(self.name), self.field_names)
+        self.fields = fields
         self.struct_format: str | None = _struct_format(specs, self.length)
         packer = None if self.struct_format is None else struct.Struct(self.struct_format)
-        self._encode, self._decode = _generate(_Layout(self.name, self.length, specs, packer))
+        self._encode, self._decode, self._decode_raw, self._decode_into = _generate(
+            _Layout(self.name, self.length, specs, packer), self.fields)
 
     def __repr__(self) -> str:
         return f"FrameCodec({self.name!r}, frame_id=0x{self.frame_id:X}, length={self.length})"
@@ -384,8 +427,8 @@ class FrameCodec:
         """
         return self._encode(values)
 
-    def decode(self, data: bytes | bytearray) -> tuple[Number, ...]:
-        """Decodes data bytes into physical values in `signal_names` order.
+    def decode(self, data: bytes | bytearray) -> Any:
+        """Decodes data bytes into the frame's NamedTuple (`fields`) of physical values.
 
         Bytes beyond the frame length are ignored, as cantools does.
 
@@ -393,6 +436,15 @@ class FrameCodec:
             CodecError: Fewer data bytes than the frame length.
         """
         return self._decode(data)
+
+    def decode_into(self, target: object, data: bytes | bytearray) -> None:
+        """Decodes data bytes and stores each value as the attribute `field_names[i]` of
+        `target` (for an object that keeps the latest values, without a tuple).
+
+        Raises:
+            CodecError: Fewer data bytes than the frame length.
+        """
+        self._decode_into(target, data)
 
     def encode_dict(self, values: Mapping[str, Number]) -> bytes:
         """Encodes a mapping holding exactly this frame's signals.
@@ -411,3 +463,14 @@ class FrameCodec:
     def decode_dict(self, data: bytes | bytearray) -> dict[str, Number]:
         """Decodes data bytes into a signal-name-to-physical-value dict."""
         return dict(zip(self.signal_names, self._decode(data), strict=True))
+
+
+def _field_name(signal: str) -> str:
+    name = snake_case(signal)
+    return f"{name}_" if keyword.iskeyword(name) or not name.isidentifier() else name
+
+
+def _class_name(frame: str) -> str:
+    words = re.split(r"[^0-9A-Za-z]+", frame)
+    name = "".join(word[:1].upper() + word[1:].lower() for word in words if word)
+    return name if name.isidentifier() else f"Frame{name}"

@@ -1,7 +1,14 @@
-"""The bus contract: the DBC, the EDS and the codecs both sides use."""
+"""The bus contract: the DBC of a machine, the EDS and the codecs both sides use.
+
+The contract of a machine description is compiled from the DBC written from it
+(:func:`dbc.dbc_file.render_dbc`), so a description with a third axis or another SYNC period
+has the frames to match; ``load_contract()`` is the paper machine's, ``load_contract(path)``
+a DBC file of any other bus.
+"""
 
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Final
@@ -10,39 +17,24 @@ import cantools
 from cantools.database.can import Database, Message
 
 from dbc.codec import FrameCodec
+from dbc.dbc_file import DBC_PATH, frame_name, render_dbc
+from dbc.eds import PRODUCTS
 from dbc.errors import ContractError
+from dbc.machine import MachineDescription
 
 __all__ = [
-    "CONTROLLER_NODE_ID",
     "DBC_PATH",
     "EDS_PATH",
-    "LIFT_NODE_ID",
-    "MAIN_NODE_ID",
-    "NODE_FRAME_KINDS",
     "Contract",
+    "contract_for",
     "load_contract",
 ]
 
-DBC_PATH: Final = Path(__file__).with_name("broach.dbc")
-EDS_PATH: Final = Path(__file__).with_name("broach_drive.eds")
-MAIN_NODE_ID: Final = 1
-LIFT_NODE_ID: Final = 2
-CONTROLLER_NODE_ID: Final = 0x7F
+EDS_PATH: Final = PRODUCTS[0].path
+"""The EDS of the main drive's product (``dbc/eds``: one per product, :func:`dbc.eds.eds_path`)."""
 
-#: Per-node frame kinds; the frame of kind K for node N is named "K_N<N>".
-NODE_FRAME_KINDS: Final = (
-    "TPDO1",
-    "TPDO2",
-    "TPDO3",
-    "RPDO1",
-    "RPDO2",
-    "RPDO3",
-    "RPDO4",
-    "EMCY",
-    "HEARTBEAT",
-    "SDO_TX",
-    "SDO_RX",
-)
+_NODE_FRAME_KIND = re.compile(r"^(?:[TR]PDO\d{1,3}|EMCY|HEARTBEAT|SDO_TX|SDO_RX)$")
+"""Per-node frame kinds; the frame of kind K for node N is named "K_N<N>"."""
 
 _TRANSMISSION_TYPE_ATTRIBUTE: Final = "CANopenTransmissionType"
 _INDEX_ATTRIBUTE: Final = "CANopenIndex"
@@ -54,11 +46,13 @@ class Contract:
 
     Attributes:
         db: The cantools database.
-        path: The DBC file it was loaded from.
+        path: The DBC file it was loaded from (the checked-in file for a description's).
+        machine: The machine description it was written from, None for a DBC file.
         codecs: Every frame's codec, in DBC order.
     """
 
-    def __init__(self, db: Database, path: Path) -> None:
+    def __init__(self, db: Database, path: Path,
+                 machine: MachineDescription | None = None) -> None:
         """Compiles a codec for every frame of `db`.
 
         Raises:
@@ -66,6 +60,7 @@ class Contract:
         """
         self.db = db
         self.path = path
+        self.machine = machine
         self.codecs: tuple[FrameCodec, ...] = tuple(FrameCodec(m) for m in db.messages)
         self._by_name = {codec.name: codec for codec in self.codecs}
         self._by_id: dict[int, FrameCodec] = {}
@@ -95,21 +90,23 @@ class Contract:
         return self._by_id.get(frame_id)
 
     def pdo(self, kind: str, node_id: int) -> FrameCodec:
-        """The codec of a per-node frame, e.g. `pdo("TPDO1", MAIN_NODE_ID)`.
+        """The codec of a per-node frame, e.g. `pdo("TPDO1", 1)`.
 
         Args:
-            kind: One of `NODE_FRAME_KINDS`: "TPDO1".."TPDO3", "RPDO1".."RPDO4",
-                "EMCY", "HEARTBEAT", "SDO_TX" or "SDO_RX".
+            kind: "TPDO<n>", "RPDO<n>", "EMCY", "HEARTBEAT", "SDO_TX" or "SDO_RX".
             node_id: The drive's node-ID.
 
         Raises:
             ContractError: Unknown kind, or no such frame for that node.
         """
-        if kind not in NODE_FRAME_KINDS:
-            raise ContractError(
-                f"unknown frame kind {kind!r}, expected one of {', '.join(NODE_FRAME_KINDS)}"
-            )
-        return self.codec(f"{kind}_N{node_id}")
+        if not _NODE_FRAME_KIND.match(kind):
+            raise ContractError(f"unknown frame kind {kind!r}, expected TPDO<n>, RPDO<n>, "
+                                "EMCY, HEARTBEAT, SDO_TX or SDO_RX")
+        return self.codec(frame_name(kind, node_id))
+
+    def has(self, name: str) -> bool:
+        """Whether the contract has a frame called `name`."""
+        return name in self._by_name
 
     def cycle_time_ms(self, name: str) -> int:
         """The frame's GenMsgCycleTime in ms; 0 for event frames.
@@ -163,23 +160,33 @@ class Contract:
 
 
 def load_contract(dbc_path: Path | None = None) -> Contract:
-    """Loads a DBC and compiles its codecs; the default contract is loaded once.
-
-    Args:
-        dbc_path: DBC file; None (or `DBC_PATH` itself) for the cached project contract.
+    """The contract of the paper machine (None, or `DBC_PATH` itself: compiled once), or of
+    a DBC file.
 
     Raises:
         ContractError: The file cannot be read or parsed, naming the file.
     """
-    path = DBC_PATH if dbc_path is None else Path(dbc_path)
-    if path.resolve() == DBC_PATH.resolve():
-        return _default_contract()
-    return _load(path)
+    if dbc_path is None or Path(dbc_path).resolve() == DBC_PATH.resolve():
+        from dbc.machine_file import load_machine
+
+        return contract_for(load_machine())
+    return _load(Path(dbc_path))
 
 
-@lru_cache(maxsize=1)
-def _default_contract() -> Contract:
-    return _load(DBC_PATH)
+@lru_cache(maxsize=8)
+def contract_for(machine: MachineDescription) -> Contract:
+    """The contract of a machine description: its DBC, compiled (kept per description).
+
+    Raises:
+        ContractError: The DBC written from it does not compile (a defect, named).
+    """
+    try:
+        db = cantools.database.load_string(render_dbc(machine), database_format="dbc")
+    except Exception as exc:  # cantools raises several unrelated parse error types
+        raise ContractError(f"the DBC of {machine.name!r} does not parse: {exc}") from exc
+    if not isinstance(db, Database):
+        raise ContractError(f"the DBC of {machine.name!r} is not a CAN database")
+    return Contract(db, DBC_PATH, machine)
 
 
 def _load(path: Path) -> Contract:

@@ -1,6 +1,6 @@
 """Exceptions of the bus contract package."""
 
-__all__ = ["CodecError", "ContractError"]
+__all__ = ["CodecError", "ContractError", "DescriptionError"]
 
 
 class ContractError(ValueError):
@@ -13,3 +13,7 @@ class ContractError(ValueError):
 
 class CodecError(ContractError):
     """A frame could not be encoded or decoded."""
+
+
+class DescriptionError(ContractError):
+    """A machine description is missing a key, has a wrong type or value, or is inconsistent."""
