@@ -28,16 +28,18 @@ import gc
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Final
 
 import can
 
+from dbc import MachineDescription, load_machine
+from dbc.cia301 import SYNC_COB_ID
 from drive_emulator.attach_io import DriveView, ServiceClock, ServiceStats
-from drive_emulator.config import DriveConfig, lift_drive_config, main_drive_config
+from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
-from drive_emulator.plant import BroachParams, CuttingLoad, WorkpieceParams
+from drive_emulator.machine import drive_configs, workpiece
 from transports.clock import (
     CpuLatencyRequest,
     RealtimeGrant,
@@ -47,24 +49,20 @@ from transports.clock import (
 
 LOG = logging.getLogger(__name__)
 
-COB_SYNC: Final = 0x080
 ANSWER_WITHIN_NS: Final = 800_000  # a TPDO later than this after its SYNC is not sent
 MAX_DRAIN_FRAMES: Final = 256
 STOP_TIMEOUT_S: Final = 5.0
 LONG_GAP_NS: Final = 1_000_000
-LIFT_PARKED_M: Final = 0.700  # top of the 700 mm lift stroke, on its home cam
 MAX_SYNC_AGE_NS: Final = 5_000_000
 SYNC_GUARD_NS: Final = 300_000
 MIN_SYNC_PERIOD_NS, MAX_SYNC_PERIOD_NS = 500_000, 2_000_000
 
 
-def default_drives(seed: int = 1, material_factor: float = 1.0) -> tuple[DriveConfig, ...]:
-    """The main drive (node 1) with a workpiece to cut, ram at the bottom, and the lift drive
-    (node 2), parked up where the machine leaves it between cycles."""
-    cutting = CuttingLoad(BroachParams(), WorkpieceParams(material_factor=material_factor),
-                          seed=seed)
-    lift = replace(lift_drive_config(), start_position_m=LIFT_PARKED_M)
-    return main_drive_config(cutting), lift
+def default_drives(seed: int = 1, material_factor: float = 1.0,
+                   machine: MachineDescription | None = None) -> tuple[DriveConfig, ...]:
+    """The drives of ``machine`` (default: the paper's: the main drive, node 1, with a
+    workpiece to cut and the ram at the bottom; the lift drive, node 2, parked up)."""
+    return drive_configs(machine or load_machine(), workpiece(seed, material_factor))
 
 
 @dataclass(frozen=True)
@@ -228,9 +226,9 @@ class EmulatedDrives:
                     break
                 msg = bus.recv(0.0)
             last_sync = max((i for i, frame in enumerate(batch)
-                             if frame.arbitration_id == COB_SYNC), default=-1)
+                             if frame.arbitration_id == SYNC_COB_ID), default=-1)
             for index, frame in enumerate(batch):
-                if frame.arbitration_id == COB_SYNC and index != last_sync:
+                if frame.arbitration_id == SYNC_COB_ID and index != last_sync:
                     stats.stale_syncs += 1  # answering it now would only send stale samples
                     continue
                 for view in views:

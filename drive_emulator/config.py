@@ -10,12 +10,14 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
+from dbc.eds import PRODUCTS, product
+from dbc.errors import ContractError
 from drive_emulator.errors import DriveConfigError
 from drive_emulator.plant import AxisParams, CuttingLoad, lift_axis_params, main_axis_params
 
-MAIN_PRODUCT_CODE = 0x0014_0001
-LIFT_PRODUCT_CODE = 0x0004_0001
+MAIN_PRODUCT_CODE, LIFT_PRODUCT_CODE = PRODUCTS[0].code, PRODUCTS[1].code  # SD14, SD4
 ENCODER_INCREMENTS_PER_REV = 1_000_000  # 0x608F:1 / 0x608F:2 of both drives
 
 ObjectKey = tuple[int, int]
@@ -23,17 +25,24 @@ ObjectKey = tuple[int, int]
 
 @dataclass(frozen=True)
 class DriveConfig:
-    """What distinguishes one drive: node, identity, ratings, factor group, switches, plant.
+    """What distinguishes one drive: node, product, ratings, factor group, switches, plant.
+
+    The drive starts from its product's EDS (the factory state: identity, PDO mappings,
+    communication), then takes the values this configuration commissions for its axis
+    (:meth:`object_values`: motor data, factor group, limits, homing speeds), then any stored
+    parameters (0x1010).
 
     Attributes:
         node_id: CANopen node-ID, 1..127.
         axis: the plant parameters of the axis the drive moves.
-        product_code: 0x1018:2.
+        product_code: the drive's product (``dbc.eds.PRODUCTS``): its EDS and 0x1018:2.
         rated_torque_mnm: 0x6076, the reference of per-mille torques.
         max_torque_permille: 0x6072 default.
         gear_motor_revs: 0x6091:1 (per one shaft revolution).
         feed_um_per_rev: 0x6092:1 (per one shaft revolution).
         serial_number: 0x1018:4.
+        power_on_values: further (index, sub-index, value) the drive starts with, after its
+            commissioning (another vendor's factory PDO mapping, for example).
         cutting: the cutting load on the axis (main axis only).
         start_position_m: load position at power-on.
         substep_s: plant integration step.
@@ -63,13 +72,16 @@ class DriveConfig:
         clamp_delay_ms: the workpiece-clamp sensor (0x60FD bit 16) follows the clamp valve
             (0x60FE:1 bit 16) after this delay.
         sync_loss_factor: SYNC missing for this many 0x1006 periods is SYNC loss.
-        sdo_timeout_ms: a segmented SDO transfer idle this long is aborted (0x05040000).
+        sdo_timeout_ms: a segmented or block SDO transfer idle this long is aborted (0x05040000).
         control_cycle_us: the drive's internal cycle when no SYNC paces it.
         overspeed_factor: motor speed above this times 0x6080 faults (EMCY 0x8400).
         stall_time_ms: at the torque limit and standing still this long faults
             (EMCY 0x7121, motor blocked).
         encoder_jump_factor: a position step between two cycles larger than this times the
             travel at 0x6080 is an encoder fault (EMCY 0x7305).
+        parameter_file: where 0x1010 keeps the stored parameters (JSON, see
+            :mod:`drive_emulator.parameters`); None keeps them in memory only, so they survive
+            NMT resets but not a restart.
     """
 
     node_id: int
@@ -80,6 +92,7 @@ class DriveConfig:
     gear_motor_revs: int
     feed_um_per_rev: int
     serial_number: int = 1
+    power_on_values: tuple[tuple[int, int, int], ...] = ()
     cutting: CuttingLoad | None = None
     start_position_m: float = 0.0
     substep_s: float = 1e-4
@@ -109,10 +122,15 @@ class DriveConfig:
     overspeed_factor: float = 1.1
     stall_time_ms: int = 500
     encoder_jump_factor: float = 2.0
+    parameter_file: Path | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
             raise DriveConfigError(f"node_id must be 1..127, got {self.node_id}")
+        try:
+            product(self.product_code)
+        except ContractError as exc:
+            raise DriveConfigError(f"product_code: {exc}") from None
         for name in ("rated_torque_mnm", "max_torque_permille", "gear_motor_revs",
                      "feed_um_per_rev", "max_motor_speed_rpm", "sdo_timeout_ms",
                      "control_cycle_us", "following_error_timeout_ms", "stall_time_ms"):
@@ -172,11 +190,11 @@ class DriveConfig:
         return ENCODER_INCREMENTS_PER_REV * self.gear_motor_revs / (self.feed_um_per_rev * 1e-6)
 
     def object_values(self) -> dict[ObjectKey, int]:
-        """The node-specific objects of this drive, in the drive's units."""
+        """The objects commissioned for this drive's axis, in the drive's units, and its
+        further power-on values."""
         inc = self.increments_per_m
         low, high = self.software_limits_m
         return {
-            (0x1018, 2): self.product_code,
             (0x1018, 4): self.serial_number,
             (0x6076, 0): self.rated_torque_mnm,
             (0x6072, 0): self.max_torque_permille,
@@ -196,6 +214,7 @@ class DriveConfig:
             (0x6099, 1): round(self.homing_search_speed_m_s * inc),
             (0x6099, 2): round(self.homing_zero_speed_m_s * inc),
             (0x609A, 0): round(self.homing_acceleration_m_s2 * inc),
+            **{(index, sub): value for index, sub, value in self.power_on_values},
         }
 
 

@@ -17,8 +17,9 @@ from typing import Protocol
 
 import can
 
-from dbc import EDS_PATH
+from dbc.cia301 import COB_ID_INVALID, COB_ID_MASK, FunctionCode, NmtState, cob_id
 from dbc.cia402 import MODE_HOMING, SW_REMOTE, SW_WARNING, PowerState
+from dbc.eds import eds_path
 from drive_emulator.brake import PowerStage
 from drive_emulator.cia402 import Cia402Device
 from drive_emulator.config import DriveConfig
@@ -38,9 +39,10 @@ from drive_emulator.homing import Homing
 from drive_emulator.live_objects import install_live_objects
 from drive_emulator.loops import MotionLoops
 from drive_emulator.motion import MotionControl
-from drive_emulator.nmt import NmtState, Watchdogs
+from drive_emulator.nmt import Watchdogs
 from drive_emulator.nmt_slave import NmtSlave
 from drive_emulator.objects import ObjectStore, Value, as_int
+from drive_emulator.parameters import StoredParameters
 from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
 from drive_emulator.sdo import SdoServer
@@ -52,8 +54,6 @@ from transports.frames import data_frame
 __all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive",
            "compile_drive_kernels"]
 
-COB_NMT = 0x000
-SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE = 0x580, 0x600, 0x700
 CW_HOMING_START = 1 << 4
 FrameHandler = Callable[[bytearray], None]
 _OE = PowerState.OPERATION_ENABLED
@@ -88,9 +88,11 @@ class ServoDrive:
                                position_m=config.start_position_m)
         self._substep_ns = round(config.substep_s * 1e9)
         self.control_cycle_ns = config.control_cycle_us * 1000
-        self.store = store = ObjectStore(EDS_PATH, config.node_id)
+        self.store = store = ObjectStore(eds_path(config.product_code), config.node_id)
         store.defaults.update(config.object_values())
         store.restore_defaults()
+        self.parameters = StoredParameters(store, config.parameter_file)
+        self.parameters.apply()  # EDS defaults, the drive's power-on values, the stored ones
         self.inc_per_rad = store.get(0x608F, 1) / store.get(0x608F, 2) / (2 * math.pi)
         self.errors = ErrorHandler(store, self._send_emcy, clock.now_ns)
         self.emcy_log = self.errors.log
@@ -98,6 +100,7 @@ class ServoDrive:
         self.stage = PowerStage(config.brake_release_delay_ms * 1_000_000,
                                 config.brake_engage_delay_ms * 1_000_000)
         self.dio = DigitalIo(config, self.model, clock.now_ns, lambda: self.stage.brake_command)
+        self.dio.write_mask(store.get(0x60FE, 2))  # a stored bit mask
         self.loops = MotionLoops(self.model, config.substep_s, self.inc_per_rad,
                                  self.measured_inc, self._encoder_offset_inc,
                                  config.speed_loop_bandwidth_hz, config.position_loop_gain_1_s)
@@ -199,6 +202,7 @@ class ServoDrive:
         self.stage.off()
         for part in (self.loops, self.motion, self.homing, self.supervisor, self.dio, self.sdo):
             part.reset()
+        self.dio.write_mask(self.store.get(0x60FE, 2))  # a stored bit mask
         self.errors.clear_all()
         self.controlword = 0
         self._cw_state = PowerState.NOT_READY_TO_SWITCH_ON
@@ -212,6 +216,7 @@ class ServoDrive:
         self.permille_per_nm = 1e6 / self.store.get(0x6076, 0)
         self.standstill_rad_s = self.store.get(0x606F, 0) / self.inc_per_rad  # zero speed
         self.sync_period_s = self.watchdogs.sync_period_ns / 1e9
+        self.sync_counter_overflow = self.store.get(0x1019, 0)  # 0: SYNC without a counter
 
     def rebuild_dispatch(self) -> None:
         """Which handler answers which COB-ID in the present NMT state and configuration.
@@ -221,22 +226,22 @@ class ServoDrive:
         not answer it (an RPDO in pre-operational, SYNC when stopped) counts as ignored (0x2101).
         """
         node_id = self.node_id
-        sync_id = self.store.get(0x1005, 0) & 0x7FF
+        sync_id = self.store.get(0x1005, 0) & COB_ID_MASK
         consumer_node = self.watchdogs.consumer_node
-        heartbeat_ids = (HEARTBEAT_BASE + consumer_node,) if consumer_node else ()
-        dispatch: dict[int, FrameHandler] = {COB_NMT: self.nmt.on_command}
+        heartbeat_ids = (cob_id(FunctionCode.HEARTBEAT, consumer_node),) if consumer_node else ()
+        dispatch: dict[int, FrameHandler] = {int(FunctionCode.NMT): self.nmt.on_command}
         state = self.nmt.state
         if state is not NmtState.STOPPED:
-            dispatch[SDO_RX_BASE + node_id] = self._on_sdo
+            dispatch[cob_id(FunctionCode.SDO_RX, node_id)] = self._on_sdo
             dispatch[sync_id] = self._on_sync
         if state is NmtState.OPERATIONAL:
-            for cob_id, rx in self.pdos.rx.items():
-                dispatch.setdefault(cob_id, partial(self._on_rpdo, rx))
-        for cob_id in heartbeat_ids:
-            dispatch.setdefault(cob_id, self._on_heartbeat)
+            for rpdo_id, rx in self.pdos.rx.items():
+                dispatch.setdefault(rpdo_id, partial(self._on_rpdo, rx))
+        for heartbeat_id in heartbeat_ids:
+            dispatch.setdefault(heartbeat_id, self._on_heartbeat)
         self._dispatch = dispatch
         pdos: PdoSet | None = getattr(self, "pdos", None)  # None while PdoSet is being built
-        accepted = frozenset((COB_NMT, SDO_RX_BASE + node_id, sync_id,
+        accepted = frozenset((int(FunctionCode.NMT), cob_id(FunctionCode.SDO_RX, node_id), sync_id,
                               *(pdos.rx if pdos is not None else ()), *heartbeat_ids))
         if accepted != self._accepted_ids:
             self._accepted_ids = accepted
@@ -267,7 +272,7 @@ class ServoDrive:
     def _timers(self, now_ns: int) -> None:
         watchdogs = self.watchdogs
         if now_ns >= watchdogs.heartbeat_due_ns:
-            self.send(HEARTBEAT_BASE + self.node_id, bytes([self.nmt.state]))
+            self.send(cob_id(FunctionCode.HEARTBEAT, self.node_id), bytes([self.nmt.state]))
             watchdogs.heartbeat_sent(now_ns)
         if not self.bus_off:
             if now_ns > watchdogs.consumer_deadline_ns and watchdogs.master_expired(now_ns):
@@ -281,7 +286,7 @@ class ServoDrive:
         if self.sdo.busy:
             abort = self.sdo.poll(now_ns)
             if abort is not None:
-                self.send(SDO_TX_BASE + self.node_id, abort)
+                self.send(cob_id(FunctionCode.SDO_TX, self.node_id), abort)
         if now_ns - self.cycle_ns >= self.control_cycle_ns:
             self._control_cycle(now_ns, synced=False)
 
@@ -300,8 +305,10 @@ class ServoDrive:
     # ---------------------------------------------------------------------------- frames in
     def _on_sync(self, data: bytearray) -> None:
         now_ns = self.service_ns
-        if len(data) > 1:
-            self.errors.raise_error(EMCY_SYNC_LENGTH, f"SYNC with {len(data)} bytes", latch=False)
+        counter_overflow = self.sync_counter_overflow
+        if len(data) != (1 if counter_overflow else 0):
+            self.errors.raise_error(EMCY_SYNC_LENGTH, f"SYNC with {len(data)} bytes, 0x1019 = "
+                                    f"{counter_overflow}", latch=False)
             return
         if self.errors.active and self.errors.is_present(EMCY_SYNC_LENGTH):
             self.errors.cause_gone(EMCY_SYNC_LENGTH)
@@ -313,7 +320,7 @@ class ServoDrive:
             self.pdos.latch()
         self._control_cycle(now_ns, synced=True)
         if operational:
-            self.pdos.transmit_on_sync(data[0] if data else None)
+            self.pdos.transmit_on_sync(data[0] if counter_overflow else None)
 
     def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
         if rx.timed_out:
@@ -325,11 +332,13 @@ class ServoDrive:
             self.errors.cause_gone(EMCY_PDO_LENGTH)
 
     def _on_sdo(self, data: bytearray) -> None:
-        response = self.sdo.handle(bytes(data), self.service_ns)
-        if response is not None:
-            self.send(SDO_TX_BASE + self.node_id, response)
-            if response[0] in (0x60, 0x20, 0x30):  # a download completed or progressed
-                self.refresh()
+        sdo = self.sdo
+        downloads = sdo.downloads
+        tx_id = cob_id(FunctionCode.SDO_TX, self.node_id)
+        for frame in sdo.handle(bytes(data), self.service_ns):
+            self.send(tx_id, frame)
+        if sdo.downloads != downloads:  # a value was written
+            self.refresh()
 
     def _on_heartbeat(self, data: bytearray) -> None:
         if data and self.watchdogs.master_heartbeat(self.service_ns):
@@ -382,7 +391,8 @@ class ServoDrive:
         return self.errors.reset()
 
     def _communication_error(self, code: int, reason: str, send: bool = True) -> None:
-        """A communication error: EMCY, then the reaction of 0x6007 (abort connection option)."""
+        """A communication error: EMCY, the reaction of 0x6007 (abort connection option), then
+        the NMT state change of 0x1029:1 (error behaviour)."""
         option = self.store.get(0x6007, 0)
         self.errors.raise_error(code, reason, latch=option == 1, emit=send)
         if option == 1:
@@ -391,6 +401,7 @@ class ServoDrive:
             self.device.disable_voltage()
         elif option == 3:
             self.device.quick_stop()
+        self.nmt.communication_error()
 
     def set_error_passive(self, passive: bool) -> None:
         """The CAN controller entered (True) or left (False) error passive."""
@@ -417,9 +428,9 @@ class ServoDrive:
 
     # ---------------------------------------------------------------------------- frames out
     def _send_emcy(self, payload: bytes) -> None:
-        cob_id = self.store.get(0x1014, 0)
-        if not cob_id & 0x8000_0000 and self.nmt.state is not NmtState.STOPPED:
-            self.send(cob_id & 0x7FF, payload)
+        emcy_id = self.store.get(0x1014, 0)
+        if not emcy_id & COB_ID_INVALID and self.nmt.state is not NmtState.STOPPED:
+            self.send(emcy_id & COB_ID_MASK, payload)
 
     def send(self, cob_id: int, data: bytes) -> None:
         """Transmit one frame (nothing while the CAN controller is bus-off)."""

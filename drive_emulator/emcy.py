@@ -17,7 +17,13 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from drive_emulator.objects import ABORT_VALUE_RANGE, ObjectStore, SdoAbort, Value, as_int
+from dbc.cia301 import SdoAbortCode
+from drive_emulator.objects import (
+    ObjectStore,
+    SdoAbort,
+    Value,
+    as_int,
+)
 
 # Error register bits (0x1001).
 ERR_REG_GENERIC, ERR_REG_CURRENT, ERR_REG_VOLTAGE, ERR_REG_TEMPERATURE = 0x01, 0x02, 0x04, 0x08
@@ -168,7 +174,7 @@ class ErrorHandler:
 
     def _write_history_count(self, value: Value) -> None:
         if value != 0:
-            raise SdoAbort(ABORT_VALUE_RANGE, "0x1003:0 accepts only 0 (clear the history)")
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE, "0x1003:0 accepts only 0 (clear the history)")
         for sub in range(1, HISTORY_DEPTH + 1):
             self.store.values[(0x1003, sub)] = 0
 

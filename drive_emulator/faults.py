@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
+from dbc.cia301 import COB_ID_MASK, MAX_NODE_ID, FunctionCode, cob_id
 from drive_emulator.errors import FaultConfigError
 from drive_emulator.fault_plan import Fault, FaultKind, FaultPlan
 
@@ -46,8 +47,6 @@ if TYPE_CHECKING:
     from drive_emulator.drive import ServoDrive
 
 __all__ = ["Fault", "FaultInjector", "FaultKind", "FaultPlan", "FaultyBus"]
-
-_HEARTBEAT_BASE = 0x700
 
 
 @dataclass
@@ -296,10 +295,11 @@ class FaultInjector:
         kind = fault.kind
         if kind is FaultKind.SYNC_LOSS:
             return direction == "rx" and msg.arbitration_id == (
-                self.drive.store.get(0x1005, 0) & 0x7FF)
+                self.drive.store.get(0x1005, 0) & COB_ID_MASK)
         if kind is FaultKind.HEARTBEAT_LOSS:
-            return direction == "rx" and msg.arbitration_id == (
-                _HEARTBEAT_BASE + ((self.drive.store.get(0x1016, 1) >> 16) & 0x7F))
+            master = (self.drive.store.get(0x1016, 1) >> 16) & MAX_NODE_ID
+            return direction == "rx" and msg.arbitration_id == cob_id(FunctionCode.HEARTBEAT,
+                                                                      master)
         if fault.direction != "both" and fault.direction != direction:
             return False
         return not fault.cob_ids or msg.arbitration_id in fault.cob_ids

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from dbc.cia301 import SdoAbortCode
 from drive_emulator.homing import SUPPORTED_METHODS
 from drive_emulator.loops import LoopMode
 from drive_emulator.motion import SUPPORTED_MODES
-from drive_emulator.objects import ABORT_VALUE_RANGE, SdoAbort, Value, as_int
+from drive_emulator.objects import SdoAbort, Value, as_int
 
 if TYPE_CHECKING:
     from drive_emulator.drive import ServoDrive
@@ -58,26 +59,35 @@ def install_live_objects(drive: ServoDrive) -> None:
 
     def write_mode(value: Value) -> None:
         if value not in SUPPORTED_MODES:
-            raise SdoAbort(ABORT_VALUE_RANGE, f"mode of operation {value!r} is not supported")
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE,
+                           f"mode of operation {value!r} is not supported")
 
     def write_homing_method(value: Value) -> None:
         if value not in SUPPORTED_METHODS:
-            raise SdoAbort(ABORT_VALUE_RANGE, f"homing method {value!r} is not supported")
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE, f"homing method {value!r} is not supported")
 
     def write_sync_cob_id(value: Value) -> None:
         if as_int(value) & 0x6000_0000:
-            raise SdoAbort(ABORT_VALUE_RANGE, "the drive neither produces SYNC nor uses 29-bit IDs")
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE,
+                           "the drive neither produces SYNC nor uses 29-bit IDs")
         store.values[(0x1005, 0)] = value
         drive.rebuild_dispatch()
 
     def write_emcy_cob_id(value: Value) -> None:
         if as_int(value) & 0x2000_0000:
-            raise SdoAbort(ABORT_VALUE_RANGE, "29-bit CAN-IDs are not supported")
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE, "29-bit CAN-IDs are not supported")
 
     def write_consumer(value: Value) -> None:
         drive.watchdogs.configure_consumer(as_int(value))
         store.values[(0x1016, 1)] = value
         drive.rebuild_dispatch()
+
+    def write_sync_counter_overflow(value: Value) -> None:
+        if store.get(0x1006, 0):  # CiA 301: changed only while the SYNC period is 0
+            raise SdoAbort(SdoAbortCode.STATE, "0x1019 can change only while 0x1006 is 0")
+        if as_int(value) == 1:
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE,
+                           "0x1019 is 0 (SYNC without counter) or 2..240")
 
     def reset_counters(value: Value) -> None:
         drive.frames_ignored = 0
@@ -95,5 +105,6 @@ def install_live_objects(drive: ServoDrive) -> None:
         (0x1016, 1): write_consumer,
         (0x1017, 0): lambda value: drive.watchdogs.configure_producer(as_int(value),
                                                                       drive.service_ns),
+        (0x1019, 0): write_sync_counter_overflow,
         (0x2103, 0): reset_counters,
     })

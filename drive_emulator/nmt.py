@@ -9,22 +9,9 @@
 
 from __future__ import annotations
 
-from enum import IntEnum
+from dbc.cia301 import MAX_NODE_ID
 
 NEVER_NS = 1 << 62
-
-
-class NmtState(IntEnum):
-    """NMT states with their heartbeat codes."""
-
-    INITIALISING = 0
-    STOPPED = 4
-    OPERATIONAL = 5
-    PRE_OPERATIONAL = 127
-
-
-NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
-NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 
 
 class Watchdogs:
@@ -57,7 +44,7 @@ class Watchdogs:
     # -------------------------------------------------------------------------- consumer
     def configure_consumer(self, entry: int) -> None:
         """0x1016:1 written (or reset): monitoring waits for the first heartbeat again."""
-        node, time_ms = (entry >> 16) & 0x7F, entry & 0xFFFF
+        node, time_ms = (entry >> 16) & MAX_NODE_ID, entry & 0xFFFF
         self.consumer_node = node if time_ms else 0
         self.consumer_timeout_ns = time_ms * 1_000_000
         self.consumer_deadline_ns = NEVER_NS

@@ -2,29 +2,36 @@
 
 Pre-operational answers SDO and SYNC; operational adds the PDOs; stopped answers only NMT
 (and keeps its heartbeat). Reset communication restores 0x1000-0x1FFF and boots again;
-reset node restores every object and the drive functions. Leaving operational while the drive
-is enabled quick-stops it when 0x6007 asks for a reaction, since its cyclic commands stop.
+reset node restores every object and the drive functions. Both start from the defaults, then
+the parameters 0x1010 stored (:mod:`drive_emulator.parameters`). Leaving operational while the
+drive is enabled quick-stops it when 0x6007 asks for a reaction, since its cyclic commands stop.
+
+A communication error (heartbeat consumer, SYNC loss, RPDO deadline, bus-off) changes the NMT
+state as the error behaviour 0x1029:1 says: 0 pre-operational (from operational only; the
+EDS default, as CiA 301 has it), 1 no change, 2 stopped. The paper machine's description has
+its master write 1, so that a drive that lost its master or SYNC keeps showing its fault
+reaction (0x6007) in its PDOs.
 """
 
 from __future__ import annotations
 
+from enum import IntEnum
 from typing import TYPE_CHECKING
 
+from dbc.cia301 import BROADCAST_NODE_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from dbc.cia402 import PowerState
-from drive_emulator.nmt import (
-    NEVER_NS,
-    NMT_PRE_OPERATIONAL,
-    NMT_RESET_COMMUNICATION,
-    NMT_RESET_NODE,
-    NMT_START,
-    NMT_STOP,
-    NmtState,
-)
+from drive_emulator.nmt import NEVER_NS
 
 if TYPE_CHECKING:
     from drive_emulator.drive import ServoDrive
 
-HEARTBEAT_BASE = 0x700
+
+class ErrorBehaviour(IntEnum):
+    """0x1029:1, what a communication error does to the NMT state (CiA 301 7.5.2.32)."""
+
+    PRE_OPERATIONAL = 0  # only from operational
+    NO_CHANGE = 1
+    STOPPED = 2
 
 
 class NmtSlave:
@@ -44,7 +51,7 @@ class NmtSlave:
         watchdogs.configure_sync(store.get(0x1006, 0))
         self.state = NmtState.PRE_OPERATIONAL
         drive.rebuild_dispatch()
-        drive.send(HEARTBEAT_BASE + drive.node_id, b"\x00")
+        drive.send(cob_id(FunctionCode.HEARTBEAT, drive.node_id), bytes([NmtState.INITIALISING]))
 
     def set_state(self, state: NmtState) -> None:
         """Go to ``state`` (start, stop, enter pre-operational)."""
@@ -58,6 +65,14 @@ class NmtSlave:
         self.state = state
         drive.rebuild_dispatch()
 
+    def communication_error(self) -> None:
+        """A communication error was detected: the state change 0x1029:1 asks for."""
+        behaviour = self.drive.store.get(0x1029, 1)
+        if behaviour == ErrorBehaviour.PRE_OPERATIONAL and self.state is NmtState.OPERATIONAL:
+            self.set_state(NmtState.PRE_OPERATIONAL)
+        elif behaviour == ErrorBehaviour.STOPPED and self.state is not NmtState.STOPPED:
+            self.set_state(NmtState.STOPPED)
+
     def on_command(self, data: bytearray) -> None:
         """An NMT frame (COB-ID 0): act on it when it addresses this node or all."""
         drive = self.drive
@@ -65,35 +80,39 @@ class NmtSlave:
             drive.frames_ignored += 1
             return
         command, node = data[0], data[1]
-        if node not in (0, drive.node_id):
+        if node not in (BROADCAST_NODE_ID, drive.node_id):
             return
-        if command == NMT_START:
+        if command == NmtCommand.START:
             self.set_state(NmtState.OPERATIONAL)
-        elif command == NMT_STOP:
+        elif command == NmtCommand.STOP:
             self.set_state(NmtState.STOPPED)
-        elif command == NMT_PRE_OPERATIONAL:
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
             self.set_state(NmtState.PRE_OPERATIONAL)
-        elif command == NMT_RESET_NODE:
+        elif command == NmtCommand.RESET_NODE:
             self.reset_node()
-        elif command == NMT_RESET_COMMUNICATION:
+        elif command == NmtCommand.RESET_COMMUNICATION:
             self.reset_communication()
         else:
             drive.frames_ignored += 1
 
     def reset_communication(self) -> None:
-        """The communication objects 0x1000-0x1FFF to their defaults, then boot."""
+        """The communication objects 0x1000-0x1FFF to their defaults and stored values, then
+        boot."""
         drive = self.drive
         self.set_state(NmtState.INITIALISING)
         drive.store.restore_defaults(0x1000, 0x1FFF)
+        drive.parameters.apply(0x1000, 0x1FFF)
         drive.sdo.reset()
         drive.pdos.rebuild()
         drive.refresh()
         self.boot()
 
     def reset_node(self) -> None:
-        """Every object to its default, the drive functions to power-on, then boot."""
+        """Every object to its default and stored value, the drive functions to power-on, then
+        boot."""
         drive = self.drive
         drive.store.restore_defaults()
+        drive.parameters.apply()
         drive.reset_drive()
         self.state = NmtState.INITIALISING
         drive.pdos.rebuild()

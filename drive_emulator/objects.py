@@ -15,36 +15,19 @@ from pathlib import Path
 import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 
+from dbc.cia301 import SdoAbortCode
 from drive_emulator.errors import DriveConfigError
 
 Key = tuple[int, int]
 Value = int | float | str | bytes | bytearray
 
-# SDO abort codes (CiA 301 7.2.4.3.17).
-ABORT_TOGGLE = 0x05030000
-ABORT_TIMEOUT = 0x05040000
-ABORT_COMMAND = 0x05040001
-ABORT_WRITE_ONLY = 0x06010001
-ABORT_READ_ONLY = 0x06010002
-ABORT_NO_OBJECT = 0x06020000
-ABORT_NOT_MAPPABLE = 0x06040041
-ABORT_PDO_LENGTH = 0x06040042
-ABORT_LENGTH = 0x06070010
-ABORT_LENGTH_HIGH = 0x06070012
-ABORT_LENGTH_LOW = 0x06070013
-ABORT_NO_SUBINDEX = 0x06090011
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_VALUE_HIGH = 0x06090031
-ABORT_VALUE_LOW = 0x06090032
-ABORT_GENERAL = 0x08000000
-ABORT_STATE = 0x08000022
 
 
 def as_int(value: Value) -> int:
     """An object value that must be an integer, or an SDO abort (value range)."""
     if isinstance(value, int):
         return value
-    raise SdoAbort(ABORT_VALUE_RANGE, f"expected an integer, got {value!r}")
+    raise SdoAbort(SdoAbortCode.VALUE_RANGE, f"expected an integer, got {value!r}")
 
 
 class SdoAbort(Exception):  # noqa: N818 - named after the protocol's own term
@@ -83,8 +66,9 @@ class ObjectStore:
         var = self.variables.get((index, subindex))
         if var is None:
             if index in self.indices:
-                raise SdoAbort(ABORT_NO_SUBINDEX, f"0x{index:04X} has no sub-index {subindex}")
-            raise SdoAbort(ABORT_NO_OBJECT, f"no object 0x{index:04X}")
+                raise SdoAbort(SdoAbortCode.NO_SUBINDEX,
+                               f"0x{index:04X} has no sub-index {subindex}")
+            raise SdoAbort(SdoAbortCode.NO_OBJECT, f"no object 0x{index:04X}")
         return var
 
     def get(self, index: int, subindex: int = 0) -> int:
@@ -125,7 +109,7 @@ class ObjectStore:
         """Encode an object's value for an SDO upload."""
         var = self.definition(index, subindex)
         if not var.readable:
-            raise SdoAbort(ABORT_WRITE_ONLY, f"0x{index:04X}:{subindex} is write-only")
+            raise SdoAbort(SdoAbortCode.WRITE_ONLY, f"0x{index:04X}:{subindex} is write-only")
         reader = self.readers.get((index, subindex))
         value = reader() if reader is not None else self.values[(index, subindex)]
         return bytes(var.encode_raw(value))
@@ -138,17 +122,19 @@ class ObjectStore:
         """
         var = self.definition(index, subindex)
         if not var.writable:
-            raise SdoAbort(ABORT_READ_ONLY, f"0x{index:04X}:{subindex} is read-only")
+            raise SdoAbort(SdoAbortCode.READ_ONLY, f"0x{index:04X}:{subindex} is read-only")
         size = _size_bytes(var)
         if size is not None and len(data) != size:
-            code = ABORT_LENGTH_HIGH if len(data) > size else ABORT_LENGTH_LOW
+            code = SdoAbortCode.LENGTH_HIGH if len(data) > size else SdoAbortCode.LENGTH_LOW
             raise SdoAbort(code, f"0x{index:04X}:{subindex} takes {size} bytes, got {len(data)}")
         value = var.decode_raw(data)
         if isinstance(value, (int, float)):
             if var.min is not None and value < var.min:
-                raise SdoAbort(ABORT_VALUE_LOW, f"0x{index:04X}:{subindex} = {value} < {var.min}")
+                raise SdoAbort(SdoAbortCode.VALUE_LOW,
+                               f"0x{index:04X}:{subindex} = {value} < {var.min}")
             if var.max is not None and value > var.max:
-                raise SdoAbort(ABORT_VALUE_HIGH, f"0x{index:04X}:{subindex} = {value} > {var.max}")
+                raise SdoAbort(SdoAbortCode.VALUE_HIGH,
+                               f"0x{index:04X}:{subindex} = {value} > {var.max}")
         writer = self.writers.get((index, subindex))
         if writer is not None:
             writer(value)

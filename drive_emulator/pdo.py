@@ -20,11 +20,8 @@ from dataclasses import dataclass
 
 from canopen.objectdictionary.datatypes import SIGNED_TYPES
 
+from dbc.cia301 import COB_ID_EXTENDED, COB_ID_INVALID, PdoObject, SdoAbortCode
 from drive_emulator.objects import (
-    ABORT_NOT_MAPPABLE,
-    ABORT_PDO_LENGTH,
-    ABORT_STATE,
-    ABORT_VALUE_RANGE,
     Key,
     ObjectStore,
     SdoAbort,
@@ -33,10 +30,9 @@ from drive_emulator.objects import (
 )
 
 _FORMATS = {8: "b", 16: "h", 32: "i", 64: "q"}
-COB_INVALID = 0x8000_0000
-COB_EXTENDED = 0x2000_0000
 NEVER_NS = 1 << 62
-RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
+RPDO_COMM, RPDO_MAP = PdoObject.RPDO_COMMUNICATION.value, PdoObject.RPDO_MAPPING.value
+TPDO_COMM, TPDO_MAP = PdoObject.TPDO_COMMUNICATION.value, PdoObject.TPDO_MAPPING.value
 _RESTRICTED_IDS = ((0x000, 0x000), (0x001, 0x07F), (0x101, 0x180), (0x581, 0x5FF),
                    (0x601, 0x67F), (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF))
 
@@ -61,15 +57,15 @@ def check_entry(store: ObjectStore, entry: int, for_rpdo: bool) -> str:
     try:
         var = store.definition(index, subindex)
     except SdoAbort:
-        raise SdoAbort(ABORT_NOT_MAPPABLE, f"{where} does not exist") from None
+        raise SdoAbort(SdoAbortCode.NOT_MAPPABLE, f"{where} does not exist") from None
     if not var.pdo_mappable:
-        raise SdoAbort(ABORT_NOT_MAPPABLE, f"{where} cannot be mapped")
+        raise SdoAbort(SdoAbortCode.NOT_MAPPABLE, f"{where} cannot be mapped")
     if (for_rpdo and not var.writable) or (not for_rpdo and not var.readable):
-        raise SdoAbort(ABORT_NOT_MAPPABLE, f"{where} has the wrong access for this PDO")
+        raise SdoAbort(SdoAbortCode.NOT_MAPPABLE, f"{where} has the wrong access for this PDO")
     struct_type = None if var.data_type is None else var.STRUCT_TYPES.get(var.data_type)
     size = 0 if struct_type is None else struct_type.size * 8
     if bits != size or bits not in _FORMATS:
-        raise SdoAbort(ABORT_NOT_MAPPABLE, f"{where} mapped with {bits} bits, is {size}")
+        raise SdoAbort(SdoAbortCode.NOT_MAPPABLE, f"{where} mapped with {bits} bits, is {size}")
     char = _FORMATS[bits]
     return char if var.data_type in SIGNED_TYPES else char.upper()
 
@@ -93,7 +89,8 @@ def compile_mapping(store: ObjectStore, mapping_index: int, for_rpdo: bool,
         keys.append((entry >> 16, (entry >> 8) & 0xFF))
         total_bits += entry & 0xFF
     if total_bits > 64:
-        raise SdoAbort(ABORT_PDO_LENGTH, f"mapping 0x{mapping_index:04X} is {total_bits} bits")
+        raise SdoAbort(SdoAbortCode.PDO_LENGTH,
+                       f"mapping 0x{mapping_index:04X} is {total_bits} bits")
     return PdoLayout(tuple(keys), struct.Struct(fmt))
 
 
@@ -202,7 +199,7 @@ class PdoSet:
         self.pending.clear()
         for number in self.rx_numbers:
             cob_id = store.get(RPDO_COMM + number, 1)
-            if not cob_id & COB_INVALID:
+            if not cob_id & COB_ID_INVALID:
                 layout = compile_mapping(store, RPDO_MAP + number, True)
                 timeout_ms = store.get(RPDO_COMM + number, 5)
                 self.rx[cob_id & 0x7FF] = RxPdo(number, cob_id & 0x7FF, layout,
@@ -211,7 +208,7 @@ class PdoSet:
         self.tx_sync, self.tx_on_change, self.tx_event = [], [], []
         for number in self.tx_numbers:
             cob_id = store.get(TPDO_COMM + number, 1)
-            if cob_id & COB_INVALID:
+            if cob_id & COB_ID_INVALID:
                 continue
             layout = compile_mapping(store, TPDO_MAP + number, False)
             tx = TxPdo(number, cob_id & 0x7FF, layout, store)
@@ -322,7 +319,7 @@ class PdoSet:
             self._guard_mapping(writers, TPDO_COMM + number, TPDO_MAP + number, False)
 
     def _valid(self, comm: int) -> bool:
-        return not self.store.get(comm, 1) & COB_INVALID
+        return not self.store.get(comm, 1) & COB_ID_INVALID
 
     def _guard_comm(self, writers: dict[Key, Callable[[Value], None]], comm: int,
                     mapping: int, for_rpdo: bool) -> None:
@@ -331,15 +328,15 @@ class PdoSet:
         def cob_id(value: Value) -> None:
             new = as_int(value)
             old = store.get(comm, 1)
-            if new & COB_EXTENDED:
-                raise SdoAbort(ABORT_VALUE_RANGE, "29-bit CAN-IDs are not supported")
+            if new & COB_ID_EXTENDED:
+                raise SdoAbort(SdoAbortCode.VALUE_RANGE, "29-bit CAN-IDs are not supported")
             can_id = new & 0x7FF
-            if not new & COB_INVALID:
-                if not old & COB_INVALID and can_id != old & 0x7FF:
-                    raise SdoAbort(ABORT_VALUE_RANGE,
+            if not new & COB_ID_INVALID:
+                if not old & COB_ID_INVALID and can_id != old & 0x7FF:
+                    raise SdoAbort(SdoAbortCode.VALUE_RANGE,
                                    f"0x{comm:04X}:1: set bit 31 before changing the CAN-ID")
                 if any(low <= can_id <= high for low, high in _RESTRICTED_IDS):
-                    raise SdoAbort(ABORT_VALUE_RANGE, f"CAN-ID 0x{can_id:03X} is restricted")
+                    raise SdoAbort(SdoAbortCode.VALUE_RANGE, f"CAN-ID 0x{can_id:03X} is restricted")
                 compile_mapping(store, mapping, for_rpdo)
             store.values[(comm, 1)] = new
             self.rebuild()
@@ -347,14 +344,15 @@ class PdoSet:
         def transmission_type(value: Value) -> None:
             kind = as_int(value)
             if 240 < kind < 254:
-                raise SdoAbort(ABORT_VALUE_RANGE, f"transmission type {kind} is not supported")
+                raise SdoAbort(SdoAbortCode.VALUE_RANGE,
+                               f"transmission type {kind} is not supported")
             store.values[(comm, 2)] = kind
             self.rebuild()
 
         def while_invalid(sub: int) -> Callable[[Value], None]:
             def write(value: Value) -> None:
                 if self._valid(comm):
-                    raise SdoAbort(ABORT_STATE, f"0x{comm:04X}:{sub} needs the PDO invalid")
+                    raise SdoAbort(SdoAbortCode.STATE, f"0x{comm:04X}:{sub} needs the PDO invalid")
                 store.values[(comm, sub)] = value
             return write
 
@@ -378,14 +376,14 @@ class PdoSet:
 
         def count(value: Value) -> None:
             if self._valid(comm):
-                raise SdoAbort(ABORT_STATE, f"0x{mapping:04X}:0 needs the PDO invalid")
+                raise SdoAbort(SdoAbortCode.STATE, f"0x{mapping:04X}:0 needs the PDO invalid")
             compile_mapping(store, mapping, for_rpdo, count=as_int(value))
 
         def entry(value: Value) -> None:
             if self._valid(comm):
-                raise SdoAbort(ABORT_STATE, f"0x{mapping:04X} needs the PDO invalid")
+                raise SdoAbort(SdoAbortCode.STATE, f"0x{mapping:04X} needs the PDO invalid")
             if store.get(mapping, 0) != 0:
-                raise SdoAbort(ABORT_STATE, f"0x{mapping:04X}:0 must be 0 to change entries")
+                raise SdoAbort(SdoAbortCode.STATE, f"0x{mapping:04X}:0 must be 0 to change entries")
             if value:
                 check_entry(store, as_int(value), for_rpdo)
 

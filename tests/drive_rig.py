@@ -1,7 +1,9 @@
 """A lockstep test rig: one emulated drive and a scripted master on a private channel.
 
 The rig plays the NMT master: it advances virtual time one period at a time, sends SYNC and
-(optionally) its heartbeat, services the drive and keeps every frame the drive sent.
+(optionally) its heartbeat, services the drive and keeps every frame the drive sent. The drive
+boots in its factory state (its EDS); :meth:`DriveRig.configure` writes what a master writes
+before it starts it.
 """
 
 from __future__ import annotations
@@ -11,6 +13,19 @@ from collections.abc import Iterable
 
 import can
 
+from dbc import load_machine
+from dbc.cia301 import (
+    COB_ID_INVALID,
+    PDO_COMM_SUB_COB_ID,
+    PDO_COMM_SUB_TRANSMISSION_TYPE,
+    SYNC_COB_ID,
+    FunctionCode,
+    NmtCommand,
+    NmtState,
+    PdoObject,
+    cob_id,
+    pdo_cob_id,
+)
 from dbc.cia402 import (
     CMD_ENABLE_OPERATION,
     CMD_SHUTDOWN,
@@ -19,11 +34,12 @@ from dbc.cia402 import (
 )
 from drive_emulator.config import DriveConfig, main_drive_config
 from drive_emulator.drive import ServoDrive
-from drive_emulator.nmt import NmtState
 from transports.lockstep import LockstepBus
 
 PERIOD_NS = 1_000_000
-MASTER_HEARTBEAT_ID = 0x77F
+MASTER_NODE_ID = 0x7F
+MASTER_HEARTBEAT_ID = cob_id(FunctionCode.HEARTBEAT, MASTER_NODE_ID)
+NO_CHANGE_ON_ERROR = 1  # 0x1029:1: a communication error leaves the NMT state as it is
 
 
 class DriveRig:
@@ -90,7 +106,7 @@ class DriveRig:
             if hb and self.cycles % hb == 0:
                 self.send(MASTER_HEARTBEAT_ID, b"\x05")
             if sync:
-                self.send(0x080)
+                self.send(SYNC_COB_ID)
             new += self.service()
             if rpdo is not None:
                 self.send(*rpdo)
@@ -104,16 +120,21 @@ class DriveRig:
     # -------------------------------------------------------------------------------- NMT
     def nmt(self, command: int, node: int | None = None) -> list[can.Message]:
         """Send an NMT command (to this drive unless ``node`` says otherwise)."""
-        self.send(0x000, bytes([command, self.node if node is None else node]))
+        self.send(FunctionCode.NMT, bytes([command, self.node if node is None else node]))
         return self.service()
 
     # -------------------------------------------------------------------------------- SDO
     def sdo(self, request: bytes) -> bytes:
         """Send one SDO request and return the drive's answer (8 bytes)."""
-        self.send(0x600 + self.node, request)
-        answers = self.of(0x580 + self.node, self.service())
+        answers = self.sdo_frames(request)
         assert len(answers) == 1, f"expected one SDO answer, got {answers}"
         return answers[0]
+
+    def sdo_frames(self, request: bytes) -> list[bytes]:
+        """Send one SDO request and return every frame the drive answered it with (none in
+        the middle of a block download's sub-block, a whole sub-block in a block upload)."""
+        self.send(cob_id(FunctionCode.SDO_RX, self.node), request)
+        return self.of(cob_id(FunctionCode.SDO_TX, self.node), self.service())
 
     def write(self, index: int, subindex: int, value: int, size: int,
               signed: bool = False) -> bytes:
@@ -137,23 +158,74 @@ class DriveRig:
         size = 4 - ((answer[0] >> 2) & 3)
         return int.from_bytes(answer[4 : 4 + size], "little", signed=signed)
 
+    # -------------------------------------------------------------------------- configure
+    def map_pdo(self, transmit: bool, number: int, entries: list[int],
+                transmission_type: int | None = None, can_id: int | None = None) -> None:
+        """Map TPDO/RPDO ``number`` to ``entries`` by the CiA 301 procedure: COB-ID bit 31 set,
+        transmission type (if given), sub-index 0 = 0, the entries, the count, bit 31 clear.
+
+        ``can_id`` defaults to the predefined connection set's.
+        """
+        comm = (PdoObject.TPDO_COMMUNICATION if transmit else PdoObject.RPDO_COMMUNICATION
+                ).of(number)
+        mapping = (PdoObject.TPDO_MAPPING if transmit else PdoObject.RPDO_MAPPING).of(number)
+        if can_id is None:
+            can_id = pdo_cob_id(transmit, number, self.node)
+            assert can_id is not None, f"PDO {number} has no predefined COB-ID"
+        self.write_ok(comm, PDO_COMM_SUB_COB_ID, can_id | COB_ID_INVALID, 4)
+        if transmission_type is not None:
+            self.write_ok(comm, PDO_COMM_SUB_TRANSMISSION_TYPE, transmission_type, 1)
+        self.write_ok(mapping, 0, 0, 1)
+        for sub, entry in enumerate(entries, start=1):
+            self.write_ok(mapping, sub, entry, 4)
+        self.write_ok(mapping, 0, len(entries), 1)
+        self.write_ok(comm, PDO_COMM_SUB_COB_ID, can_id, 4)
+
+    def configure(self, sync_period_us: int = 1000, heartbeat_ms: int = 100,
+                  master_timeout_ms: int = 200,
+                  error_behaviour: int | None = NO_CHANGE_ON_ERROR) -> None:
+        """Configure the drive over SDO as the firmware master does before it starts it.
+
+        0x1006 (the SYNC watchdog), 0x1017 (its heartbeat), 0x1016:1 (it consumes this rig's
+        heartbeat, node 0x7F), 0x1029:1 (None: left at the factory value), and the PDOs of its
+        node's axis in the machine description (``dbc/machine.toml``: mappings and
+        transmission types) by the CiA 301 procedure. Unlike the firmware the rig leaves the
+        predefined PDOs the axis does not use as they are (so the main drive still takes
+        RPDO2/RPDO3, controlword + target position/velocity, event-driven) and keeps every
+        timer at its factory 0 (no RPDO deadline; the tests that watch one set it).
+        """
+        self.write_ok(0x1006, 0, sync_period_us, 4)
+        self.write_ok(0x1017, 0, heartbeat_ms, 2)
+        self.write_ok(0x1016, 1, MASTER_NODE_ID << 16 | master_timeout_ms, 4)
+        if error_behaviour is not None:
+            self.write_ok(0x1029, 1, error_behaviour, 1)
+        axis = load_machine().axis_of_node(self.node)
+        assert axis is not None, f"the machine description has no axis on node {self.node}"
+        for transmit, pdos in ((False, axis.rpdos), (True, axis.tpdos)):
+            for pdo in pdos:
+                self.map_pdo(transmit, pdo.number, [obj.entry for obj in pdo.mapped],
+                             pdo.transmission_type, pdo.frame_cob_id(transmit, self.node))
+
     # ---------------------------------------------------------------------------- CiA 402
     def rpdo1(self, controlword: int, torque_permille: int = 0) -> tuple[int, bytes]:
-        """RPDO1 (controlword, target torque)."""
-        return 0x200 + self.node, struct.pack("<Hh", controlword, torque_permille)
+        """RPDO1 (controlword, target torque), as :meth:`configure` maps it on the main drive
+        (the factory RPDO1 maps the controlword alone and takes only it from this frame)."""
+        return (cob_id(FunctionCode.RPDO1, self.node),
+                struct.pack("<Hh", controlword, torque_permille))
 
     def rpdo2(self, controlword: int, position_inc: int) -> tuple[int, bytes]:
         """RPDO2 (controlword, target position)."""
-        return 0x300 + self.node, struct.pack("<Hi", controlword, position_inc)
+        return cob_id(FunctionCode.RPDO2, self.node), struct.pack("<Hi", controlword, position_inc)
 
     def rpdo3(self, controlword: int, velocity_inc_s: int) -> tuple[int, bytes]:
         """RPDO3 (controlword, target velocity)."""
-        return 0x400 + self.node, struct.pack("<Hi", controlword, velocity_inc_s)
+        return (cob_id(FunctionCode.RPDO3, self.node),
+                struct.pack("<Hi", controlword, velocity_inc_s))
 
     def enable(self, mode: int, cycles: int = 150) -> None:
         """Operational, ``mode``, and the 402 states walked to operation enabled over SDO."""
         self.write_ok(0x6060, 0, mode, 1)
-        self.nmt(0x01)
+        self.nmt(NmtCommand.START)
         for command in (CMD_SHUTDOWN, CMD_SWITCH_ON, CMD_ENABLE_OPERATION):
             self.write_ok(0x6040, 0, command, 2)
             self.step()
@@ -174,9 +246,9 @@ class DriveRig:
 
     def statusword(self) -> int:
         """The statusword of the last TPDO1."""
-        return int(struct.unpack_from("<H", self.of(0x180 + self.node)[-1])[0])
+        return int(struct.unpack_from("<H", self.of(cob_id(FunctionCode.TPDO1, self.node))[-1])[0])
 
     def emcy(self, frames: list[can.Message] | None = None) -> list[tuple[int, int]]:
         """(error code, error register) of every EMCY kept (or of ``frames``)."""
-        return [(int.from_bytes(d[0:2], "little"), d[2]) for d in self.of(0x80 + self.node,
-                                                                          frames)]
+        return [(int.from_bytes(d[0:2], "little"), d[2])
+                for d in self.of(cob_id(FunctionCode.EMCY, self.node), frames)]

@@ -8,11 +8,13 @@ Every wait is canopen's own (SDO responses, TPDO reception, boot-up, EMCY), each
 
 from __future__ import annotations
 
+import json
 import struct
 import threading
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import can
 import canopen
@@ -21,12 +23,21 @@ from canopen.network import PeriodicMessageTask
 from canopen.sdo.exceptions import SdoAbortedError
 from drive_thread import DriveThreads
 
-from dbc import EDS_PATH
-from drive_emulator.config import lift_drive_config, main_drive_config
+from dbc.cia301 import SdoAbortCode
+from dbc.eds import eds_path, product
+from drive_emulator.config import (
+    LIFT_PRODUCT_CODE,
+    MAIN_PRODUCT_CODE,
+    lift_drive_config,
+    main_drive_config,
+)
 
 SYNC_PERIOD_S = 0.01
 HEARTBEAT_PERIOD_S = 0.05
 MAIN, LIFT = 1, 2
+PRODUCT_CODES = {MAIN: MAIN_PRODUCT_CODE, LIFT: LIFT_PRODUCT_CODE}
+HEARTBEAT_MS = 100  # what the master writes to 0x1017 (factory: 0, none)
+NO_CHANGE_ON_ERROR = 1  # 0x1029:1 as the firmware writes it (factory: 0, pre-operational)
 
 
 class FrameLog(can.Listener):
@@ -55,18 +66,27 @@ class Master:
 
 
 @pytest.fixture(scope="module")
-def master() -> Iterator[Master]:
+def parameter_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Where the drives keep their stored parameters (0x1010): a fresh temporary directory."""
+    return tmp_path_factory.mktemp("parameters")
+
+
+@pytest.fixture(scope="module")
+def master(parameter_dir: Path) -> Iterator[Master]:
     channel = f"conformance-{uuid.uuid4().hex}"
     network = canopen.Network()
     network.connect(interface="virtual", channel=channel)
     log = FrameLog()
     assert network.notifier is not None
     network.notifier.add_listener(log)
-    nodes = {node_id: canopen.BaseNode402(node_id, str(EDS_PATH)) for node_id in (MAIN, LIFT)}
+    nodes = {node_id: canopen.BaseNode402(node_id, str(eds_path(code)))
+             for node_id, code in PRODUCT_CODES.items()}
     for node in nodes.values():
         network.add_node(node)
-    configs = [replace(main_drive_config(), sync_loss_factor=10.0),
-               replace(lift_drive_config(), start_position_m=0.35, sync_loss_factor=10.0)]
+    configs = [replace(main_drive_config(), sync_loss_factor=10.0,
+                       parameter_file=parameter_dir / "node1.json"),
+               replace(lift_drive_config(), start_position_m=0.35, sync_loss_factor=10.0,
+                       parameter_file=parameter_dir / "node2.json")]
     drives = DriveThreads(configs, "virtual", channel)
     heartbeat = network.send_periodic(0x77F, b"\x05", HEARTBEAT_PERIOD_S)
     network.sync.start(SYNC_PERIOD_S)
@@ -90,9 +110,12 @@ def _reset(node: canopen.BaseNode402) -> None:
 
 
 def _prepare(node: canopen.BaseNode402) -> None:
-    """Reset, remap the PDOs over SDO, start the node and set up the 402 state machine."""
+    """Reset, configure the SYNC watchdog, the heartbeat, the error behaviour and the PDOs
+    over SDO, start the node and set up the 402 state machine."""
     _reset(node)
     node.sdo[0x1006].raw = int(SYNC_PERIOD_S * 1e6)
+    node.sdo[0x1017].raw = HEARTBEAT_MS
+    node.sdo[0x1029][1].raw = NO_CHANGE_ON_ERROR
     node.tpdo.read()
     node.rpdo.read()
     rpdo1, rpdo2, tpdo1, tpdo2 = node.rpdo[1], node.rpdo[2], node.tpdo[1], node.tpdo[2]
@@ -141,14 +164,15 @@ def _transmit(node: canopen.BaseNode402, pdo: int, **values: int) -> None:
 
 
 def test_boot_identity_device_type_and_sdo_aborts(master: Master) -> None:
-    for node_id, product in ((MAIN, 0x0014_0001), (LIFT, 0x0004_0001)):
+    for node_id, code in PRODUCT_CODES.items():
         node = master.nodes[node_id]
         _reset(node)
         assert master.log.of(0x700 + node_id)[-1] == b"\x00"  # boot-up
         assert node.sdo[0x1000].raw == 0x00020192
         assert node.sdo[0x1018][1].raw == 0x42524348
-        assert node.sdo[0x1018][2].raw == product
-        assert node.sdo.upload(0x1008, 0) == b"BROACH-SD servo drive"  # segmented
+        assert node.sdo[0x1018][2].raw == code
+        assert node.sdo.upload(0x1008, 0) == product(code).name.encode()  # segmented
+        assert node.sdo[0x6072].raw == product(code).max_torque_permille
         assert node.sdo[0x6502].raw == 0x3A0
     lift = master.nodes[LIFT]
     assert (lift.sdo[0x6092][1].raw, lift.sdo[0x6076].raw) == (20_000, 22_000)
@@ -287,3 +311,51 @@ def test_fault_is_signalled_refused_while_present_and_reset(master: Master) -> N
     assert master.log.of(0x81)[-1] == bytes(8)  # EMCY 0x0000, error register 0
     assert node.emcy.active == []
     node.state = "SWITCH ON DISABLED"
+
+
+def test_store_parameters_survives_reset_node_and_restore_brings_the_defaults_back(
+        master: Master, parameter_dir: Path) -> None:
+    node = master.nodes[LIFT]
+    _reset(node)
+    default = node.sdo[0x6085].raw
+    node.sdo[0x6085].raw = 123_456
+    node.sdo[0x1017].raw = 40
+    node.store()  # 0x1010:1 = "save"
+    stored = json.loads((parameter_dir / "node2.json").read_text(encoding="utf-8"))
+    assert stored["objects"]["0x6085:0"] == 123_456
+    node.sdo[0x6085].raw = 999
+    _reset(node)
+    assert node.sdo[0x6085].raw == 123_456
+    assert node.sdo[0x1017].raw == 40
+    assert node.sdo[0x1010][1].raw == 1  # saves on command
+    node.restore()  # 0x1011:1 = "load": the defaults at the next reset
+    assert node.sdo[0x6085].raw == 123_456
+    _reset(node)
+    assert node.sdo[0x6085].raw == default
+    assert node.sdo[0x1017].raw == 0  # the factory value: no heartbeat
+    with pytest.raises(SdoAbortedError) as refused:
+        node.sdo.download(0x1010, 1, b"keep")
+    assert refused.value.code == SdoAbortCode.STORE
+
+
+def test_block_upload_of_the_device_name(master: Master) -> None:
+    node = master.nodes[MAIN]
+    _reset(node)
+    with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as stream:
+        assert stream.read() == product(MAIN_PRODUCT_CODE).name.encode()
+    answers = master.log.of(0x581)
+    assert bytes.fromhex("c608100017000000") in answers  # block upload, CRC, 23 bytes
+    assert b"\x84ve\0\0\0\0\0" in answers  # the last of four segments
+
+
+def test_block_download_of_the_quick_stop_deceleration(master: Master) -> None:
+    node = master.nodes[MAIN]
+    _reset(node)
+    default = node.sdo[0x6085].raw
+    with node.sdo.open(0x6085, 0, "wb", size=4, block_transfer=True) as stream:
+        stream.write(struct.pack("<I", 250_000_000))
+    assert node.sdo[0x6085].raw == 250_000_000
+    answers = master.log.of(0x581)
+    assert bytes.fromhex("a4856000" "7f000000") in answers  # initiate: CRC, blksize 127
+    assert bytes.fromhex("a100000000000000") in answers  # end: the CRC was right
+    node.sdo[0x6085].raw = default

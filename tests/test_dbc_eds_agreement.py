@@ -1,4 +1,9 @@
-"""The DBC and the EDS describe the same PDOs, and both load with their tools."""
+"""The DBC, the machine description and each product's EDS agree, and both load with their tools.
+
+The DBC's cyclic frames are the PDOs the description maps (the master writes them); the EDS
+files are the drives' factory state: the identity each node answers, PDOs in the style of the
+CiA 402 predefined connection set, no SYNC watchdog.
+"""
 
 from __future__ import annotations
 
@@ -13,19 +18,15 @@ import pytest
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable, datatypes
 from cantools.database.can import Database, Message
 
-from dbc import (
-    CONTROLLER_NODE_ID,
-    DBC_PATH,
-    EDS_PATH,
-    LIFT_NODE_ID,
-    MAIN_NODE_ID,
-    load_contract,
-)
+from dbc import DBC_PATH, EDS_PATH, load_contract, load_machine
+from dbc.cia301 import FunctionCode, cob_id
+from dbc.eds import PRODUCTS, render_eds
+from drive_emulator.machine import drive_configs
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "dbc"
 DBC_FILE = DATA_DIR / "broach.dbc"
-EDS_FILE = DATA_DIR / "broach_drive.eds"
-NODE_IDS = (MAIN_NODE_ID, LIFT_NODE_ID)
+MACHINE = load_machine()
+AXES = {axis.node_id: axis for axis in MACHINE.axes}
 PDO_NAME = re.compile(r"^(?P<dir>[RT])PDO(?P<number>\d)_N(?P<node>\d+)$")
 
 
@@ -36,18 +37,11 @@ def _db() -> Database:
 
 
 def _od(node_id: int) -> ObjectDictionary:
-    od: ObjectDictionary = canopen.import_od(str(EDS_FILE), node_id)
+    product = AXES[node_id].identity.product_code
+    assert product is not None
+    path = next(p.path for p in PRODUCTS if p.code == product)
+    od: ObjectDictionary = canopen.import_od(str(path), node_id)
     return od
-
-
-def _pdo_messages(db: Database, node_id: int) -> list[tuple[Message, str, int]]:
-    """(message, "R" or "T", PDO number) of every drive PDO of a node."""
-    found = []
-    for message in db.messages:
-        match = PDO_NAME.match(message.name)
-        if match and int(match["node"]) == node_id:
-            found.append((message, match["dir"], int(match["number"])))
-    return found
 
 
 def _attribute(owner: Message | object, name: str) -> int:
@@ -74,29 +68,26 @@ def _default(od: ObjectDictionary, index: int, subindex: int = 0) -> int:
 
 def test_paths_point_at_the_data_files() -> None:
     assert DBC_PATH == DBC_FILE
-    assert EDS_PATH == EDS_FILE
+    assert EDS_PATH == DATA_DIR / "eds" / "broach_sd14.eds"
 
 
-@pytest.mark.parametrize("node_id", NODE_IDS)
-def test_pdo_communication_and_mapping_agree(node_id: int) -> None:
-    db, od = _db(), _od(node_id)
-    pdos = _pdo_messages(db, node_id)
-    expected = [("R", k) for k in range(1, 5)] + [("T", k) for k in range(1, 4)]
-    assert sorted((d, n) for _, d, n in pdos) == expected
-    for message, direction, number in pdos:
-        comm = (0x1400 if direction == "R" else 0x1800) + number - 1
-        mapping = comm + 0x200
-        assert _default(od, comm, 1) == message.frame_id, message.name
-        assert _default(od, comm, 2) == _attribute(message, "CANopenTransmissionType")
-        count = _default(od, mapping, 0)
-        eds_entries = [_default(od, mapping, sub) for sub in range(1, count + 1)]
+@pytest.mark.parametrize("node_id", AXES)
+def test_every_dbc_pdo_is_a_description_pdo_in_frame_order(node_id: int) -> None:
+    db, axis = _db(), AXES[node_id]
+    found = {(m["dir"], int(m["number"])): message for message in db.messages
+             if (m := PDO_NAME.match(message.name)) and int(m["node"]) == node_id}
+    described = {("T", p.number): p for p in axis.tpdos} | {("R", p.number): p
+                                                            for p in axis.rpdos}
+    assert set(found) == set(described)
+    for key, message in found.items():
+        pdo = described[key]
+        assert message.frame_id == pdo.frame_cob_id(key[0] == "T", node_id)
+        assert _attribute(message, "CANopenTransmissionType") == pdo.transmission_type
         signals = sorted(message.signals, key=lambda signal: signal.start)
-        dbc_entries = [
-            _attribute(s, "CANopenIndex") << 16 | _attribute(s, "CANopenSubIndex") << 8 | s.length
-            for s in signals
-        ]
-        assert eds_entries == dbc_entries, message.name
-        assert list(load_contract().pdo_mapping(message.name)) == dbc_entries
+        entries = [_attribute(s, "CANopenIndex") << 16 | _attribute(s, "CANopenSubIndex") << 8
+                   | s.length for s in signals]
+        assert entries == [obj.entry for obj in pdo.mapped], message.name
+        assert list(load_contract().pdo_mapping(message.name)) == entries
         position_bits = 0
         for signal in signals:  # contiguous from bit 0, little-endian, filling the DLC
             assert signal.byte_order == "little_endian"
@@ -105,67 +96,64 @@ def test_pdo_communication_and_mapping_agree(node_id: int) -> None:
         assert position_bits == 8 * message.length, message.name
 
 
-@pytest.mark.parametrize("node_id", NODE_IDS)
-def test_mapped_objects_exist_with_matching_types(node_id: int) -> None:
-    db, od = _db(), _od(node_id)
-    for message, direction, _ in _pdo_messages(db, node_id):
-        for signal in message.signals:
-            index = _attribute(signal, "CANopenIndex")
-            subindex = _attribute(signal, "CANopenSubIndex")
-            where = f"{message.name}.{signal.name} -> 0x{index:04X}:{subindex}"
-            entry = _entry(od, index, subindex)
-            assert entry.pdo_mappable, where
-            assert len(entry) == signal.length, where
-            assert (entry.data_type in datatypes.SIGNED_TYPES) == signal.is_signed, where
-            assert entry.data_type in datatypes.INTEGER_TYPES, where
-            assert entry.writable if direction == "R" else entry.readable, where
+@pytest.mark.parametrize("node_id", AXES)
+def test_mapped_objects_exist_in_the_eds_with_matching_types(node_id: int) -> None:
+    od, axis = _od(node_id), AXES[node_id]
+    for transmit, pdos in ((True, axis.tpdos), (False, axis.rpdos)):
+        for pdo in pdos:
+            for obj in pdo.mapped:
+                where = f"{axis.name} PDO{pdo.number} -> {obj.key}"
+                entry = _entry(od, obj.index, obj.subindex)
+                assert entry.pdo_mappable, where
+                assert len(entry) == obj.bits, where
+                assert (entry.data_type in datatypes.SIGNED_TYPES) == obj.signed, where
+                assert entry.data_type in datatypes.INTEGER_TYPES, where
+                assert entry.readable if transmit else entry.writable, where
 
 
-@pytest.mark.parametrize("node_id", NODE_IDS)
-def test_unused_eds_pdos_are_absent(node_id: int) -> None:
+@pytest.mark.parametrize("node_id", AXES)
+def test_the_eds_is_the_factory_state(node_id: int) -> None:
     od = _od(node_id)
-    assert [index for index in range(0x1400, 0x1600) if index in od] == [
-        0x1400 + k for k in range(4)
-    ]
-    assert [index for index in range(0x1800, 0x1A00) if index in od] == [
-        0x1800 + k for k in range(3)
-    ]
+    assert _default(od, 0x1006) == 0  # no SYNC watchdog until a master configures one
+    assert _default(od, 0x1016, 1) == 0 and _default(od, 0x1017) == 0
+    assert _default(od, 0x1029, 1) == 0  # CiA 301: pre-operational on a communication error
+    factory = {  # CiA 402 predefined connection set style; every PDO event-driven
+        0x1600: [0x6040_0010], 0x1601: [0x6040_0010, 0x607A_0020],
+        0x1602: [0x6040_0010, 0x60FF_0020], 0x1603: [0x6040_0010, 0x6071_0010],
+        0x1A00: [0x6041_0010], 0x1A01: [0x6041_0010, 0x6064_0020],
+        0x1A02: [0x6041_0010, 0x606C_0020],
+    }
+    for mapping, entries in factory.items():
+        count = _default(od, mapping, 0)
+        assert [_default(od, mapping, sub) for sub in range(1, count + 1)] == entries
+        assert _default(od, mapping - 0x200, 2) == 255
+    assert not _default(od, 0x1800, 1) & 0x8000_0000
+    assert _default(od, 0x1801, 1) & 0x8000_0000 and _default(od, 0x1802, 1) & 0x8000_0000
+    assert _default(od, 0x1400, 1) == cob_id(FunctionCode.RPDO1, node_id)
     assert od.device_information.nr_of_RXPDO == 4
     assert od.device_information.nr_of_TXPDO == 3
 
 
-@pytest.mark.parametrize("node_id", NODE_IDS)
-def test_communication_objects_agree_with_dbc(node_id: int) -> None:
-    contract, od = load_contract(), _od(node_id)
-    assert _default(od, 0x1000) == 0x00020192
-    assert _default(od, 0x1005) == contract.codec("SYNC").frame_id
-    assert _default(od, 0x1006) == 1000 * contract.cycle_time_ms("SYNC")
-    assert _default(od, 0x1014) == contract.pdo("EMCY", node_id).frame_id
-    assert _default(od, 0x1017) == contract.cycle_time_ms(f"HEARTBEAT_N{node_id}")
-    consumer = _default(od, 0x1016, 1)
-    assert consumer >> 16 == CONTROLLER_NODE_ID
-    assert consumer & 0xFFFF == 2 * contract.cycle_time_ms("HEARTBEAT_CTRL")
-    assert contract.codec("HEARTBEAT_CTRL").frame_id == 0x700 + CONTROLLER_NODE_ID
-    assert _default(od, 0x1018, 1) == 0x42524348
-    assert _default(od, 0x6060) == 10  # CST
-    assert _default(od, 0x6502) == (1 << 5) | (1 << 7) | (1 << 8) | (1 << 9)
+@pytest.mark.parametrize("node_id", AXES)
+def test_each_node_answers_the_identity_and_motor_defaults_of_its_eds(node_id: int) -> None:
+    od = _od(node_id)
+    config = next(c for c in drive_configs(MACHINE) if c.node_id == node_id)
+    assert _default(od, 0x1018, 2) == od.device_information.product_number
+    assert _default(od, 0x1018, 2) == config.product_code == AXES[node_id].identity.product_code
+    assert _default(od, 0x1018, 1) == AXES[node_id].identity.vendor_id
+    assert _default(od, 0x1000) == AXES[node_id].identity.device_type
+    assert _default(od, 0x6076) == config.rated_torque_mnm
+    assert _default(od, 0x6072) == config.max_torque_permille
 
 
-def test_factor_group_matches_dbc_scaling_comments() -> None:
-    db, od = _db(), _od(MAIN_NODE_ID)
-    increments_per_rev = _default(od, 0x608F, 1) / _default(od, 0x608F, 2)
-    gear = _default(od, 0x6091, 1) / _default(od, 0x6091, 2)
-    feed_m_per_shaft_rev = _default(od, 0x6092, 1) * 1e-6 / _default(od, 0x6092, 2)
-    m_per_inc = feed_m_per_shaft_rev / (gear * increments_per_rev)
-    assert m_per_inc == pytest.approx(5e-9)
-    position = db.get_message_by_name("TPDO1_N1").get_signal_by_name("PositionActual")
-    assert position.comment is not None and "5e-9 m" in position.comment
-    torque = db.get_message_by_name("TPDO1_N1").get_signal_by_name("TorqueActual")
-    assert torque.comment is not None and "rated 75 N*m" in torque.comment
-    assert _default(od, 0x6076) == 75_000  # mN*m
+def test_every_product_eds_but_the_first_is_written_from_it() -> None:
+    source = PRODUCTS[0].path.read_text(encoding="utf-8")
+    for product in PRODUCTS[1:]:
+        assert product.path.read_text(encoding="utf-8") == render_eds(source, product), (
+            f"{product.path.name} is stale: run python -m dbc")
 
 
-@pytest.mark.parametrize("node_id", NODE_IDS)
+@pytest.mark.parametrize("node_id", AXES)
 def test_every_default_lies_within_its_limits(node_id: int) -> None:
     od = _od(node_id)
     limited = 0
@@ -184,7 +172,7 @@ def test_every_default_lies_within_its_limits(node_id: int) -> None:
 
 def test_cantools_loads_and_dumps_the_dbc() -> None:
     db = _db()
-    assert len(db.messages) == 28
+    assert len(db.messages) == len(load_contract().codecs)
     cantools_script = Path(sys.executable).with_name("cantools")
     command = (
         [str(cantools_script)] if cantools_script.exists() else [sys.executable, "-m", "cantools"]
@@ -208,3 +196,15 @@ def test_every_signal_has_a_unit_and_a_comment_naming_its_object() -> None:
                 index = _attribute(signal, "CANopenIndex")
                 subindex = _attribute(signal, "CANopenSubIndex")
                 assert signal.comment.startswith(f"0x{index:04X}:{subindex:02X} "), where
+
+
+def test_the_dbc_scaling_comments_are_the_description_s_factor_group() -> None:
+    db = _db()
+    for node_id, axis in AXES.items():
+        feedback = db.get_message_by_name(f"TPDO1_N{node_id}")
+        position = feedback.get_signal_by_name("PositionActual")
+        metres = f"{axis.scaling.metres_per_increment:g} m of travel per inc"
+        assert position.comment is not None and metres in position.comment
+        torque = feedback.get_signal_by_name("TorqueActual")
+        assert torque.comment is not None
+        assert f"rated {axis.scaling.rated_torque_nm:g} N*m" in torque.comment

@@ -10,6 +10,7 @@ from dataclasses import replace
 import pytest
 from drive_rig import DriveRig
 
+from dbc.cia301 import NmtState
 from dbc.cia402 import (
     CMD_ENABLE_OPERATION,
     CMD_FAULT_RESET,
@@ -27,8 +28,10 @@ CSP = 8
 
 @pytest.fixture
 def rig(channel: str) -> Iterator[DriveRig]:
+    """The main drive configured like the firmware does, with the rig's heartbeat."""
     world = DriveRig(channel, replace(main_drive_config(), start_position_m=0.3),
                      master_heartbeat_ms=100)
+    world.configure()
     yield world
     world.close()
 
@@ -172,6 +175,7 @@ def test_tool_jam_holds_the_torque_limit_then_motor_blocked_stops_it(channel: st
     config = replace(main_drive_config(cutting=CuttingLoad(seed=1)), start_position_m=0.1)
     rig = DriveRig(channel, config, master_heartbeat_ms=100)
     try:
+        rig.configure()
         injector = FaultInjector(rig.drive, [Fault(FaultKind.TOOL_JAM, at_position_mm=180.0,
                                                    extra_force_n=300_000.0)])
         rig.enable(9)
@@ -217,6 +221,15 @@ def test_bus_off_silences_the_drive_and_recovers_with_emcy_8140(rig: DriveRig) -
     assert rig.emcy(frames) == [(0x8140, 0x11)]
     assert _state(rig) is PowerState.FAULT
     assert rig.read(0x603F) == 0x8140
+
+
+def test_bus_off_stops_the_node_when_0x1029_asks(rig: DriveRig) -> None:
+    rig.write_ok(0x1029, 1, 2, 1)  # communication error: enter stopped
+    target = _holding(rig)
+    FaultInjector(rig.drive, [Fault(FaultKind.BUS_OFF, start_s=0.0, duration_s=0.3)])
+    rig.step(310, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
+    assert rig.drive.nmt_state is NmtState.STOPPED
+    assert rig.of(0x701, rig.step(100))[-1] == bytes([NmtState.STOPPED])
 
 
 def test_fault_at_a_ram_position(rig: DriveRig) -> None:

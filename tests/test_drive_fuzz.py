@@ -8,10 +8,10 @@ import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dbc.cia301 import NmtState, SdoAbortCode, SdoClientCommand
 from dbc.cia402 import PowerState
 from drive_emulator.config import main_drive_config
 from drive_emulator.drive import ServoDrive
-from drive_emulator.nmt import NmtState
 from transports.lockstep import LockstepBus
 
 NODE = 1
@@ -48,12 +48,14 @@ def _is_nmt_command(msg: can.Message) -> bool:
             and msg.data[1] in (0, NODE))
 
 
-def _may_command_the_drive(msg: can.Message, nmt: NmtState) -> bool:
-    """An SDO download, or an RPDO while operational: could legitimately change the state."""
+def _may_command_the_drive(msg: can.Message, nmt: NmtState, block_transfer: bool = False
+                           ) -> bool:
+    """An SDO download (expedited, segmented or block: any SDO frame inside a block transfer
+    may be a segment), or an RPDO while operational: could legitimately change the state."""
     if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
         return False
     if msg.arbitration_id == 0x600 + NODE:
-        return len(msg.data) == 8 and msg.data[0] >> 5 in (0, 1)
+        return len(msg.data) == 8 and (block_transfer or msg.data[0] >> 5 in (0, 1, 6))
     return nmt is NmtState.OPERATIONAL and msg.arbitration_id in (0x201, 0x301, 0x401, 0x501)
 
 
@@ -72,7 +74,8 @@ def test_random_frames_never_raise_nor_change_state_without_a_command(
             pass
         for msg in sequence:
             nmt_before = drive.nmt_state
-            commanded = commanded or _may_command_the_drive(msg, nmt_before)
+            block_before = drive.sdo.block_transfer
+            commanded = commanded or _may_command_the_drive(msg, nmt_before, block_before)
             if _is_nmt_command(msg):
                 expected_nmt = NMT_NEXT[msg.data[0]]
             master.send(msg)
@@ -87,7 +90,7 @@ def test_random_frames_never_raise_nor_change_state_without_a_command(
             plain = not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame)
             if plain and msg.arbitration_id == 0x600 + NODE and nmt_before is not (
                     NmtState.STOPPED):
-                _check_sdo_answer(bytes(msg.data), answers)
+                _check_sdo_answer(bytes(msg.data), answers, block_before)
             elif not (plain and msg.arbitration_id == 0x600 + NODE):
                 assert answers == []
     finally:
@@ -95,20 +98,24 @@ def test_random_frames_never_raise_nor_change_state_without_a_command(
         bus.shutdown()
 
 
-def _check_sdo_answer(request: bytes, answers: list[bytes]) -> None:
-    """Malformed requests get the right abort; every request but a client abort one answer."""
+def _check_sdo_answer(request: bytes, answers: list[bytes], block_transfer: bool) -> None:
+    """Malformed requests get the right abort; outside a block transfer every request but a
+    client abort gets one answer (inside one, a segment may get none, a start a sub-block)."""
     if len(request) != 8:
         assert len(answers) == 1 and answers[0][0] == 0x80
-        assert answers[0][4:] == (0x06070010).to_bytes(4, "little")
+        assert answers[0][4:] == SdoAbortCode.LENGTH.to_bytes(4, "little")
         return
     ccs = request[0] >> 5
-    if ccs == 4:
+    if block_transfer:
+        assert len(answers) <= 127 and all(len(answer) == 8 for answer in answers)
+        return
+    if ccs == SdoClientCommand.ABORT:
         assert answers == []
         return
     assert len(answers) == 1
-    if ccs > 4:
+    if ccs > SdoClientCommand.BLOCK_DOWNLOAD:
         assert answers[0][0] == 0x80
-        assert answers[0][4:] == (0x05040001).to_bytes(4, "little")
+        assert answers[0][4:] == SdoAbortCode.COMMAND.to_bytes(4, "little")
         assert answers[0][1:4] == request[1:4]
 
 

@@ -30,7 +30,9 @@ INC_PER_MM = 200_000  # main axis: 5e-9 m per increment
 
 @pytest.fixture
 def rig(channel: str) -> Iterator[DriveRig]:
+    """The main drive configured like the firmware does (RPDO1 controlword + target torque)."""
     world = DriveRig(channel, replace(main_drive_config(), start_position_m=0.5))
+    world.configure()
     yield world
     world.close()
 

@@ -9,6 +9,7 @@ from collections.abc import Iterator
 import pytest
 from drive_rig import DriveRig
 
+from dbc.cia301 import SdoAbortCode
 from dbc.cia402 import CMD_SHUTDOWN, PowerState
 
 
@@ -24,17 +25,38 @@ def _abort_code(answer: bytes) -> int:
     return int(struct.unpack_from("<I", answer, 4)[0])
 
 
-def _remap_tpdo1(rig: DriveRig, entries: list[int], cob_id: int = 0x181) -> None:
-    rig.write_ok(0x1800, 1, 0x8000_0000 | cob_id, 4)
-    rig.write_ok(0x1A00, 0, 0, 1)
-    for sub, entry in enumerate(entries, start=1):
-        rig.write_ok(0x1A00, sub, entry, 4)
-    rig.write_ok(0x1A00, 0, len(entries), 1)
-    rig.write_ok(0x1800, 1, cob_id, 4)
+def test_factory_pdos_are_the_cia_402_predefined_set_and_event_driven(rig: DriveRig) -> None:
+    def mapping(index: int) -> list[int]:
+        return [rig.read(index, sub) for sub in range(1, rig.read(index, 0) + 1)]
+
+    assert [mapping(0x1600 + n) for n in range(4)] == [
+        [0x60400010], [0x60400010, 0x607A0020], [0x60400010, 0x60FF0020],
+        [0x60400010, 0x60710010]]
+    assert [mapping(0x1A00 + n) for n in range(3)] == [
+        [0x60410010], [0x60410010, 0x60640020], [0x60410010, 0x606C0020]]
+    assert [rig.read(0x1400 + n, 1) for n in range(4)] == [0x201, 0x301, 0x401, 0x501]
+    assert [rig.read(0x1800 + n, 1) for n in range(3)] == [0x181, 0x8000_0281, 0x8000_0381]
+    types = [rig.read(0x1400 + n, 2) for n in range(4)] + [rig.read(0x1800 + n, 2)
+                                                            for n in range(3)]
+    assert types == [255] * 7
+    rig.nmt(0x01)
+    rig.step(5)
+    assert len(rig.of(0x181)) == 1  # event-driven: the statusword once, not on every SYNC
+    assert rig.of(0x281) == rig.of(0x381) == []
+
+
+def test_configured_like_the_firmware_the_tpdos_follow_the_machine_description(
+        rig: DriveRig) -> None:
+    rig.configure()
+    rig.nmt(0x01)
+    frames = rig.step(100)
+    assert [len(data) for data in rig.of(0x181, frames)] == [8] * 100  # every SYNC
+    assert [len(data) for data in rig.of(0x281, frames)] == [8] * 10  # every 10th
+    assert [len(data) for data in rig.of(0x381, frames)] == [8]  # every 100th
 
 
 def test_tpdo_remapped_by_the_cia_301_procedure(rig: DriveRig) -> None:
-    _remap_tpdo1(rig, [0x60410010, 0x60610008, 0x606C0020])
+    rig.map_pdo(True, 1, [0x60410010, 0x60610008, 0x606C0020])
     rig.nmt(0x01)
     data = rig.of(0x181, rig.step())[0]
     assert len(data) == 7
@@ -106,6 +128,8 @@ def test_transmission_type_every_nth_sync(rig: DriveRig) -> None:
 
 
 def test_sync_start_value_waits_for_the_sync_counter(rig: DriveRig) -> None:
+    rig.write_ok(0x1006, 0, 0, 4)  # 0x1019 changes only while the cycle period is 0
+    rig.write_ok(0x1019, 0, 8, 1)  # SYNC carries a counter 1..8
     rig.write_ok(0x1800, 1, 0x8000_0181, 4)
     rig.write_ok(0x1800, 6, 3, 1)
     rig.write_ok(0x1800, 2, 2, 1)
@@ -120,7 +144,41 @@ def test_sync_start_value_waits_for_the_sync_counter(rig: DriveRig) -> None:
     assert sent == [4, 6, 8]
 
 
+def test_sync_counter_overflow_changes_only_while_the_cycle_period_is_zero(
+        rig: DriveRig) -> None:
+    rig.configure()
+    assert rig.read(0x1006) == 1000 and rig.read(0x1019) == 0
+    assert _abort_code(rig.write(0x1019, 0, 8, 1)) == SdoAbortCode.STATE
+    rig.write_ok(0x1006, 0, 0, 4)
+    assert _abort_code(rig.write(0x1019, 0, 1, 1)) == SdoAbortCode.VALUE_RANGE  # reserved
+    assert _abort_code(rig.write(0x1019, 0, 241, 1)) == SdoAbortCode.VALUE_HIGH
+    rig.write_ok(0x1019, 0, 240, 1)
+    rig.write_ok(0x1006, 0, 1000, 4)
+    assert rig.read(0x1019) == 240
+
+
+@pytest.mark.parametrize(("overflow", "sync", "accepted"), [
+    (0, b"", True),
+    (0, b"\x01", False),  # a counter the drive was not told about
+    (4, b"\x01", True),
+    (4, b"", False),  # the counter is missing
+    (4, b"\x01\x02", False),
+])
+def test_sync_length_follows_the_counter_overflow_value(
+        rig: DriveRig, overflow: int, sync: bytes, accepted: bool) -> None:
+    rig.configure()
+    rig.write_ok(0x1006, 0, 0, 4)
+    rig.write_ok(0x1019, 0, overflow, 1)
+    rig.nmt(0x01)
+    rig.clock.advance_ns(1_000_000)
+    rig.send(0x080, sync)
+    frames = rig.service()
+    assert bool(rig.of(0x181, frames)) is accepted  # TPDO1 is synchronous (type 1)
+    assert (0x8240 in [code for code, _ in rig.emcy(frames)]) is not accepted
+
+
 def test_event_driven_tpdo_with_inhibit_time_and_event_timer(rig: DriveRig) -> None:
+    rig.configure()  # TPDO2: velocity actual, digital inputs
     rig.write_ok(0x1801, 1, 0x8000_0281, 4)
     rig.write_ok(0x1801, 2, 255, 1)
     rig.write_ok(0x1801, 3, 50, 2)  # 5 ms inhibit
@@ -137,6 +195,7 @@ def test_event_driven_tpdo_with_inhibit_time_and_event_timer(rig: DriveRig) -> N
 
 
 def test_inhibit_time_spaces_changing_data(rig: DriveRig) -> None:
+    rig.configure()  # TPDO1: statusword, position actual, torque actual
     rig.write_ok(0x1800, 1, 0x8000_0181, 4)
     rig.write_ok(0x1800, 2, 254, 1)
     rig.write_ok(0x1800, 3, 30, 2)  # 3 ms
@@ -149,6 +208,7 @@ def test_inhibit_time_spaces_changing_data(rig: DriveRig) -> None:
 
 
 def test_event_rpdo_is_applied_on_reception_sync_rpdo_on_the_sync(rig: DriveRig) -> None:
+    rig.configure()  # RPDO1 synchronous (type 1), RPDO4 the digital outputs, event-driven
     rig.nmt(0x01)
     rig.send(*rig.rpdo1(CMD_SHUTDOWN))
     rig.service()
@@ -162,13 +222,8 @@ def test_event_rpdo_is_applied_on_reception_sync_rpdo_on_the_sync(rig: DriveRig)
 
 
 def test_rpdo_remapped_to_event_driven_with_the_mode(rig: DriveRig) -> None:
-    rig.write_ok(0x1400, 1, 0x8000_0201, 4)
-    rig.write_ok(0x1400, 2, 255, 1)
-    rig.write_ok(0x1600, 0, 0, 1)
-    rig.write_ok(0x1600, 1, 0x60400010, 4)
-    rig.write_ok(0x1600, 2, 0x60600008, 4)
-    rig.write_ok(0x1600, 0, 2, 1)
-    rig.write_ok(0x1400, 1, 0x201, 4)
+    rig.configure()  # RPDO1 synchronous
+    rig.map_pdo(False, 1, [0x60400010, 0x60600008], transmission_type=255)
     rig.nmt(0x01)
     rig.send(0x201, struct.pack("<Hb", CMD_SHUTDOWN, 9))
     rig.service()

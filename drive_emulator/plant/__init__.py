@@ -21,6 +21,7 @@ from drive_emulator.plant.params import (
     lift_axis_params,
     main_axis_params,
 )
+from drive_emulator.plant.variation import PlantVariation
 
 __all__ = [
     "MAX_SUBSTEP_S",
@@ -31,6 +32,7 @@ __all__ = [
     "MotorParams",
     "PlantError",
     "PlantParameterError",
+    "PlantVariation",
     "WorkpieceParams",
     "cutting_force_n",
     "lift_axis_params",
