@@ -1,41 +1,52 @@
-"""The controller firmware: CANopen master and both axes at 1 kHz.
+"""The controller firmware: CANopen master and every axis of the machine description.
 
 Each period has two calls, in the order a real controller has them:
 
 - :meth:`Firmware.sync` at the absolute deadline: take the cycle's one timestamp, transmit
   SYNC (and the master's heartbeat when due);
 - :meth:`Firmware.cycle` once the drives have answered: read every frame, update (bring-up,
-  or the machine cycle under supervision with the main-axis control law), write the commands.
+  or the machine cycle under supervision with each torque-mode axis's control law), write the
+  commands.
 
-Nothing here blocks; cycle errors are values in :attr:`Firmware.status`, never exceptions.
+The axes, their PDOs, the SYNC period and the cycle come from the machine description; the
+firmware configures every drive from it and relies on nothing else a drive does by default.
+Commands arrive as method calls or as CTRL_COMMAND frames on the bus (pause, resume, finish,
+emergency stop), so a test or an HMI in another process can give them. Nothing here blocks;
+cycle errors are values in :attr:`Firmware.status`, never exceptions.
 """
 
 from __future__ import annotations
 
+import math
+
 import can
 
+from controller_fw.axis_loop import AxisLoop
 from controller_fw.config import FirmwareConfig
-from controller_fw.control.base import ControlOutput, PositionController, Setpoint
+from controller_fw.control.base import ControlOutput, PositionController
 from controller_fw.master import Bringup, Step
-from controller_fw.node import DI_CLAMP_CLOSED, DO_CLAMP_VALVE, RemoteDrive
+from controller_fw.node import RemoteDrive
 from controller_fw.sequencer import Sequencer
 from controller_fw.status import Phase, Status
 from controller_fw.supervision import Supervisor
 from controller_fw.telemetry import Telemetry
-from dbc import CONTROLLER_NODE_ID, Contract, load_contract
-from dbc.cia402 import CMD_ENABLE_OPERATION, CMD_QUICK_STOP
+from dbc import Contract, contract_for, load_machine
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
+from dbc.cia402 import CMD_QUICK_STOP
+from dbc.dbc_file import CONTROLLER_COMMANDS
+from dbc.machine import MachineDescription
 from transports.clock import Clock
 from transports.frames import data_frame
 
-COB_SYNC = 0x080
 GRAVITY_M_S2 = 9.80665
-FORCE_FILTER_ALPHA = 1.0 - 2.718281828459045 ** (-1.0 / 20.0)  # 20 ms at 1 kHz
-
+COMMANDS = {name: value for value, name in CONTROLLER_COMMANDS}
+COMMAND_NAMES = dict(CONTROLLER_COMMANDS)
 
 _BRINGUP_PHASES = {
     Step.BOOT: Phase.BOOT, Step.CONFIGURE: Phase.CONFIGURE, Step.START: Phase.START,
     Step.ENABLE: Phase.ENABLE, Step.HOMING: Phase.HOMING, Step.SET_MODE: Phase.HOMING,
 }
+_RUNNING = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
 
 
 class Firmware:
@@ -45,77 +56,134 @@ class Firmware:
         self,
         bus: can.BusABC,
         clock: Clock,
+        machine: MachineDescription | None = None,
         config: FirmwareConfig | None = None,
         controller: PositionController | None = None,
         contract: Contract | None = None,
+        write_pdos: bool = True,
     ) -> None:
+        """Args:
+            bus: the CAN bus.
+            clock: the time seam (virtual or wall).
+            machine: the machine description (default: the paper's machine).
+            config: the firmware configuration (default: its defaults).
+            controller: the cutting axis's position controller, instead of the configured one.
+            contract: the bus contract (default: the machine's).
+            write_pdos: configure every PDO by SDO (False: only read them back and refuse a
+                drive whose PDO parameters differ from the description).
+        """
         self.bus = bus
         self.clock = clock
+        self.machine = machine or load_machine()
         self.config = config or FirmwareConfig()
-        self.contract = contract or load_contract()
-        self.controller: PositionController = controller or self.config.controller.make()
-        cfg = self.config
-        self.main = RemoteDrive(cfg.main, self.contract, cfg.sdo_timeout_cycles)
-        self.lift = (None if cfg.lift is None
-                     else RemoteDrive(cfg.lift, self.contract, cfg.sdo_timeout_cycles))
-        self.drives = [d for d in (self.main, self.lift) if d is not None]
-        self._by_id = {}
+        self.contract = contract or contract_for(self.machine)
+        cfg, machine = self.config, self.machine
+        self.period_ns = machine.bus.period_ns
+        self.period_s = machine.bus.period_s
+        self.drives = [RemoteDrive(axis, self.contract, cfg.sdo_timeout_cycles)
+                       for axis in machine.axes]
+        self.axes: list[AxisLoop] = []
         for drive in self.drives:
-            for cob_id in (drive.tpdo1.frame_id, drive.tpdo2.frame_id, drive.sdo_tx_id,
-                           drive.heartbeat_id, drive.emcy_id):
-                self._by_id[cob_id] = drive
-        self.bringup = Bringup(cfg, self.drives, self._send)
-        self.sequencer = Sequencer(cfg, cfg.period_s)
-        self.supervisor = Supervisor(cfg)
+            law = None
+            if drive.axis.mode == "cst":
+                law = controller if controller is not None and drive.axis.cutting else (
+                    cfg.controller.make())
+            self.axes.append(AxisLoop(drive, law))
+        self.cutting = next((a for a in self.axes if a.spec.cutting), None)
+        self._closing = [a for a in self.axes if a.closes_loop]  # loops closed here
+        self._clamp = next((a for a in self.axes if a.spec.io.clamp_valve_bit is not None), None)
+        self._sensor = next((a for a in self.axes if a.spec.io.clamp_sensor_bit is not None),
+                            None)
+        self._by_id: dict[int, RemoteDrive] = {cob: d for d in self.drives for cob in d.cob_ids}
+        ctrl = machine.bus.controller_node_id
+        self._heartbeat_id = cob_id(FunctionCode.HEARTBEAT, ctrl)
+        self._command_codec = self.contract.codec("CTRL_COMMAND")
+        self._command_sequence: int | None = None
+        self.bringup = Bringup(machine, self.drives, self._send,
+                               (cfg.boot_timeout_cycles, cfg.enable_timeout_cycles,
+                                cfg.homing_timeout_cycles), write_pdos)
+        self.sequencer = Sequencer(machine, cfg.cycles, self.period_s)
+        self.supervisor = Supervisor(cfg.supervision, machine.axes,
+                                     machine.bus.drive_heartbeat_timeout_ms, self.period_s)
         self.status = Status()
-        self.telemetry = Telemetry(self.contract, self)
+        self.telemetry = Telemetry(self.contract, self, self.period_s)
         self.now_ns = clock.now_ns()
         self.next_deadline_ns = self.now_ns
-        self.output = ControlOutput(0.0, False, 0.0)
-        self.position_mm = 0.0
-        self.velocity_mm_s = 0.0
-        self.lift_error_m = 0.0
-        self._prev_position_mm: float | None = None
-        self._prev_sample_ns = self.now_ns
-        self.sample_dt_s = self.config.period_s  # time since the previous sample used
-        self._lift_target_inc: int | None = None
+        self._last_tick_ns: int | None = None
+        self._force_alpha = 1.0 - math.exp(-self.period_s / cfg.force_filter_s)
         self._force_estimate_n = 0.0
-        self._outputs_sent: int | None = None
         self._next_heartbeat_ns = self.now_ns
+        self._pdo_errors_named: set[str | None] = set()
+
+    # --------------------------------------------------------------------- the cutting axis
+    @property
+    def controller(self) -> PositionController:
+        """The cutting axis's position controller (else the first torque-mode axis's)."""
+        loop = self.cutting if self.cutting is not None and self.cutting.controller else next(
+            (a for a in self.axes if a.controller is not None), None)
+        if loop is None or loop.controller is None:
+            raise AttributeError(f"{self.machine.name} has no torque-mode axis")
+        return loop.controller
+
+    @property
+    def output(self) -> ControlOutput:
+        """The cutting axis's last control output."""
+        return self.cutting.output if self.cutting is not None else ControlOutput(0.0, False, 0.0)
+
+    @property
+    def position_mm(self) -> float:
+        """The cutting axis's position as its controller used it, mm."""
+        return self.cutting.position_mm if self.cutting is not None else 0.0
+
+    def axis(self, name: str) -> AxisLoop:
+        """The axis called ``name``."""
+        for loop in self.axes:
+            if loop.name == name:
+                return loop
+        raise KeyError(f"no axis {name!r}")
 
     # ------------------------------------------------------------------------------- SYNC
     def sync(self) -> None:
         """At the deadline: take the cycle's timestamp and transmit SYNC."""
         now = self.clock.now_ns()
-        period = self.config.period_ns
+        period = self.period_ns
         if now >= self.next_deadline_ns + period:
             late = (now - self.next_deadline_ns) // period
             self.status.sync_overruns += late
             self.next_deadline_ns += late * period
         self.now_ns = now
         self.next_deadline_ns += period
-        self._send(COB_SYNC, b"")  # a new frame each cycle: receivers may keep them
+        self._send(SYNC_COB_ID, b"")  # a new frame each cycle: receivers may keep them
         if now >= self._next_heartbeat_ns:
-            running = self.status.phase in (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
-            self._send(0x700 + CONTROLLER_NODE_ID, bytes([5 if running else 127]))
-            self._next_heartbeat_ns += self.config.heartbeat_period_ms * 1_000_000
+            running = self.status.phase in _RUNNING
+            state = NmtState.OPERATIONAL if running else NmtState.PRE_OPERATIONAL
+            self._send(self._heartbeat_id, bytes([state]))
+            self._next_heartbeat_ns += self.machine.bus.controller_heartbeat_ms * 1_000_000
 
     # ------------------------------------------------------------------------------ cycle
     def cycle(self) -> None:
         """Read every waiting frame, update, write the commands of this period."""
         bus, by_id, now = self.bus, self._by_id, self.now_ns
+        command_id = self._command_codec.frame_id
         while (msg := bus.recv(0.0)) is not None:
+            if msg.is_error_frame:
+                continue
             drive = by_id.get(msg.arbitration_id)
-            if drive is not None and not msg.is_error_frame:
+            if drive is not None:
                 drive.on_frame(msg.arbitration_id, bytes(msg.data), now)
+            elif msg.arbitration_id == command_id:
+                self._on_command(bytes(msg.data))
         status = self.status
         status.cycle += 1
+        for drive in self.drives:
+            if drive.pdo_length_errors and drive.pdo_error not in self._pdo_errors_named:
+                self._pdo_errors_named.add(drive.pdo_error)
+                status.messages.append(f"cycle {status.cycle}: {drive.pdo_error}")
         phase = status.phase
         if phase is Phase.RUN or phase is Phase.DONE:
             self._run()
         elif phase is Phase.FAULT or phase is Phase.ESTOP:
-            for drive in self.drives:
-                self._send(*drive.command(CMD_QUICK_STOP, self._hold_target(drive)))
+            self._quick_stop_all()
         else:
             self._bring_up()
         for drive in self.drives:
@@ -128,7 +196,7 @@ class Firmware:
 
     # ------------------------------------------------------------------------ commands
     def pause(self) -> None:
-        """Feed hold: both axes slow to a stop along their paths."""
+        """Feed hold: every axis slows to a stop along its path."""
         self.sequencer.pause()
 
     def resume(self) -> None:
@@ -147,6 +215,27 @@ class Firmware:
         """Stop the machine: quick stop to every drive from now on, reason kept."""
         self._stop(Phase.FAULT, reason)
 
+    def _on_command(self, data: bytes) -> None:
+        if len(data) != self._command_codec.length:
+            return
+        frame = self._command_codec.decode(data)
+        if frame.sequence == self._command_sequence:
+            return  # a repeat of the last command
+        self._command_sequence = frame.sequence
+        name = COMMAND_NAMES.get(frame.command, str(frame.command))
+        self.status.messages.append(f"cycle {self.status.cycle}: command {name}")
+        if frame.command == COMMANDS["pause"]:
+            self.pause()
+        elif frame.command == COMMANDS["resume"]:
+            self.resume()
+        elif frame.command == COMMANDS["finish"]:
+            if self.status.phase in (Phase.RUN, Phase.DONE):
+                self.stop_at_end_of_cycle()
+            elif self.status.phase not in (Phase.FAULT, Phase.ESTOP):
+                self.emergency_stop()  # nothing moves before the run: stop bring-up
+        elif frame.command == COMMANDS["estop"]:
+            self.emergency_stop()
+
     def _stop(self, phase: Phase, reason: str) -> None:
         status = self.status
         if status.fault is None:
@@ -154,8 +243,14 @@ class Firmware:
             status.fault_ns = self.now_ns
             status.messages.append(f"cycle {status.cycle}: {phase.value}: {reason}")
         status.phase = phase
-        for drive in self.drives:
-            self._send(*drive.command(CMD_QUICK_STOP, self._hold_target(drive)))
+        self._quick_stop_all()
+
+    def _quick_stop_all(self) -> None:
+        if self.bringup.step in (Step.BOOT, Step.CONFIGURE):
+            return  # no PDOs before NMT start
+        for loop in self.axes:
+            loop.command_hold(CMD_QUICK_STOP)
+            loop.drive.write(self._send)
 
     # ------------------------------------------------------------------------ bring-up
     def _bring_up(self) -> None:
@@ -174,109 +269,100 @@ class Firmware:
         if bringup.step in (Step.BOOT, Step.CONFIGURE):
             return  # no PDOs before NMT start
         commands = bringup.commands()
-        for drive in self.drives:
-            self._send(*drive.command(commands[drive.node_id], self._hold_target(drive)))
-
-    def _hold_target(self, drive: RemoteDrive) -> int:
-        """Torque 0 for a CST axis, the measured position for a CSP axis."""
-        if drive is self.main:
-            return 0
-        if self._lift_target_inc is not None:
-            return self._lift_target_inc
-        return drive.feedback.position_inc
+        for loop in self.axes:
+            loop.command_hold(commands[loop.drive.node_id])
+            loop.drive.write(self._send)
 
     def _begin_run(self) -> None:
-        self._read_main()
-        lift_m = self.lift.position_m() if self.lift is not None else None
-        self.sequencer.start_at(self.main.position_m(), lift_m)
-        self.controller.reset(self.position_mm)
+        for loop in self._closing:
+            loop.read(self.now_ns)
+        self.sequencer.start_at({loop.name: loop.drive.position_m() for loop in self.axes})
+        for loop in self.axes:
+            loop.start()
         self.status.run_start_ns = self.now_ns
         self.status.phase = Phase.RUN
         self.status.messages.append(f"cycle {self.status.cycle}: run")
+        self._last_tick_ns = self.now_ns - self.period_ns
         self._run()
 
     # ---------------------------------------------------------------------------- running
-    def _read_main(self) -> None:
-        self.position_mm = self.main.position_m() * 1e3
-        prev = self._prev_position_mm
-        dt_s = (self.now_ns - self._prev_sample_ns) / 1e9  # > 1 period after a lost TPDO/SYNC
-        self.velocity_mm_s = 0.0 if prev is None or dt_s <= 0 else (
-            (self.position_mm - prev) / dt_s
-        )
-        self.sample_dt_s = dt_s if prev is not None and dt_s > 0 else self.config.period_s
-        self._prev_position_mm = self.position_mm
-        self._prev_sample_ns = self.now_ns
-
     def _run(self) -> None:
-        sup, seq, main, lift = self.supervisor, self.sequencer, self.main, self.lift
+        sup, seq, now = self.supervisor, self.sequencer, self.now_ns
         for drive in self.drives:
-            reason = sup.drive_state(drive, self.now_ns)
+            reason = sup.drive_state(drive, now)
             if reason is not None:
                 self.fail(reason)
                 return
-        if not main.feedback.fresh:  # one lost frame: hold the last command
-            self._send(*main.command(CMD_ENABLE_OPERATION, round(self.output.torque_permille)))
-            if lift is not None:
-                self._send(*lift.command(CMD_ENABLE_OPERATION, self._hold_target(lift)))
-            return
-        self._read_main()
+        closing = self._closing
+        for loop in closing:
+            if not loop.drive.feedback.fresh:  # one lost frame: hold the last command
+                for held in self.axes:
+                    held.command_enabled()
+                    held.drive.write(self._send)
+                return
+        for loop in closing:
+            loop.read(now)
+        last = self._last_tick_ns
+        dt_s = (now - last) / 1e9 if last is not None and now > last else self.period_s
+        self._last_tick_ns = now
         self._update_force_estimate()
-        clamp = None
-        if lift is not None and self.config.cycle.clamp_sensor:
-            clamp = bool(main.feedback.digital_inputs & DI_CLAMP_CLOSED)
-        seq.tick(clamp, self.sample_dt_s)
+        seq.tick(self._clamp_sensor(), dt_s)
         if seq.error is not None:
             self.fail(seq.error)
             return
-        ref = seq.main
-        setpoint = Setpoint(ref.position_m * 1e3, ref.velocity_m_s * 1e3,
-                            ref.acceleration_m_s2 * 1e3)
-        self.output = self.controller.update(setpoint, self.position_mm, self.velocity_mm_s,
-                                             self.sample_dt_s)
-        reason = sup.motion(main, self.position_mm / 1e3, self.velocity_mm_s / 1e3,
-                            self.output.error_mm / 1e3) or sup.torque(self.output.saturated)
-        if reason is None and lift is not None:
-            assert lift.scaling is not None
-            position_m = lift.position_m()
-            if self._lift_target_inc is not None:
-                self.lift_error_m = lift.scaling.increments_to_m(self._lift_target_inc) - position_m
-            reason = sup.motion(lift, position_m, lift.velocity_m_s(), self.lift_error_m)
-            self._lift_target_inc = lift.scaling.m_to_increments(seq.lift.position_m)
-        if reason is not None:
-            self.fail(reason)
-            return
+        for loop in self.axes:
+            reason = self._control(loop, dt_s)
+            if reason is not None:
+                self.fail(reason)
+                return
         if self.status.phase is Phase.RUN and seq.finished:
-            self.status.done_ns = self.now_ns
+            self.status.done_ns = now
             self.status.phase = Phase.DONE
             self.status.messages.append(f"cycle {self.status.cycle}: done")
-        self._send(*main.command(CMD_ENABLE_OPERATION, round(self.output.torque_permille)))
-        if lift is not None:
-            self._send(*lift.command(CMD_ENABLE_OPERATION, self._hold_target(lift)))
-            outputs = DO_CLAMP_VALVE if seq.clamp_output else 0
-            if outputs != self._outputs_sent:
-                main.digital_outputs = outputs
-                self._send(*main.outputs())
-                self._outputs_sent = outputs
+        if self._clamp is not None:
+            bit = 1 << (self._clamp.spec.io.clamp_valve_bit or 0)
+            self._clamp.drive.commands["digital_outputs"] = bit if seq.clamp_output else 0
+        for loop in self.axes:
+            loop.command_enabled()
+            loop.drive.write(self._send)
+
+    def _control(self, loop: AxisLoop, dt_s: float) -> str | None:
+        """This cycle's command of one axis and its supervision; the reason to stop, if any."""
+        sup, drive = self.supervisor, loop.drive
+        reference = self.sequencer.references[loop.name]
+        if loop.closes_loop:
+            output = loop.control(reference, dt_s)
+            return sup.motion(drive, loop.position_mm / 1e3, loop.velocity_mm_s / 1e3,
+                              output.error_mm / 1e3) or sup.torque(drive, output.saturated)
+        loop.follow(reference)
+        return sup.motion(drive, drive.position_m(), drive.velocity_m_s(), loop.error_m)
+
+    def _clamp_sensor(self) -> bool | None:
+        sensor = self._sensor
+        if sensor is None or self._clamp is None:
+            return None
+        bit = 1 << (sensor.spec.io.clamp_sensor_bit or 0)
+        return bool(sensor.drive.feedback.digital_inputs & bit)
 
     def cutting_force_estimate_kn(self) -> float:
-        """Cutting force estimated from the main motor's torque, kN.
+        """Cutting force estimated from the cutting axis motor's torque, kN.
 
         Static: the motor's torque less its Coulomb friction, through the drive's efficiency
-        and screw ratio, less the ram's weight; low-passed over 20 ms (the force is published
-        every 10 ms, its tooth ripple is at 10 Hz). Updated once per cycle by :meth:`cycle`.
+        and screw ratio, less the ram's weight; low-passed over ``force_filter_s``. Updated
+        once per cycle by :meth:`cycle`.
         """
         return self._force_estimate_n / 1e3
 
     def _update_force_estimate(self) -> None:
-        scaling = self.main.scaling
-        if scaling is None:
+        loop = self.cutting
+        if loop is None:
             return
-        cfg = self.config
-        torque_nm = scaling.permille_to_nm(self.main.feedback.torque_permille)
+        cfg, scaling = self.config, loop.drive.scaling
+        torque_nm = scaling.permille_to_nm(loop.drive.feedback.torque_actual)
         torque_nm -= cfg.friction_torque_nm if torque_nm > 0 else -cfg.friction_torque_nm
         screw_force_n = torque_nm * cfg.drive_efficiency / scaling.metres_per_motor_radian
         force_n = max(screw_force_n - cfg.moving_mass_kg * GRAVITY_M_S2, 0.0)
-        self._force_estimate_n += FORCE_FILTER_ALPHA * (force_n - self._force_estimate_n)
+        self._force_estimate_n += self._force_alpha * (force_n - self._force_estimate_n)
 
-    def _send(self, cob_id: int, data: bytes) -> None:
-        self.bus.send(data_frame(cob_id, data))
+    def _send(self, frame_id: int, data: bytes) -> None:
+        self.bus.send(data_frame(frame_id, data))

@@ -1,22 +1,22 @@
 """Bringing the drives up, without ever blocking: one call per control cycle.
 
-Order, for all drives together: reset communication and wait for every boot-up; check device
-type and identity and read the factor group over SDO, then write the configuration (the
-homing mode and method first where the axis homes); NMT start and wait for each drive's
-TPDO1; walk the CiA 402 states to operation enabled; home; switch to the operating mode.
-Any failure names the drive and what was wrong, and nothing moves.
+Order, for all drives together: NMT reset node and wait for every boot-up (so a drive left in
+fault or half-configured by a previous session starts from power-on); configure each drive by
+SDO from the machine description (:mod:`controller_fw.configure`: identity, factor group,
+DCF, standard writes, every PDO by the CiA 301 procedure, read-back, mode); NMT start and wait
+for each drive's cyclic TPDO; walk the CiA 402 states to operation enabled; home; switch to the
+operating mode. Any failure names the drive, the object and what was wrong, and nothing moves.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from enum import Enum
 
-from controller_fw.config import MODE_HOMING, FirmwareConfig
+from controller_fw.configure import SdoStep, configuration
 from controller_fw.node import RemoteDrive
 from controller_fw.sdo_client import SdoRequest
-from controller_fw.units import AxisScaling
+from dbc.cia301 import FunctionCode, NmtCommand
 from dbc.cia402 import (
     CMD_ENABLE_OPERATION,
     CMD_FAULT_RESET,
@@ -28,11 +28,10 @@ from dbc.cia402 import (
     PowerState,
     state_from_statusword,
 )
+from dbc.machine import MachineDescription
 
-NMT_START, NMT_RESET_COMMUNICATION = 0x01, 0x82
 CW_HOMING_START = 1 << 4
-FACTOR_GROUP = ((0x608F, 1), (0x608F, 2), (0x6091, 1), (0x6091, 2), (0x6092, 1), (0x6092, 2),
-                (0x6076, 0))
+Send = Callable[[int, bytes], None]
 
 
 def enable_command(state: PowerState, reset_phase: bool) -> int:
@@ -62,33 +61,82 @@ class Step(Enum):
     READY = "ready"
 
 
-@dataclass
-class _Check:
-    drive: RemoteDrive
-    name: str
-    request: SdoRequest
-    expected: int | None
+class DriveConfiguration:
+    """The SDO conversation that configures one drive, one transfer at a time.
 
+    Each answer is judged as it comes; the first abort (not tolerated), wrong value or
+    timeout ends the conversation with :attr:`error`, so nothing is written after it.
+    """
 
-Send = Callable[[int, bytes], None]
+    def __init__(self, drive: RemoteDrive, steps: list[SdoStep]) -> None:
+        self.drive = drive
+        self.steps = steps
+        self.next = 0
+        self.request: SdoRequest | None = None
+        self.error: str | None = None
+
+    @property
+    def done(self) -> bool:
+        """Every transfer answered as it should be."""
+        return self.error is None and self.next >= len(self.steps) and self.request is None
+
+    def tick(self) -> None:
+        """Judge the answer in, queue the next transfer."""
+        if self.error is not None:
+            return
+        request = self.request
+        if request is not None:
+            if not request.done:
+                return
+            self.error = self._judge(self.steps[self.next], request)
+            if self.error is not None:
+                return
+            self.request = None
+            self.next += 1
+        if self.next < len(self.steps):
+            step, sdo = self.steps[self.next], self.drive.sdo
+            self.request = (sdo.read(step.index, step.subindex, step.signed) if step.write is None
+                            else sdo.write(step.index, step.subindex, step.write, step.size))
+
+    def _judge(self, step: SdoStep, request: SdoRequest) -> str | None:
+        label = self.drive.label
+        if request.error is not None:
+            if request.abort_code is not None and request.abort_code in step.tolerate:
+                return None
+            return f"{label}: {step.what}: SDO {request.describe()} {request.error}"
+        if step.expect is not None and request.result != step.expect:
+            found = request.result or 0
+            verb = "reads back" if step.what.startswith(("TPDO", "RPDO")) else "is"
+            return (f"{label}: {step.what} {verb} 0x{found:08X}, expected "
+                    f"0x{step.expect:08X}")
+        return None
 
 
 class Bringup:
     """The bring-up sequence over a set of drives; :meth:`tick` once per cycle."""
 
-    def __init__(self, config: FirmwareConfig, drives: list[RemoteDrive], send: Send) -> None:
-        self.config = config
+    def __init__(self, machine: MachineDescription, drives: list[RemoteDrive], send: Send,
+                 timeouts: tuple[int, int, int], write_pdos: bool = True) -> None:
+        """Raises:
+            ConfigError: an axis's DCF cannot be read or holds an entry the master cannot
+                write (before anything is sent).
+        """
+        self.machine = machine
         self.drives = drives
         self.send = send
+        self.boot_timeout_cycles, self.enable_timeout_cycles, self.homing_timeout_cycles = (
+            timeouts)
+        self.period_s = machine.bus.period_s
+        self._steps = [configuration(machine, d.axis, write_pdos) for d in drives]
         self.step = Step.BOOT
         self.error: str | None = None
         self.cycle = 0
         self._step_cycle = 0
-        self._checks: list[_Check] = []
-        self._factor_reads: dict[int, list[SdoRequest]] = {}
-        self._requests: list[tuple[RemoteDrive, SdoRequest]] = []
+        self._configurations: list[DriveConfiguration] = []
+        self._mode_requests: list[tuple[RemoteDrive, SdoRequest]] = []
         self._reset_sent = False
         self._homing_started: set[int] = set()
+        self._commands: dict[int, int] = {}
 
     @property
     def done(self) -> bool:
@@ -102,7 +150,7 @@ class Bringup:
     def tick(self) -> None:
         """Advance bring-up by one cycle; sets :attr:`error` on failure."""
         self.cycle += 1
-        self._commands: dict[int, int] = {d.node_id: 0 for d in self.drives}
+        self._commands = {d.node_id: 0 for d in self.drives}
         if self.error is not None or self.step is Step.READY:
             return
         handler = {
@@ -125,73 +173,49 @@ class Bringup:
     def _fail(self, reason: str) -> None:
         self.error = reason
 
+    def _nmt(self, command: NmtCommand, node_id: int) -> None:
+        self.send(FunctionCode.NMT, bytes([command, node_id]))
+
     def _boot(self) -> None:
         if not self._reset_sent:
             for drive in self.drives:
                 drive.booted = False
-                self.send(0x000, bytes([NMT_RESET_COMMUNICATION, drive.node_id]))
+                drive.pdos_checked = False
+                self._nmt(NmtCommand.RESET_NODE, drive.node_id)
             self._reset_sent = True
             return
         missing = [d for d in self.drives if not d.booted]
         if not missing:
-            self._queue_configuration()
+            self._configurations = [DriveConfiguration(d, steps)
+                                    for d, steps in zip(self.drives, self._steps, strict=True)]
             self._enter(Step.CONFIGURE)
-        elif self._elapsed() > self.config.boot_timeout_cycles:
-            seconds = self.config.boot_timeout_cycles * self.config.period_s
+        elif self._elapsed() > self.boot_timeout_cycles:
+            seconds = self.boot_timeout_cycles * self.period_s
             self._fail(f"{missing[0].label} sent no boot-up message within {seconds:g} s")
 
-    def _queue_configuration(self) -> None:
-        cfg = self.config
-        for drive in self.drives:
-            sdo, axis = drive.sdo, drive.axis
-            self._checks += [
-                _Check(drive, "device type 0x1000", sdo.read(0x1000, 0), cfg.device_type),
-                _Check(drive, "vendor id 0x1018:1", sdo.read(0x1018, 1), cfg.vendor_id),
-                _Check(drive, "product code 0x1018:2", sdo.read(0x1018, 2), axis.product_code),
-            ]
-            self._factor_reads[drive.node_id] = [sdo.read(i, s) for i, s in FACTOR_GROUP]
-            writes = [(w.index, w.subindex, w.value, w.size) for w in axis.writes]
-            if axis.homing_method is None:
-                writes.append((0x6060, 0, axis.mode, 1))
-            else:
-                writes += [(0x6098, 0, axis.homing_method, 1), (0x6060, 0, MODE_HOMING, 1)]
-            self._requests += [(drive, sdo.write(*w)) for w in writes]
-
-    def _sdo_failure(self) -> str | None:
-        everything = [(c.drive, c.request) for c in self._checks] + self._requests
-        for drive, request in everything:
-            if request.done and request.error is not None:
-                return f"{drive.label}: SDO {request.describe()} {request.error}"
-        return None
-
     def _configure(self) -> None:
-        failure = self._sdo_failure()
-        if failure is not None:
-            self._fail(failure)
-            return
-        if not all(d.sdo.idle for d in self.drives):
-            return
-        for check in self._checks:
-            if check.expected is not None and check.request.result != check.expected:
-                self._fail(f"{check.drive.label}: {check.name} is "
-                           f"0x{check.request.result or 0:08X}, expected 0x{check.expected:08X}")
+        for configuring in self._configurations:
+            configuring.tick()
+            if configuring.error is not None:
+                self._fail(configuring.error)
                 return
-        for drive in self.drives:
-            values = [int(r.result or 0) for r in self._factor_reads[drive.node_id]]
-            try:
-                drive.scaling = AxisScaling(*values)
-            except ValueError as exc:
-                self._fail(f"{drive.label}: factor group {values} is not usable: {exc}")
-                return
-            self.send(0x000, bytes([NMT_START, drive.node_id]))
-        self._enter(Step.START)
+        if all(c.done for c in self._configurations):
+            for drive in self.drives:
+                drive.pdos_checked = True
+                self._nmt(NmtCommand.START, drive.node_id)
+            self._enter(Step.START)
 
     def _start(self) -> None:
+        for drive in self.drives:
+            if drive.pdo_error is not None:
+                self._fail(drive.pdo_error)
+                return
         if all(d.feedback.fresh or d.feedback.received_cycles for d in self.drives):
             self._enter(Step.ENABLE)
-        elif self._elapsed() > self.config.boot_timeout_cycles:
+        elif self._elapsed() > self.boot_timeout_cycles:
             silent = next(d for d in self.drives if not d.feedback.received_cycles)
-            self._fail(f"{silent.label} sends no TPDO1 after NMT start")
+            self._fail(f"{silent.label} sends no cyclic TPDO (0x{silent.feedback_cob_id:03X}) "
+                       "after NMT start")
 
     def _enable(self) -> None:
         ready = True
@@ -201,7 +225,7 @@ class Bringup:
                 self._commands[drive.node_id] = CMD_ENABLE_OPERATION
                 continue
             ready = False
-            if self._elapsed() > self.config.enable_timeout_cycles:
+            if self._elapsed() > self.enable_timeout_cycles:
                 self._fail(f"{drive.label} did not reach operation enabled "
                            f"(stuck in {state.value})")
                 return
@@ -213,7 +237,8 @@ class Bringup:
         homed = True
         for drive in self.drives:
             self._commands[drive.node_id] = CMD_ENABLE_OPERATION
-            if drive.axis.homing_method is None:
+            homing = drive.axis.homing
+            if homing is None:
                 continue
             statusword = drive.feedback.statusword
             if state_from_statusword(statusword) is not PowerState.OPERATION_ENABLED:
@@ -225,26 +250,28 @@ class Bringup:
                 continue
             self._commands[drive.node_id] = CMD_ENABLE_OPERATION | CW_HOMING_START
             if statusword & SW_OP_MODE_13:
-                self._fail(f"{drive.label}: homing error (method {drive.axis.homing_method})")
+                self._fail(f"{drive.label}: homing error (method {homing.method})")
                 return
             attained = statusword & SW_OP_MODE_12 and statusword & SW_TARGET_REACHED
             homed = homed and bool(attained) and self._elapsed() > 2
         if homed:
             for drive in self.drives:
-                if drive.axis.homing_method is not None:
-                    self._requests.append(
-                        (drive, drive.sdo.write(0x6060, 0, drive.axis.mode, 1))
-                    )
+                if drive.axis.homing is not None:
+                    request = drive.sdo.write(0x6060, 0, drive.axis.mode_code, 1)
+                    self._mode_requests.append((drive, request))
+                    drive.commands["modes_of_operation"] = drive.axis.mode_code
             self._enter(Step.SET_MODE)
-        elif self._elapsed() > self.config.homing_timeout_cycles:
-            seconds = self.config.homing_timeout_cycles * self.config.period_s
+        elif self._elapsed() > self.homing_timeout_cycles:
+            seconds = self.homing_timeout_cycles * self.period_s
             self._fail(f"homing did not finish within {seconds:g} s")
 
     def _set_mode(self) -> None:
         for drive in self.drives:
             self._commands[drive.node_id] = CMD_ENABLE_OPERATION
-        failure = self._sdo_failure()
-        if failure is not None:
-            self._fail(failure)
-        elif all(d.sdo.idle for d in self.drives):
+        for drive, request in self._mode_requests:
+            if request.done and request.error is not None:
+                self._fail(f"{drive.label}: modes of operation 0x6060: SDO "
+                           f"{request.describe()} {request.error}")
+                return
+        if all(d.sdo.idle for d in self.drives):
             self._enter(Step.READY)

@@ -1,95 +1,149 @@
-"""The master's view of one drive: its frames, its last feedback, its SDO channel."""
+"""The master's view of one drive: its PDOs as the description maps them, its last feedback,
+its SDO channel, its heartbeat and EMCYs.
+
+Every TPDO of the axis is decoded by name into :class:`Feedback` (``feedback.position_actual``);
+the one sent on every SYNC with the statusword and the position is the cyclic feedback, whose
+arrival makes the cycle's feedback fresh. Once the drive has been configured and started, a PDO
+whose length differs from its mapping is never a silent drop: it is counted and named
+(:attr:`RemoteDrive.pdo_error`), and the firmware refuses the drive at bring-up, or stops the
+machine when it keeps coming (``supervision.pdo_length_errors`` in a row). Every RPDO of the
+axis is filled from :attr:`RemoteDrive.commands` by name.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from controller_fw.config import MODE_CST, AxisConfig
 from controller_fw.sdo_client import SdoClient
-from controller_fw.units import AxisScaling
 from dbc import Contract
+from dbc.cia301 import FunctionCode, NmtState, cob_id
+from dbc.cia402 import MODE_HOMING
+from dbc.codec import FrameCodec
+from dbc.machine import MODE_TARGETS, AxisSpec
+from dbc.scaling import AxisScaling
 
-DI_CLAMP_CLOSED = 1 << 16
-DO_CLAMP_VALVE = 1 << 16
+Send = Callable[[int, bytes], None]
 
 
-@dataclass
 class Feedback:
-    """Latest TPDO content and how fresh it is."""
+    """Latest TPDO values by object name, and how fresh the cyclic feedback is.
 
-    statusword: int = 0
-    position_inc: int = 0
-    torque_permille: int = 0
-    velocity_inc_s: int = 0
-    digital_inputs: int = 0
-    fresh: bool = False
-    received_cycles: int = 0
-    missed_cycles: int = 0
-    consecutive_missed: int = 0
+    Objects a drive's TPDOs do not map keep their initial 0.
+    """
+
+    def __init__(self) -> None:
+        self.statusword = 0
+        self.position_actual = 0
+        self.torque_actual = 0
+        self.velocity_actual = 0
+        self.digital_inputs = 0
+        self.error_code = 0
+        self.following_error_actual = 0
+        self.modes_display = 0
+        self.thermal_load = 0
+        self.fresh = False
+        self.received_cycles = 0
+        self.missed_cycles = 0
+        self.consecutive_missed = 0
 
 
 @dataclass
+class _Rpdo:
+    """One RPDO the firmware sends: its codec, the command names it takes, when it goes."""
+
+    name: str
+    codec: FrameCodec
+    fields: tuple[str, ...]
+    synchronous: bool
+    last_values: list[int] | None = field(default=None, repr=False)
+
+
 class RemoteDrive:
     """One drive as the master sees it over the bus."""
 
-    axis: AxisConfig
-    contract: Contract
-    sdo_timeout_cycles: int
-    booted: bool = False
-    nmt_state: int | None = None
-    last_heartbeat_ns: int | None = None
-    emcy: list[tuple[int, int]] = field(default_factory=list)
-    feedback: Feedback = field(default_factory=Feedback)
-    scaling: AxisScaling | None = None
-    digital_outputs: int = 0
-
-    def __post_init__(self) -> None:
-        node = self.axis.node_id
-        self.node_id = node
-        self.sdo = SdoClient(node, self.sdo_timeout_cycles)
-        self.tpdo1 = self.contract.pdo("TPDO1", node)
-        self.tpdo2 = self.contract.pdo("TPDO2", node)
-        self.command_pdo = self.contract.pdo("RPDO1" if self.axis.mode == MODE_CST else "RPDO2",
-                                             node)
-        self.outputs_pdo = self.contract.pdo("RPDO4", node)
-        self.emcy_id = self.contract.pdo("EMCY", node).frame_id
-        self.heartbeat_id = self.contract.pdo("HEARTBEAT", node).frame_id
-        self.sdo_tx_id = self.contract.pdo("SDO_TX", node).frame_id
+    def __init__(self, axis: AxisSpec, contract: Contract, sdo_timeout_cycles: int) -> None:
+        self.axis = axis
+        self.node_id = node = axis.node_id
+        self.scaling: AxisScaling = axis.scaling
+        self.label = f"node {node} ({axis.name})"
+        self.sdo = SdoClient(node, sdo_timeout_cycles)
+        self.feedback = Feedback()
+        self.booted = False
+        self.nmt_state: int | None = None
+        self.last_heartbeat_ns: int | None = None
+        self.emcy: list[tuple[int, int]] = []
+        self.pdos_checked = False
+        self.pdo_error: str | None = None
+        self.pdo_length_errors = 0
+        self.ignored_pdos = 0
+        self._bad_in_row: dict[int, int] = {}
+        feedback = axis.feedback_pdo
+        assert feedback is not None  # the description checks it
+        self.feedback_cob_id = feedback.frame_cob_id(True, node)
+        self.tpdos: dict[int, tuple[str, FrameCodec]] = {}
+        for pdo in axis.tpdos:
+            name = f"TPDO{pdo.number}"
+            self.tpdos[pdo.frame_cob_id(True, node)] = (name, contract.pdo(name, node))
+        self.rpdos: list[_Rpdo] = []
+        for pdo in axis.rpdos:
+            name = f"RPDO{pdo.number}"
+            self.rpdos.append(_Rpdo(name, contract.pdo(name, node),
+                                    tuple(obj.name for obj in pdo.mapped), pdo.synchronous))
+        self.target_name = MODE_TARGETS[axis.mode]
+        self.commands: dict[str, int] = {"controlword": 0, "target_position": 0,
+                                         "target_velocity": 0, "target_torque": 0,
+                                         "digital_outputs": 0,
+                                         "modes_of_operation": (axis.mode_code
+                                                                if axis.homing is None
+                                                                else MODE_HOMING)}
+        self.emcy_id = cob_id(FunctionCode.EMCY, node)
+        self.heartbeat_id = cob_id(FunctionCode.HEARTBEAT, node)
+        self.sdo_tx_id = cob_id(FunctionCode.SDO_TX, node)
 
     @property
-    def label(self) -> str:
-        """``node 1 (main)``."""
-        return f"node {self.node_id} ({self.axis.name})"
+    def cob_ids(self) -> tuple[int, ...]:
+        """Every COB-ID this drive sends that the master takes."""
+        return (*self.tpdos, self.sdo_tx_id, self.heartbeat_id, self.emcy_id)
 
-    def on_frame(self, cob_id: int, data: bytes, now_ns: int) -> bool:
+    def on_frame(self, frame_id: int, data: bytes, now_ns: int) -> bool:
         """Take a frame that belongs to this drive; False if it is not ours."""
-        fb = self.feedback
-        if cob_id == self.tpdo1.frame_id:
-            if len(data) >= self.tpdo1.length:
-                statusword, position, torque = self.tpdo1.decode(data)
-                fb.statusword, fb.position_inc, fb.torque_permille = (
-                    int(statusword), int(position), int(torque)
-                )
-                fb.fresh = True
-        elif cob_id == self.tpdo2.frame_id:
-            if len(data) >= self.tpdo2.length:
-                velocity, inputs = self.tpdo2.decode(data)
-                fb.velocity_inc_s, fb.digital_inputs = int(velocity), int(inputs)
-        elif cob_id == self.sdo_tx_id:
+        tpdo = self.tpdos.get(frame_id)
+        if tpdo is not None:
+            name, codec = tpdo
+            if not self.pdos_checked:  # before the master configured and started the drive
+                self.ignored_pdos += 1
+            elif len(data) != codec.length:
+                self.pdo_error = (f"{self.label}: {name} (0x{frame_id:03X}) with "
+                                  f"{len(data)} data bytes, its mapping has {codec.length}")
+                self.pdo_length_errors += 1
+                self._bad_in_row[frame_id] = self._bad_in_row.get(frame_id, 0) + 1
+            else:
+                if self.pdo_length_errors:
+                    self._bad_in_row[frame_id] = 0
+                codec.decode_into(self.feedback, data)
+                if frame_id == self.feedback_cob_id:
+                    self.feedback.fresh = True
+        elif frame_id == self.sdo_tx_id:
             self.sdo.on_response(data)
-        elif cob_id == self.heartbeat_id and len(data) >= 1:
+        elif frame_id == self.heartbeat_id and len(data) >= 1:
             self.nmt_state = data[0]
             self.last_heartbeat_ns = now_ns
-            if data[0] == 0:
+            if data[0] == NmtState.INITIALISING:
                 self.booted = True
-        elif cob_id == self.emcy_id and len(data) >= 3:
+        elif frame_id == self.emcy_id and len(data) >= 3:
             self.emcy.append((int.from_bytes(data[0:2], "little"), data[2]))
         else:
             return False
         return True
 
+    @property
+    def pdo_errors_in_row(self) -> int:
+        """The longest run of wrong-length frames of one TPDO, up to now."""
+        return max(self._bad_in_row.values(), default=0)
+
     def end_cycle(self) -> None:
-        """Count whether this cycle's TPDO1 arrived."""
+        """Count whether this cycle's cyclic feedback arrived."""
         fb = self.feedback
         if fb.fresh:
             fb.received_cycles += 1
@@ -101,18 +155,23 @@ class RemoteDrive:
 
     def position_m(self) -> float:
         """Measured position through the factor group, m."""
-        assert self.scaling is not None
-        return self.scaling.increments_to_m(self.feedback.position_inc)
+        return self.feedback.position_actual * self.scaling.metres_per_increment
 
     def velocity_m_s(self) -> float:
-        """Measured velocity (TPDO2, 10 ms) through the factor group, m/s."""
-        assert self.scaling is not None
-        return self.feedback.velocity_inc_s * self.scaling.metres_per_increment
+        """Measured velocity (as its TPDO carries it) through the factor group, m/s."""
+        return self.feedback.velocity_actual * self.scaling.metres_per_increment
 
-    def command(self, controlword: int, target: int) -> tuple[int, bytes]:
-        """The cyclic command frame: (controlword, torque ‰) in CST, (controlword, inc) in CSP."""
-        return self.command_pdo.frame_id, self.command_pdo.encode((controlword, target))
+    def command(self, controlword: int, target: int) -> None:
+        """This cycle's controlword and the mode's target (torque ‰, position or velocity)."""
+        commands = self.commands
+        commands["controlword"] = controlword
+        commands[self.target_name] = target
 
-    def outputs(self) -> tuple[int, bytes]:
-        """The digital-outputs frame (RPDO4) with the present outputs."""
-        return self.outputs_pdo.frame_id, self.outputs_pdo.encode((self.digital_outputs,))
+    def write(self, send: Send) -> None:
+        """Send every synchronous RPDO, and each event RPDO whose values changed."""
+        commands = self.commands
+        for rpdo in self.rpdos:
+            values = [commands[name] for name in rpdo.fields]
+            if rpdo.synchronous or values != rpdo.last_values:
+                rpdo.last_values = values
+                send(rpdo.codec.frame_id, rpdo.codec.encode(values))

@@ -5,13 +5,13 @@ calls. Period ``k`` has its deadline at ``start + k·T``, never "after the feedb
 
 1. until ``spin_ns`` before the deadline the loop sleeps inside the bus's own receive (so the
    socket queue is drained while it waits), then it spins to the deadline;
-2. :meth:`Firmware.sync` sends SYNC; the loop then waits for the cycle's TPDO1 of every drive
+2. :meth:`Firmware.sync` sends SYNC; the loop then waits for the cyclic TPDO of every drive
    it has heard from, until all are in or ``tpdo_wait_ns`` after SYNC (never later than
    ``compute_reserve_ns`` before the next deadline);
 3. :meth:`Firmware.cycle` reads the frames the loop collected and writes the commands.
 
 The firmware sees the bus through a :class:`FrameBuffer`: frames the loop has already read,
-sends passed straight through. A TPDO1 that comes after its cycle's cut-off is counted late
+sends passed straight through. A cyclic TPDO that comes after its cycle's cut-off is counted late
 and not passed on: it was sampled at the previous SYNC, and the firmware, which dates every
 sample by the SYNC it answers, would take it for the next one; the firmware holds its
 command for the cycle that missed it, as for a lost frame.
@@ -45,11 +45,11 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 from controller_fw.timing import TimingStats
+from dbc.machine import MachineDescription
 from transports.clock import CpuLatencyRequest, RealtimeGrant, WallClock, enter_realtime
 
 LOG = logging.getLogger(__name__)
 
-COB_TPDO1: Final = 0x180
 MAX_DRAIN_FRAMES: Final = 1000
 STOPPED_PHASES: Final = (Phase.FAULT, Phase.ESTOP)
 
@@ -63,7 +63,7 @@ class RealtimeOptions:
         max_sync_late_ns: a SYNC that cannot go out within this of its deadline is skipped
             (the loop waits for the next slot), so SYNCs stay on their grid.
         tpdo_wait_ns: run ``cycle()`` at the latest this long after SYNC (earlier once every
-            expected TPDO1 is in).
+            expected cyclic TPDO is in).
         compute_reserve_ns: never wait for TPDOs closer than this to the next deadline.
         max_consecutive_overruns: missed deadlines in a row that fault the firmware.
         priority: SCHED_FIFO priority to ask for; None stays SCHED_OTHER.
@@ -172,17 +172,18 @@ class FrameBuffer(can.BusABC):
 class RealtimeRunner:
     """Runs one :class:`Firmware` at its period against the wall clock on ``bus``."""
 
-    def __init__(self, bus: can.BusABC, config: FirmwareConfig | None = None,
-                 options: RealtimeOptions | None = None, clock: WallClock | None = None) -> None:
+    def __init__(self, bus: can.BusABC, machine: MachineDescription | None = None,
+                 config: FirmwareConfig | None = None, options: RealtimeOptions | None = None,
+                 clock: WallClock | None = None, write_pdos: bool = True) -> None:
         self.bus = bus
         self.clock = clock or WallClock()
         self.options = options or RealtimeOptions()
         self.view = FrameBuffer(bus)
-        self.firmware = Firmware(self.view, self.clock, config)
-        cfg = self.firmware.config
-        self.period_ns = cfg.period_ns
+        self.firmware = Firmware(self.view, self.clock, machine, config, write_pdos=write_pdos)
+        self.period_ns = self.firmware.period_ns
         self.stats = TimingStats(self.period_ns, window_cycles=self.options.timing_every_cycles)
-        self._tpdo_nodes = {COB_TPDO1 + axis.node_id: axis.node_id for axis in cfg.axes}
+        self._tpdo_nodes = {drive.feedback_cob_id: drive.node_id
+                            for drive in self.firmware.drives}
         self._heard: set[int] = set()
         self._expected: set[int] = set()
         self._on_time: set[int] = set()

@@ -11,8 +11,16 @@ import struct
 from collections import deque
 from dataclasses import dataclass, field
 
+from dbc.cia301 import (
+    FunctionCode,
+    SdoClientCommand,
+    SdoServerCommand,
+    abort_meaning,
+    cob_id,
+)
+
 _HEADER = struct.Struct("<BHB")
-SDO_TX_BASE, SDO_RX_BASE = 0x580, 0x600
+_EXPEDITED, _SIZE_GIVEN = 0x02, 0x01
 
 
 @dataclass
@@ -35,7 +43,9 @@ class SdoRequest:
         what = f"0x{self.index:04X}:{self.subindex:02X}"
         if self.write_value is None:
             return f"read {what}"
-        return f"write {what} = {self.write_value}"
+        value = (f"0x{self.write_value:08X}" if self.size == 4 and self.write_value >= 0
+                 else str(self.write_value))
+        return f"write {what} = {value}"
 
 
 class SdoClient:
@@ -43,6 +53,7 @@ class SdoClient:
 
     def __init__(self, node_id: int, timeout_cycles: int) -> None:
         self.node_id = node_id
+        self.request_id = cob_id(FunctionCode.SDO_RX, node_id)
         self.timeout_cycles = timeout_cycles
         self.queue: deque[SdoRequest] = deque()
         self.active: SdoRequest | None = None
@@ -83,14 +94,15 @@ class SdoClient:
         request = self.active = self.queue.popleft()
         request.sent_cycle = self.cycle
         if request.write_value is None:
-            data = _HEADER.pack(0x40, request.index, request.subindex) + bytes(4)
+            command = SdoClientCommand.INITIATE_UPLOAD << 5
+            data = _HEADER.pack(command, request.index, request.subindex) + bytes(4)
         else:
-            command = 0x23 | ((4 - request.size) << 2)
-            fmt = {1: "<b", 2: "<h", 4: "<i"}[request.size] if request.write_value < 0 else {
-                1: "<B", 2: "<H", 4: "<I"}[request.size]
-            payload = struct.pack(fmt, request.write_value).ljust(4, b"\0")
-            data = _HEADER.pack(command, request.index, request.subindex) + payload
-        return SDO_RX_BASE + self.node_id, data
+            command = (SdoClientCommand.INITIATE_DOWNLOAD << 5 | _EXPEDITED | _SIZE_GIVEN
+                       | (4 - request.size) << 2)
+            signed = request.write_value < 0
+            payload = request.write_value.to_bytes(request.size, "little", signed=signed)
+            data = _HEADER.pack(command, request.index, request.subindex) + payload.ljust(4, b"\0")
+        return self.request_id, data
 
     def on_response(self, data: bytes) -> None:
         """Match a server frame to the request in flight."""
@@ -101,13 +113,14 @@ class SdoClient:
         if (index, subindex) != (request.index, request.subindex):
             return
         scs = command >> 5
-        if scs == 4:
-            request.abort_code = struct.unpack_from("<I", data, 4)[0]
-            request.error = f"aborted with 0x{request.abort_code:08X}"
-        elif request.write_value is None and scs == 2 and command & 0x02:
-            size = 4 - ((command >> 2) & 0x03) if command & 0x01 else 4
+        if scs == SdoServerCommand.ABORT:
+            code = request.abort_code = struct.unpack_from("<I", data, 4)[0]
+            request.error = f"aborted with 0x{code:08X} ({abort_meaning(code)})"
+        elif (request.write_value is None and scs == SdoServerCommand.INITIATE_UPLOAD
+              and command & _EXPEDITED):
+            size = 4 - ((command >> 2) & 0x03) if command & _SIZE_GIVEN else 4
             request.result = int.from_bytes(data[4 : 4 + size], "little", signed=request.signed)
-        elif request.write_value is not None and scs == 3:
+        elif request.write_value is not None and scs == SdoServerCommand.INITIATE_DOWNLOAD:
             request.result = request.write_value
         else:
             request.error = f"unexpected answer 0x{command:02X}"

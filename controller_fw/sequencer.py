@@ -1,40 +1,40 @@
-"""The machine cycle of DESIGN §1 as a sequence of steps, one call per control cycle.
+"""The machine cycle of the machine description, one call per control cycle.
 
-A cycle: clamp, lift down, engage, cut (main axis up at cutting speed), retrieve (lift up
-part way), return (main axis down at return speed), unclamp, lift up. Every move is planned
-once, when the sequencer is built; a step ends when its moves are done and its input
-condition holds. Pause and resume scale the plan's time with a feed rate that ramps between
-0 and 1 (a feed hold), so the axes slow down along their paths instead of stopping dead.
+The description lists the cycle's steps and, per axis, the moves it makes in them (DESIGN §1
+for the paper's machine: clamp, lift down, engage, cut, retrieve, return, unclamp, lift up).
+Every move is planned once, when the sequencer is built, from where the axis's previous move
+ends; a step ends when its moves are done, its dwell is over and its clamp condition holds.
+Pause and resume scale the plan's time with a feed rate that ramps between 0 and 1 (a feed
+hold), so the axes slow down along their paths instead of stopping dead.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
-from controller_fw.config import FirmwareConfig
-from controller_fw.trajectory import Move, Segment
+from controller_fw.trajectory import MotionLimits, Move, Segment
+from dbc.machine import STEP_IDLE, AxisSpec, MachineDescription
 
 FEED_RAMP_S = 0.2
 START_TOLERANCE_M = 0.0005
+PREPARE = "prepare"
 
 
 @dataclass(frozen=True)
 class Step:
-    """One step: optional moves of each axis, an output to set, an input to wait for."""
+    """One step: moves by axis name, an output to set, a dwell."""
 
     name: str
-    main: Segment | None = None
-    lift: Segment | None = None
+    code: int
+    moves: dict[str, Segment] = field(default_factory=dict)
     clamp: bool | None = None
     dwell_s: float = 0.0
 
     @cached_property
     def duration_s(self) -> float:
         """Planned duration: the longest move or the dwell."""
-        durations = [self.dwell_s]
-        durations += [s.duration_s for s in (self.main, self.lift) if s is not None]
-        return max(durations)
+        return max([self.dwell_s, *(move.duration_s for move in self.moves.values())])
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,45 +46,45 @@ class Reference:
     acceleration_m_s2: float
 
 
-def machine_cycle(config: FirmwareConfig) -> list[Step]:
-    """The steps of one machine cycle (or of the main stroke alone without a lift)."""
-    stroke, cycle = config.stroke, config.cycle
-    bottom, top = stroke.bottom_m, stroke.bottom_m + stroke.stroke_m
-    if config.lift is None:
-        return [
-            Step("settle", dwell_s=stroke.settle_s),
-            Step("cut", main=Move("cut", bottom, top, stroke.cut)),
-            Step("top_dwell", dwell_s=stroke.top_dwell_s),
-            Step("return", main=Move("return", top, bottom, stroke.ret)),
-            Step("bottom_dwell", dwell_s=stroke.bottom_dwell_s),
-        ]
-    park, down, retrieve = cycle.lift_park_m, cycle.lift_down_m, cycle.lift_retrieve_m
-    return [
-        Step("clamp", clamp=True, dwell_s=cycle.clamp_dwell_s),
-        Step("lift_down", lift=Move("lift_down", park, down, cycle.lift)),
-        Step("engage", dwell_s=max(cycle.engage_s, stroke.settle_s)),
-        Step("cut", main=Move("cut", bottom, top, stroke.cut)),
-        Step("retrieve", lift=Move("retrieve", down, retrieve, cycle.lift),
-             dwell_s=stroke.top_dwell_s),
-        Step("return", main=Move("return", top, bottom, stroke.ret)),
-        Step("unclamp", clamp=False, dwell_s=max(stroke.bottom_dwell_s, cycle.clamp_dwell_s)),
-        Step("lift_up", lift=Move("lift_up", retrieve, park, cycle.lift)),
-    ]
+def limits(machine: MachineDescription, profile: str) -> MotionLimits:
+    """The motion limits of a cycle profile."""
+    spec = machine.cycle.profile(profile)
+    return MotionLimits(spec.velocity_m_s, spec.acceleration_m_s2, spec.jerk_m_s3)
+
+
+def machine_cycle(machine: MachineDescription) -> list[Step]:
+    """The steps of one machine cycle, each with the moves the axes make in it."""
+    moves: dict[str, dict[str, Segment]] = {step.name: {} for step in machine.cycle.steps}
+    for axis in machine.axes:
+        position_m = axis.park_m
+        for move in axis.moves:
+            moves[move.step][axis.name] = Move(move.step, position_m, move.to_m,
+                                               limits(machine, move.profile))
+            position_m = move.to_m
+    return [Step(step.name, step.code, moves[step.name], step.clamp, step.dwell_s)
+            for step in machine.cycle.steps]
+
+
+def _return_profile(machine: MachineDescription, axis: AxisSpec) -> MotionLimits | None:
+    """The limits of the move that brings ``axis`` back to park (None: it never moves)."""
+    if not axis.moves:
+        return None
+    return limits(machine, axis.moves[-1].profile)
 
 
 class Sequencer:
     """Runs machine cycles; holds each axis at its last reference between moves."""
 
-    def __init__(self, config: FirmwareConfig, period_s: float) -> None:
-        self.config = config
+    def __init__(self, machine: MachineDescription, cycles: int, period_s: float) -> None:
+        self.machine = machine
         self.period_s = period_s
-        self.steps = machine_cycle(config)
+        self.steps = machine_cycle(machine)
         self.planned_cycle_s = sum(step.duration_s for step in self.steps)
         self.index = 0
         self.step_time_s = 0.0
         self.step_elapsed_s = 0.0
         self.cycles_completed = 0
-        self.cycles_wanted = config.cycles
+        self.cycles_wanted = cycles
         self.feed_rate = 1.0
         self.feed_target = 1.0
         self.stop_requested = False
@@ -92,34 +92,36 @@ class Sequencer:
         self.clamp_output = False
         self.error: str | None = None
         self.step_durations_s: list[tuple[int, str, float]] = []
-        self.main = Reference(config.stroke.bottom_m, 0.0, 0.0)
-        lift_start = config.cycle.lift_park_m
-        self.lift = Reference(lift_start, 0.0, 0.0)
+        self.references: dict[str, Reference] = {
+            axis.name: Reference(axis.park_m, 0.0, 0.0) for axis in machine.axes}
 
     @property
     def step(self) -> Step:
         """The step running now."""
         return self.steps[self.index]
 
-    def start_at(self, main_m: float, lift_m: float | None) -> None:
+    def reference(self, axis: str) -> Reference:
+        """The present reference of ``axis``."""
+        return self.references[axis]
+
+    def start_at(self, positions_m: dict[str, float]) -> None:
         """Begin from the axes' measured positions.
 
-        An axis within ``START_TOLERANCE_M`` of where the cycle starts is held there (the
-        first moves start exactly at the planned positions); an axis further away is first
-        brought there by a ``prepare`` step at the return-stroke and lift limits.
+        An axis within ``START_TOLERANCE_M`` of its park position is held there (the first
+        moves start exactly at the planned positions); an axis further away is first brought
+        there by a ``prepare`` step, at the limits of the move that parks it in the cycle.
         """
-        main_start = self.config.stroke.bottom_m
-        lift_start = self.config.cycle.lift_park_m
-        prepare_main = prepare_lift = None
-        if abs(main_m - main_start) > START_TOLERANCE_M:
-            prepare_main = Move("prepare", main_m, main_start, self.config.stroke.ret)
-        if lift_m is not None and abs(lift_m - lift_start) > START_TOLERANCE_M:
-            prepare_lift = Move("prepare", lift_m, lift_start, self.config.cycle.lift)
-        self.main = Reference(main_m if prepare_main else main_start, 0.0, 0.0)
-        if lift_m is not None:
-            self.lift = Reference(lift_m if prepare_lift else lift_start, 0.0, 0.0)
-        if prepare_main or prepare_lift:
-            self.steps = [Step("prepare", main=prepare_main, lift=prepare_lift), *self.steps]
+        prepare: dict[str, Segment] = {}
+        for axis in self.machine.axes:
+            measured = positions_m[axis.name]
+            profile = _return_profile(self.machine, axis)
+            if abs(measured - axis.park_m) > START_TOLERANCE_M and profile is not None:
+                prepare[axis.name] = Move(PREPARE, measured, axis.park_m, profile)
+                self.references[axis.name] = Reference(measured, 0.0, 0.0)
+            else:
+                self.references[axis.name] = Reference(axis.park_m, 0.0, 0.0)
+        if prepare:
+            self.steps = [Step(PREPARE, STEP_IDLE, prepare), *self.steps]
 
     def pause(self) -> None:
         """Feed hold: slow the axes to a stop along their paths."""
@@ -149,17 +151,18 @@ class Sequencer:
         self.step_time_s += rate * dt
         self.step_elapsed_s += dt
         step = self.step
-        self.main = self._sample(step.main, self.main, rate, rate_change)
-        self.lift = self._sample(step.lift, self.lift, rate, rate_change)
+        references = self.references
+        for name, last in references.items():
+            references[name] = self._sample(step.moves.get(name), last, rate, rate_change)
         if step.clamp is not None:
             self.clamp_output = step.clamp
         if self.step_time_s < step.duration_s:
             return
         if step.clamp is not None and clamp_closed is not None and clamp_closed != step.clamp:
-            if self.step_elapsed_s > step.duration_s + self.config.cycle.clamp_timeout_s:
+            timeout_s = self.machine.cycle.clamp_timeout_s
+            if self.step_elapsed_s > step.duration_s + timeout_s:
                 what = "close" if step.clamp else "open"
-                self.error = (f"clamp sensor did not {what} within "
-                              f"{self.config.cycle.clamp_timeout_s:g} s")
+                self.error = f"clamp sensor did not {what} within {timeout_s:g} s"
             return
         self._next_step()
 
@@ -180,7 +183,7 @@ class Sequencer:
         self.step_durations_s.append((self.cycles_completed, self.step.name,
                                       self.step_elapsed_s))
         self.step_time_s = self.step_elapsed_s = 0.0
-        if self.steps[0].name == "prepare":
+        if self.steps[0].name == PREPARE:
             self.steps = self.steps[1:]
             return
         self.index += 1

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from controller_fw.config import FirmwareConfig
+from controller_fw.config import SupervisionConfig
 from controller_fw.node import RemoteDrive
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.emcy import emcy_meaning
+from dbc.machine import AxisSpec
 
 
 def describe_emcy(code: int) -> str:
@@ -38,25 +39,32 @@ class AxisWatch:
 
     overspeed: RunCounter = field(default_factory=RunCounter)
     following_error: RunCounter = field(default_factory=RunCounter)
+    saturated: RunCounter = field(default_factory=RunCounter)
 
 
 class Supervisor:
-    """Per-cycle checks of the drives and the main-axis control loop."""
+    """Per-cycle checks of the drives and the axes' motion."""
 
-    def __init__(self, config: FirmwareConfig) -> None:
+    def __init__(self, config: SupervisionConfig, axes: tuple[AxisSpec, ...],
+                 heartbeat_timeout_ms: int, period_s: float) -> None:
         self.config = config
-        self.watch: dict[int, AxisWatch] = {a.node_id: AxisWatch() for a in config.axes}
-        self.saturated = RunCounter()
+        self.heartbeat_timeout_ms = heartbeat_timeout_ms
+        self.period_s = period_s
+        self.watch: dict[str, AxisWatch] = {axis.name: AxisWatch() for axis in axes}
 
     def drive_state(self, drive: RemoteDrive, now_ns: int) -> str | None:
-        """Heartbeat, TPDO loss, drive fault or a drive that left operation enabled."""
-        sup = self.config.supervision
+        """Heartbeat, TPDO loss or length, drive fault or a drive that left operation
+        enabled."""
+        if drive.pdo_errors_in_row >= self.config.pdo_length_errors:
+            return f"{drive.pdo_error} ({drive.pdo_errors_in_row} in a row)"
         if drive.last_heartbeat_ns is not None:
             silent_ms = (now_ns - drive.last_heartbeat_ns) / 1e6
-            if silent_ms > sup.heartbeat_timeout_ms:
+            if silent_ms > self.heartbeat_timeout_ms:
                 return f"{drive.label} heartbeat lost (none for {silent_ms:.0f} ms)"
-        if drive.feedback.consecutive_missed >= sup.feedback_loss_cycles:
-            return f"{drive.label}: no TPDO1 for {drive.feedback.consecutive_missed} cycles"
+        missed = drive.feedback.consecutive_missed
+        if missed >= self.config.feedback_loss_cycles:
+            return (f"{drive.label}: no cyclic TPDO (0x{drive.feedback_cob_id:03X}) for "
+                    f"{missed} cycles")
         state = state_from_statusword(drive.feedback.statusword)
         if state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
             cause = f": EMCY {describe_emcy(drive.emcy[-1][0])}" if drive.emcy else ""
@@ -68,14 +76,12 @@ class Supervisor:
     def motion(self, drive: RemoteDrive, position_m: float, velocity_m_s: float,
                error_m: float) -> str | None:
         """Soft limits, speed and following error of one axis."""
-        axis = self.config.axes[0] if drive.node_id == self.config.main.node_id else (
-            self.config.lift or self.config.main
-        )
+        axis = drive.axis
         low, high = axis.soft_limits_m
         if not low <= position_m <= high:
             return (f"{drive.label} at {position_m * 1e3:.2f} mm, outside its soft limits "
                     f"{low * 1e3:g}..{high * 1e3:g} mm")
-        watch, sup = self.watch[drive.node_id], self.config.supervision
+        watch, sup = self.watch[axis.name], self.config
         cycles = watch.overspeed.count(abs(velocity_m_s) > axis.max_speed_m_s)
         if cycles >= sup.overspeed_cycles:
             return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
@@ -86,9 +92,10 @@ class Supervisor:
                     f"{axis.following_error_limit_m * 1e3:g} mm for {cycles} cycles")
         return None
 
-    def torque(self, saturated: bool) -> str | None:
-        """The main torque command saturated for too long (jam or overload)."""
-        limit_s = self.config.supervision.torque_saturation_s
-        if self.saturated.count(saturated) * self.config.period_s >= limit_s:
-            return f"main torque command saturated for {limit_s:g} s (tool jam or overload)"
+    def torque(self, drive: RemoteDrive, saturated: bool) -> str | None:
+        """An axis's torque command saturated for too long (jam or overload)."""
+        limit_s = self.config.torque_saturation_s
+        if self.watch[drive.axis.name].saturated.count(saturated) * self.period_s >= limit_s:
+            return (f"{drive.axis.name} torque command saturated for {limit_s:g} s "
+                    "(tool jam or overload)")
         return None

@@ -7,40 +7,44 @@ from typing import TYPE_CHECKING
 from controller_fw.control.base import clamp
 from controller_fw.status import Phase
 from dbc import Contract
+from dbc.machine import STEP_ESTOP, STEP_FAULT, STEP_HOMING, STEP_IDLE, STEP_PAUSED
 from transports.frames import data_frame
 
 if TYPE_CHECKING:
     from controller_fw.firmware import Firmware
 
-CYCLE_STEPS = {
-    "clamp": 2, "lift_down": 3, "engage": 4, "cut": 5, "retrieve": 6, "return": 7,
-    "unclamp": 8, "lift_up": 9, "settle": 4, "top_dwell": 6, "bottom_dwell": 8,
-}
-STEP_HOMING, STEP_FAULT, STEP_PAUSED, STEP_ESTOP = 1, 10, 11, 12
+
+def every_cycles(cycle_time_ms: int, period_s: float) -> int:
+    """How many control periods a frame of ``cycle_time_ms`` waits between sends (>= 1)."""
+    return max(round(cycle_time_ms / 1e3 / period_s), 1)
 
 
 class Telemetry:
     """Encodes CTRL_STATUS and CTRL_ASMPID at their DBC cycle times."""
 
-    def __init__(self, contract: Contract, firmware: Firmware) -> None:
+    def __init__(self, contract: Contract, firmware: Firmware, period_s: float) -> None:
         self.firmware = firmware
         self.status_codec = contract.codec("CTRL_STATUS")
         self.asmpid_codec = contract.codec("CTRL_ASMPID")
-        self.status_every = max(contract.cycle_time_ms("CTRL_STATUS"), 1)
-        self.asmpid_every = max(contract.cycle_time_ms("CTRL_ASMPID"), 1)
+        self.status_every = every_cycles(contract.cycle_time_ms("CTRL_STATUS"), period_s)
+        self.asmpid_every = every_cycles(contract.cycle_time_ms("CTRL_ASMPID"), period_s)
 
     def publish(self, cycle: int) -> None:
         """Send the frames due in this cycle."""
         fw = self.firmware
+        loop = fw.cutting
         if cycle % self.status_every == 0:
+            error_mm = loop.output.error_mm if loop is not None else 0.0
             data = self.status_codec.encode((
                 self.cycle_step(), fw.sequencer.cycles_completed % 65536,
-                clamp(round(fw.output.error_mm, 4), -3.2768, 3.2767),
+                clamp(round(error_mm, 4), -3.2768, 3.2767),
                 clamp(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
             ))
             self._send(self.status_codec.frame_id, data)
-        if cycle % self.asmpid_every == 0 and fw.controller.name == "asmpid":
-            internals = fw.controller.internals()
+        controller = loop.controller if loop is not None else None
+        if cycle % self.asmpid_every == 0 and controller is not None and (
+                controller.name == "asmpid"):
+            internals = controller.internals()
             data = self.asmpid_codec.encode((
                 clamp(round(internals.get("s_mm_s", 0.0), 2), -327.68, 327.67),
                 clamp(round(internals.get("kp", 0.0), 2), 0.0, 655.35),
@@ -60,10 +64,10 @@ class Telemetry:
         if phase is Phase.HOMING:
             return STEP_HOMING
         if phase is not Phase.RUN:
-            return 0
+            return STEP_IDLE
         if fw.sequencer.feed_rate == 0.0:
             return STEP_PAUSED
-        return CYCLE_STEPS.get(fw.sequencer.step.name, 0)
+        return fw.sequencer.step.code
 
     def _send(self, cob_id: int, data: bytes) -> None:
         self.firmware.bus.send(data_frame(cob_id, data))

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller_fw.config import FirmwareConfig, SdoWrite
+from controller_fw.config import FirmwareConfig
 from controller_fw.config_docs import (
     NOTES,
     RANGES,
@@ -32,6 +32,7 @@ from controller_fw.config_file import (
 )
 from controller_fw.control import AsmpidParams, CascadeParams, ControllerConfig, PidParams
 from controller_fw.errors import ConfigError
+from controller_fw.trajectory import MotionLimits
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "firmware.toml"
@@ -43,14 +44,10 @@ def _tuned() -> FirmwareConfig:
     base = FirmwareConfig()
     return replace(
         base,
-        period_ns=2_000_000,
-        vendor_id=None,
+        boot_timeout_cycles=3000,
         telemetry=False,
-        lift=None,
-        main=replace(base.main, name='main "ram"\tñ', product_code=0x1234,
-                     writes=(SdoWrite(0x6060, 0, 10, 1), SdoWrite(0x2000, 3, 0xFFFFFFFF, 4)),
-                     soft_limits_m=(-0.01, 1.0)),
-        stroke=replace(base.stroke, cut=replace(base.stroke.cut, velocity_m_s=0.0875)),
+        force_filter_s=0.0125,
+        supervision=replace(base.supervision, torque_saturation_s=0.45),
         controller=ControllerConfig(
             type="cascade",
             asmpid=AsmpidParams.paper(eta_permille=1e-7),
@@ -71,9 +68,8 @@ def test_a_tuned_configuration_round_trips_exactly() -> None:
     tuned = _tuned()
     text = dump_config(tuned)
     assert loads_config(text) == tuned
-    assert "lift = \"none\"" in text
+    assert "telemetry = false" in text
     assert "kp_bounds = [-inf, inf]" in text  # the paper's unbounded gains
-    assert "index = 0x6060" in text
 
 
 @given(st.lists(st.floats(min_value=0.0, max_value=1e300, allow_nan=False), min_size=3,
@@ -105,9 +101,10 @@ def test_the_example_is_complete_and_generated() -> None:
 
 # ----------------------------------------------------------------------------- mapping
 def test_a_table_overrides_only_the_keys_it_names() -> None:
-    config = loads_config("[main]\nnode_id = 5\n[controller.pid]\nkd_permille_s_per_mm = 90\n")
+    config = loads_config("[supervision]\nfeedback_loss_cycles = 5\n"
+                          "[controller.pid]\nkd_permille_s_per_mm = 90\n")
     defaults = FirmwareConfig()
-    assert config.main == replace(defaults.main, node_id=5)
+    assert config.supervision == replace(defaults.supervision, feedback_loss_cycles=5)
     assert config.controller.pid == replace(defaults.controller.pid, kd_permille_s_per_mm=90.0)
     assert config.controller.asmpid == defaults.controller.asmpid
 
@@ -120,17 +117,16 @@ def test_integers_are_read_as_floats_and_arrays_as_tuples() -> None:
 
 
 def test_none_stands_for_none() -> None:
-    config = loads_config('vendor_id = "none"\nlift = "none"\n'
-                          '[controller.asmpid]\nboundary_layer_mm_s = "none"\n')
-    assert config.vendor_id is None
-    assert config.lift is None
+    config = loads_config('[controller.asmpid]\nboundary_layer_mm_s = "none"\n')
     assert config.asmpid.boundary_layer_mm_s is None
 
 
-def test_an_array_of_tables_replaces_the_default_list() -> None:
-    config = loads_config("[[main.writes]]\nindex = 0x6060\nsubindex = 0\nvalue = 10\n"
-                          "size = 1\n")
-    assert config.main.writes == (SdoWrite(0x6060, 0, 10, 1),)
+def test_the_machine_is_not_in_the_firmware_configuration() -> None:
+    with pytest.raises(ConfigError, match=r"^'period_ns' is not a firmware setting: the machine "
+                       r"description holds it \(bus.sync_period_us in dbc/machine.toml"):
+        loads_config("period_ns = 2000000\n")
+    with pytest.raises(ConfigError, match=r"^'main' is not a firmware setting"):
+        loads_config("[main]\nnode_id = 3\n")
 
 
 def test_the_controller_table_selects_the_controller() -> None:
@@ -155,23 +151,21 @@ BAD = [
      r"^controller.cascade.static_load_permille: must be within"),
     ('[controller]\ntype = "lqr"',
      r"^controller.type: must be one of asmpid, pid, cascade, got 'lqr'$"),
-    ("period_ns = 1.5", r"^period_ns: expected an integer, got the number 1.5$"),
-    ("period_ns = true", r"^period_ns: expected an integer, got the boolean true$"),
-    ("period_ns = 0", r"^period_ns: must be > 0, got 0$"),
+    ("boot_timeout_cycles = 1.5",
+     r"^boot_timeout_cycles: expected an integer, got the number 1.5$"),
+    ("boot_timeout_cycles = true",
+     r"^boot_timeout_cycles: expected an integer, got the boolean true$"),
+    ("boot_timeout_cycles = 0", r"^boot_timeout_cycles: must be > 0, got 0$"),
     ("telemetry = 1", r"^telemetry: expected a boolean, got the integer 1$"),
-    ("main = 3", r"^main: expected a table, got the integer 3$"),
-    ("[main]\nsoft_limits_m = [0.0]", r"^main.soft_limits_m: expected an array of 2 numbers"),
-    ("[main]\nsoft_limits_m = [0.0, 'a']", r"^main.soft_limits_m\[1\]: expected a number"),
-    ("[main]\nnode_id = 300", r"^main.node_id: must be 1..127, got 300$"),
-    ("[lift]\nnode_id = 1", r"^lift.node_id: 1 is the main axis's node-ID$"),
-    ("[stroke.cut]\njerk_m_s3 = 0", r"^stroke.cut.jerk_m_s3: .*must be > 0"),
-    ("[[main.writes]]\nindex = 1\nsubindex = 0\nvalue = 1\nsize = 1\n" * 2
-     + "[[main.writes]]\nindex = 1\nsubindex = 0\nvalue = 1\nsize = 3\n",
-     r"^main.writes\[2\].size: .*must be 1, 2 or 4"),
-    ("[[main.writes]]\nindex = 1\nsubindex = 0\nvalue = 1",
-     r"^main.writes\[0\].size: missing"),
-    ("[main]\nwrites = [1]", r"^main.writes\[0\]: expected a table"),
-    ("period_ns = ", r"^not valid TOML: "),
+    ("supervision = 3", r"^supervision: expected a table, got the integer 3$"),
+    ("[supervision]\noverspeed_cycles = 0", r"^supervision.overspeed_cycles: must be > 0"),
+    ("[controller.asmpid]\nkp_bounds = [0.0]",
+     r"^controller.asmpid.kp_bounds: expected an array of 2 numbers"),
+    ("[controller.asmpid]\nkp_bounds = [0.0, 'a']",
+     r"^controller.asmpid.kp_bounds\[1\]: expected a number"),
+    ("cycles = -1", r"^cycles: must be >= 0, got -1$"),
+    ("force_filter_s = 0", r"^force_filter_s: must be > 0, got 0"),
+    ("cycles = ", r"^not valid TOML: "),
 ]
 
 
@@ -191,8 +185,8 @@ def test_a_file_error_carries_the_path(tmp_path: Path) -> None:
 
 
 def test_a_required_key_must_be_given_without_a_base() -> None:
-    with pytest.raises(ConfigError, match=r"^w.size: missing"):
-        build_dataclass(SdoWrite, {"index": 1, "subindex": 0, "value": 0}, "w")
+    with pytest.raises(ConfigError, match=r"^p.velocity_m_s: missing"):
+        build_dataclass(MotionLimits, {"acceleration_m_s2": 1.0, "jerk_m_s3": 1.0}, "p")
 
 
 # ---------------------------------------------------------------------------------- docs

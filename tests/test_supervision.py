@@ -16,7 +16,7 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.node import RemoteDrive
 from controller_fw.status import Phase
 from controller_fw.supervision import Supervisor
-from dbc import load_contract
+from dbc import load_contract, load_machine
 from dbc.cia402 import PowerState
 from tools.bench import BenchOptions, LockstepBench
 
@@ -41,7 +41,7 @@ def _run_to_mid_cut(world: LockstepBench) -> None:
         world.step()
         assert fw.status.phase is not Phase.FAULT, fw.status.fault
         seq = fw.sequencer
-        if seq.step.name == CUT_STEP and seq.main.position_m > 0.4:
+        if seq.step.name == CUT_STEP and seq.reference("main").position_m > 0.4:
             return
     raise AssertionError("never reached the middle of the cut")
 
@@ -97,10 +97,11 @@ def test_lost_lift_drive_in_the_cut_quick_stops_the_main_axis() -> None:
 def test_one_fast_sample_does_not_stop_the_machine_three_in_a_row_do() -> None:
     """The speed is the difference of two sampled positions: a sample taken late on a busy
     host reads fast once; over-speed for ``overspeed_cycles`` (3) cycles in a row stops."""
-    config = FirmwareConfig()
-    supervisor = Supervisor(config)
-    main = RemoteDrive(config.main, load_contract(), config.sdo_timeout_cycles)
-    limit_m_s = config.main.max_speed_m_s
+    config, machine = FirmwareConfig(), load_machine()
+    supervisor = Supervisor(config.supervision, machine.axes,
+                            machine.bus.drive_heartbeat_timeout_ms, machine.bus.period_s)
+    main = RemoteDrive(machine.axis("main"), load_contract(), config.sdo_timeout_cycles)
+    limit_m_s = machine.axis("main").max_speed_m_s
     fast, cruise = -1.05 * limit_m_s, -0.8 * limit_m_s
     for speed in (fast, cruise, fast, fast, cruise):  # never three in a row
         assert supervisor.motion(main, 0.5, speed, 0.0) is None
