@@ -1,8 +1,11 @@
-"""Encode/decode time per frame: `dbc.FrameCodec` against cantools.
+"""Encode/decode time per frame: `dbc.FrameCodec` against cantools, and what names cost.
 
 Usage: python benchmarks/codec_speed.py [--number N] [--repeat R]
 
-Prints the best of R runs of N calls, in microseconds per frame.
+Prints the best of R runs of N calls, in microseconds per frame: encode and decode against
+cantools' own, then `decode` (the frame's NamedTuple, read by name: `fb.position_actual`)
+against the same decode returning a plain tuple and against `decode_into` (the values stored
+as attributes of an object), all measured in one run.
 """
 
 from __future__ import annotations
@@ -46,6 +49,19 @@ def _measure(name: str, values: tuple[Number, ...], number: int, repeat: int) ->
     )
 
 
+def _names_row(name: str, values: tuple[Number, ...], number: int, repeat: int) -> str:
+    """One row: the NamedTuple decode, the same decode to a plain tuple, decode_into."""
+    codec = load_contract().codec(name)
+    data = codec.encode(values)
+    plain = codec._decode_raw  # the generated decode without the NamedTuple, for comparison
+    target = type("Feedback", (), {})()
+    named_us = _best_us(lambda: codec.decode(data), number, repeat)
+    tuple_us = _best_us(lambda: plain(data), number, repeat)
+    into_us = _best_us(lambda: codec.decode_into(target, data), number, repeat)
+    return (f"{name:<12} {named_us:>10.3f} {tuple_us:>10.3f} {named_us / tuple_us:>6.2f} "
+            f"{into_us:>10.3f}")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Runs the benchmark and prints one row per frame."""
     parser = argparse.ArgumentParser(description="FrameCodec vs cantools, us per frame")
@@ -56,6 +72,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     print("{:<12} {:<6} {:>10} {:>9} {:>5} {:>10} {:>9} {:>5}".format(*header))
     for name, values in CASES:
         print(_measure(name, values, args.number, args.repeat))
+    print()
+    names_header = ("frame", "named us", "tuple us", "ratio", "into us")
+    print("{:<12} {:>10} {:>10} {:>6} {:>10}".format(*names_header))
+    for name, values in CASES:
+        print(_names_row(name, values, args.number, args.repeat))
 
 
 if __name__ == "__main__":

@@ -17,15 +17,16 @@ import time
 
 from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import Setpoint
-from dbc import MAIN_NODE_ID, load_contract
+from dbc import load_contract, load_machine
 from tools.bench import BenchOptions, run_bench
 
 
 def controller_compute_us(samples: list[tuple[float, float, float, int]]) -> list[float]:
     """Time decode TPDO1 → ASMPID update → encode RPDO1 per cycle, µs."""
     contract = load_contract()
-    tpdo1 = contract.pdo("TPDO1", MAIN_NODE_ID)
-    rpdo1 = contract.pdo("RPDO1", MAIN_NODE_ID)
+    main = load_machine().axis("main")
+    tpdo1 = contract.pdo("TPDO1", main.node_id)
+    rpdo1 = contract.pdo("RPDO1", main.node_id)
     ctl = Asmpid()
     inc_per_mm = 200_000.0
     frames = [tpdo1.encode((0x1637, round(pos * inc_per_mm), 100)) for _, _, pos, _ in samples]
@@ -34,7 +35,7 @@ def controller_compute_us(samples: list[tuple[float, float, float, int]]) -> lis
     clock = time.perf_counter_ns
     for (ref_mm, ref_v, _, _), data in zip(samples, frames, strict=True):
         start = clock()
-        _, position_inc, _ = tpdo1.decode(data)
+        position_inc = tpdo1.decode(data).position_actual
         position_mm = position_inc / inc_per_mm
         velocity = (position_mm - prev_mm) / 1e-3
         prev_mm = position_mm

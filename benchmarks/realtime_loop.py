@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
+from controller_fw.config import FirmwareConfig
 from tools.realtime_bench import SessionOptions, run_session
 
 GOAL_P99_US: Final = 100
@@ -111,7 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="realtime-loop-") as scratch:
         options = SessionOptions(
             out_dir=args.out or Path(scratch), interface=args.interface, channel=args.channel,
-            cycles=0, duration_s=args.seconds, control_args=(*through, *pin_control),
+            firmware=FirmwareConfig(cycles=0), duration_s=args.seconds,
+            control_args=(*through, *pin_control),
             emulate_args=pin_emulate,
         )
         summary = run_session(options, timeout_s=args.seconds + 120.0)

@@ -1,4 +1,4 @@
-"""The firmware against the wall clock: SYNC at absolute deadlines, 1 kHz, across processes.
+"""The firmware against the wall clock: SYNC at absolute deadlines, across processes.
 
 :class:`RealtimeRunner` owns the loop around :class:`~controller_fw.firmware.Firmware`'s two
 calls. Period ``k`` has its deadline at ``start + k·T``, never "after the feedback arrived":

@@ -2,16 +2,22 @@
 
     pytest hil_tests                          # lockstep (default)
     pytest hil_tests --rig realtime           # processes on vcan0 or unixcan
-    pytest hil_tests --rig external --rig-interface socketcan --rig-channel can0
+    pytest hil_tests --rig external --rig-interface socketcan --rig-channel can0 \
+        [--rig-machine machine.toml] [--rig-config firmware.toml]
+
+``--rig-machine`` is the machine description every scenario runs (default: the paper's); the
+per-node tests run once for each of its axes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Generator, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from dbc import load_machine
 from hil_tests.rig import TARGETS, Rig, RigSpec, RigUnsupported, make_rig
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
@@ -24,7 +30,7 @@ NEEDS = {
 CAN_DO = {
     "lockstep": {"injection", "physics", "firmware_access"},
     "realtime": set(),
-    "external": {"firmware_access"},
+    "external": set(),
 }
 
 
@@ -35,10 +41,21 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption("--rig-interface", default=None,
                     help="python-can interface of the external (or a chosen realtime) bus")
     group.addoption("--rig-channel", default=None, help="channel on that interface")
+    group.addoption("--rig-machine", type=Path, default=None, metavar="FILE",
+                    help="machine description of the rig (default: dbc/machine.toml)")
+    group.addoption("--rig-config", type=Path, default=None, metavar="FILE",
+                    help="firmware configuration of the rig (default: the built-in one)")
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.pluginmanager.register(HilSummary(config.getoption("--rig")), "hil-summary")
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    """``node``: every drive of the rig's machine description."""
+    if "node" in metafunc.fixturenames:
+        machine = load_machine(metafunc.config.getoption("--rig-machine"))
+        metafunc.parametrize("node", [axis.node_id for axis in machine.axes])
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
@@ -63,7 +80,8 @@ def rig_spec(request: pytest.FixtureRequest) -> RigSpec:
     """Target and bus chosen on the command line."""
     config = request.config
     return RigSpec(config.getoption("--rig"), config.getoption("--rig-interface"),
-                   config.getoption("--rig-channel"))
+                   config.getoption("--rig-channel"), machine=config.getoption("--rig-machine"),
+                   config=config.getoption("--rig-config"))
 
 
 @pytest.fixture
@@ -83,6 +101,7 @@ def open_rig(rig_spec: RigSpec, request: pytest.FixtureRequest) -> Iterator[Call
     yield opener
     for rig in rigs:
         rig.close()
+    rigs.clear()  # the test item outlives the test: keep no machine alive with it
 
 
 @pytest.fixture

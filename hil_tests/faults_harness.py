@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from hil_tests.measure import STEP_CUT
 from hil_tests.rig import Rig
 
 MID_CUT_MM = 400.0
@@ -28,19 +27,24 @@ class Outcome:
 
 def run_to_mid_cut(rig: Rig, timeout_s: float = 30.0) -> None:
     """Run until the ram is 400 mm up its cut."""
+    cut_step, _ = rig.machine.stroke_steps()
+    cutting = rig.machine.cutting_axis
+    assert cutting is not None, f"{rig.machine.name} has no cutting axis"
+
     def mid_cut(r: Rig) -> bool:
-        main = r.drive(1)
-        return r.model.step == STEP_CUT and (main.position_mm or 0.0) > MID_CUT_MM
+        return (r.model.step == cut_step
+                and (r.drive(cutting.node_id).position_mm or 0.0) > MID_CUT_MM)
 
     assert rig.run_until(mid_cut, timeout_s), "the cut was not reached"
 
 
 def inject_and_watch(rig: Rig, inject: Callable[[], None], timeout_s: float = 3.0,
                      settle_s: float = 0.3) -> Outcome:
-    """Inject, then run until both axes are in a safe state and the ram stands still."""
+    """Inject, then run until every axis is in a safe state and the ram stands still."""
     start_s = rig.now_s()
     start_mm = rig.ram_position_mm()
-    emcy_before = {n: rig.drive(n).emcy_count for n in (1, 2)}
+    nodes = [axis.node_id for axis in rig.machine.axes]
+    emcy_before = {n: rig.drive(n).emcy_count for n in nodes}
     inject()
     last = [start_mm, start_mm]
     stopped_at: list[float] = []
@@ -50,7 +54,7 @@ def inject_and_watch(rig: Rig, inject: Callable[[], None], timeout_s: float = 3.
         last[1] = max(last[1], position)
         moving = abs(position - last[0]) > STANDSTILL_MM_PER_10MS
         last[0] = position
-        states_safe = all(r.drive_state(n) in SAFE_STATES for n in (1, 2))
+        states_safe = all(r.drive_state(n) in SAFE_STATES for n in nodes)
         if moving or not states_safe:
             stopped_at.clear()
             return False

@@ -1,7 +1,8 @@
 """Figures of machine cycles measured from the bus alone (any rig target, real drives too).
 
-The main drive's TPDO1 gives the ram position (through the factor group's scaling), the
-firmware's CTRL_STATUS the cycle step, the tracking error and the cutting-force estimate.
+The cutting axis's cyclic TPDO gives the ram position (through its factor group), the
+firmware's CTRL_STATUS the cycle step, the tracking error and the cutting-force estimate; the
+machine description says which frames and step codes those are.
 """
 
 from __future__ import annotations
@@ -12,11 +13,8 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from controller_fw.telemetry import CYCLE_STEPS
-from dbc import MAIN_NODE_ID, load_contract
-from tools.decode import AXIS_SCALES
+from dbc import MachineDescription, contract_for
 
-STEP_CUT, STEP_RETURN = CYCLE_STEPS["cut"], CYCLE_STEPS["return"]
 PLATEAU_TRIM = 0.15  # ignore the first and last 15 % of a step: acceleration and braking
 
 
@@ -31,27 +29,36 @@ class _Step:
 class CycleMeter(can.Listener):
     """Collects per step the ram positions, the tracking-error peak and the force peak."""
 
-    def __init__(self) -> None:
-        contract = load_contract()
-        self._tpdo1 = contract.pdo("TPDO1", MAIN_NODE_ID)
+    def __init__(self, machine: MachineDescription) -> None:
+        contract = contract_for(machine)
+        axis = machine.cutting_axis
+        pdo = axis.feedback_pdo if axis is not None else None
+        if axis is None or pdo is None:
+            raise ValueError(f"{machine.name} has no cutting axis to measure")
+        self._feedback = contract.pdo(f"TPDO{pdo.number}", axis.node_id)
         self._status = contract.codec("CTRL_STATUS")
-        self._mm_per_inc = AXIS_SCALES[MAIN_NODE_ID].metre_per_inc * 1e3
+        self._mm_per_inc = axis.scaling.metres_per_increment * 1e3
+        self.cut_step, self.return_step = machine.stroke_steps()
+        self.cycle_steps = tuple(step.code for step in machine.cycle.steps)
         self.steps: list[_Step] = []
         self.cycle_counts: set[int] = set()
 
     def on_message_received(self, msg: can.Message) -> None:
-        """Take TPDO1 of the main drive and CTRL_STATUS."""
+        """Take the cutting axis's cyclic feedback and CTRL_STATUS."""
         frame_id = msg.arbitration_id
-        if frame_id == self._status.frame_id and len(msg.data) == 8:
-            step, count, error_mm, force_kn, _ = self._status.decode(msg.data)
-            self.cycle_counts.add(int(count))
+        if frame_id == self._status.frame_id and len(msg.data) == self._status.length:
+            status = self._status.decode(msg.data)
+            step = int(status.cycle_step)
+            self.cycle_counts.add(int(status.cycle_count))
             if not self.steps or self.steps[-1].step != step:
-                self.steps.append(_Step(int(step)))
+                self.steps.append(_Step(step))
             current = self.steps[-1]
-            current.error_peak_mm = max(current.error_peak_mm, abs(float(error_mm)))
-            current.force_peak_kn = max(current.force_peak_kn, float(force_kn))
-        elif frame_id == self._tpdo1.frame_id and self.steps and len(msg.data) == 8:
-            _, position, _ = self._tpdo1.decode(msg.data)
+            current.error_peak_mm = max(current.error_peak_mm, abs(float(status.tracking_error)))
+            current.force_peak_kn = max(current.force_peak_kn,
+                                        float(status.cutting_force_estimate))
+        elif (frame_id == self._feedback.frame_id and self.steps
+              and len(msg.data) == self._feedback.length):
+            position = self._feedback.decode(msg.data).position_actual
             self.steps[-1].positions.append((msg.timestamp, position * self._mm_per_inc))
 
     def _of(self, step: int) -> list[_Step]:

@@ -2,15 +2,16 @@
 
 Every target exposes the same things to a test: :meth:`Rig.run_until` (let the machine run
 until a condition on what the bus shows holds), :meth:`Rig.snapshot` (the decoded state of
-both drives, the machine and the bus, from the frames alone), the last frames for failure
-reports, and the firmware's commands. Targets:
+every drive, the machine and the bus, from the frames alone), the last frames for failure
+reports, and the firmware's commands (:meth:`Rig.command`: pause, resume, finish, estop; on
+the wall-clock targets they go over the bus as CTRL_COMMAND frames). Targets:
 
 - ``lockstep``: firmware, emulated drives and plants in this process, one period at a time in
   virtual time; deterministic; fault injection and plant access available.
 - ``realtime``: ``broach bench --realtime`` — emulator and firmware as separate processes at
-  1 kHz on vcan0 or the cross-process ``unixcan`` bus; this process only listens.
-- ``external``: an existing bus with real or externally emulated drives; the firmware runs here
-  in real time against it; no fault injection, no plant access.
+  the SYNC rate on vcan0 or the cross-process ``unixcan`` bus; this process listens.
+- ``external``: an existing bus with real or externally emulated drives; the firmware runs as
+  its own real-time process against them; no fault injection, no plant access.
 """
 
 from __future__ import annotations
@@ -26,14 +27,17 @@ from typing import Any
 
 import can
 
+from controller_fw.config_file import load_config
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
-from dbc import load_contract
+from dbc import contract_for, load_machine
+from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.drive import ServoDrive
 from drive_emulator.faults import Fault, FaultInjector
 from tools.bench import BenchOptions, LockstepBench
 from tools.dashboard_model import BusModel
 from tools.dashboard_types import DriveView, Snapshot
+from transports.frames import data_frame
 
 TARGETS = ("lockstep", "realtime", "external")
 FRAMES_KEPT = 300
@@ -47,12 +51,24 @@ class RigUnsupported(Exception):  # noqa: N818 - a reason to skip, not an error
 
 @dataclass(frozen=True)
 class RigSpec:
-    """Which target, and for ``external`` (or a chosen ``realtime`` bus) which bus."""
+    """Which target, which bus (``external``, or a chosen ``realtime`` bus), which machine.
+
+    Attributes:
+        target: ``lockstep``, ``realtime`` or ``external``.
+        interface: python-can interface of the bus.
+        channel: its channel.
+        out_dir: where a wall-clock session writes its run folder (default: temporary).
+        machine: the machine description every scenario runs instead of the test's own
+            (a real machine's, with its DCFs).
+        config: the firmware configuration every scenario starts from.
+    """
 
     target: str = "lockstep"
     interface: str | None = None
     channel: str | None = None
     out_dir: Path | None = None
+    machine: Path | None = None
+    config: Path | None = None
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
@@ -71,9 +87,10 @@ class Rig(can.Listener):
 
     def __init__(self, options: BenchOptions) -> None:
         self.options = options
-        self.model = BusModel()
+        self.machine = options.machine_description()
+        self.contract = contract_for(self.machine)
+        self.model = BusModel(self.contract)
         self.frames: deque[can.Message] = deque(maxlen=FRAMES_KEPT)
-        self.contract = load_contract()
         self.listeners: list[can.Listener] = []
         self.first_frames: list[can.Message] = []
 
@@ -109,15 +126,22 @@ class Rig(can.Listener):
 
     def ram_position_mm(self) -> float:
         """The ram's position: the plant's truth where the rig has it, else the bus's."""
-        return self.drive(1).position_mm or 0.0
+        axis = self.machine.cutting_axis
+        if axis is None:
+            return 0.0
+        return self.drive(axis.node_id).position_mm or 0.0
 
     def drive_state(self, node_id: int) -> str | None:
         """A drive's CiA 402 state: the drive's own where the rig has it, else the bus's."""
         return self.drive(node_id).state
 
+    @abstractmethod
+    def command(self, what: str) -> None:
+        """Give the firmware a command: ``pause``, ``resume``, ``finish`` or ``estop``."""
+
     @property
     def firmware(self) -> Firmware:
-        """The firmware under test, for its commands (pause, stop, ...)."""
+        """The firmware object, where it runs in this process."""
         raise RigUnsupported(f"the {self.target} rig runs the firmware in another process")
 
     @property
@@ -138,12 +162,12 @@ class Rig(can.Listener):
         return {}
 
     def describe(self, frames: int = 40) -> str:
-        """The last frames decoded and the decoded state of both drives, for a failed test."""
+        """The last frames decoded and the decoded state of every drive, for a failed test."""
         lines = [f"rig target: {self.target}", "last frames:"]
         for msg in list(self.frames)[-frames:]:
             codec = self.contract.codec_for_id(msg.arbitration_id)
             decoded = ""
-            if codec is not None and len(msg.data) >= codec.length:
+            if codec is not None and len(msg.data) == codec.length:
                 try:
                     decoded = " ".join(f"{k}={v}" for k, v in codec.decode_dict(msg.data).items())
                 except ValueError:
@@ -205,6 +229,15 @@ class LockstepRig(Rig):
         """One control period."""
         self.world.step([self])
 
+    def command(self, what: str) -> None:
+        """Call the firmware's command ``what`` (as a CTRL_COMMAND frame would)."""
+        fw = self.world.firmware
+        actions = {"pause": fw.pause, "resume": fw.resume, "finish": fw.stop_at_end_of_cycle,
+                   "estop": fw.emergency_stop}
+        if what not in actions:
+            raise ValueError(f"unknown command {what!r}: expected {', '.join(actions)}")
+        actions[what]()
+
     def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
         """Step until the predicate holds (checked every 10 ms) or the machine time is up."""
         end_ns = self.world.clock.now_ns() + round(timeout_s * 1e9)
@@ -243,6 +276,8 @@ class ListeningRig(Rig):
         self._frames_seen = 0
         self._listen_bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
+        self._command_codec = self.contract.codec("CTRL_COMMAND")
+        self._command_sequence = 0
 
     def _listen(self, bus: can.BusABC) -> None:
         self._listen_bus = bus
@@ -260,6 +295,16 @@ class ListeningRig(Rig):
         """The decoded state (taken under the listener's lock)."""
         with self._changed:
             return self.model.snapshot()
+
+    def command(self, what: str) -> None:
+        """Send the firmware command ``what`` as a CTRL_COMMAND frame."""
+        codes = {name: value for value, name in CONTROLLER_COMMANDS}
+        if what not in codes or what == "none":
+            raise ValueError(f"unknown command {what!r}: expected pause, resume, finish, estop")
+        assert self._listen_bus is not None, "the rig is not listening"
+        self._command_sequence = (self._command_sequence + 1) % 256
+        data = self._command_codec.encode((codes[what], self._command_sequence))
+        self._listen_bus.send(data_frame(self._command_codec.frame_id, data))
 
     def now_s(self) -> float:
         """Monotonic wall time, s."""
@@ -285,7 +330,12 @@ class ListeningRig(Rig):
 
 
 def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:
-    """The rig of ``spec.target`` running ``options``."""
+    """The rig of ``spec.target`` running ``options`` (on the spec's machine and
+    configuration, when it names them)."""
+    if spec.machine is not None:
+        options = replace(options, machine=load_machine(spec.machine))
+    if spec.config is not None:
+        options = replace(options, firmware=load_config(spec.config))
     if spec.target == "lockstep":
         return LockstepRig(options)
     from hil_tests.rig_live import ExternalRig, RealtimeRig
@@ -296,7 +346,7 @@ def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:
 
 
 def phase_is(*phases: Phase) -> Callable[[Rig], bool]:
-    """Predicate: the firmware (lockstep/external) is in one of ``phases``."""
+    """Predicate: the firmware (lockstep) is in one of ``phases``."""
     return lambda rig: rig.firmware.status.phase in phases
 
 

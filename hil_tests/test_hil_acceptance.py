@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from hil_tests.measure import STEP_CUT, STEP_RETURN, CycleMeter
+from hil_tests.measure import CycleMeter
 from hil_tests.rig import Rig, RigSpec
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
@@ -30,9 +30,9 @@ _RUN: dict[str, CycleMeter | str] = {}
 
 
 def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
-    """Predicate: every cycle's return and lift-up step has been seen on the bus."""
-    return lambda rig: (len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= CYCLES
-                        and meter.step_counts().get(9, 0) >= CYCLES)
+    """Predicate: every cycle's return and last step has been seen on the bus."""
+    return lambda rig: (len(meter.plateau_speeds_mm_s(meter.return_step)) >= CYCLES
+                        and meter.step_counts().get(meter.cycle_steps[-1], 0) >= CYCLES)
 
 
 def _session_faults(session: dict[str, Any]) -> str:
@@ -50,7 +50,7 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
         if "run" in _RUN:
             break
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=CYCLES, seed=4))
-        meter = CycleMeter()
+        meter = CycleMeter(rig.machine)
         rig.add_listener(meter)
         done = rig.run_until(_cycles_done(meter), timeout_s=90.0)
         if done:
@@ -77,7 +77,7 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
 
 
 def test_cut_speed_is_100_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary) -> None:
-    speeds = meter.plateau_speeds_mm_s(STEP_CUT)
+    speeds = meter.plateau_speeds_mm_s(meter.cut_step)
     assert len(speeds) == CYCLES
     for speed in speeds:
         assert speed == pytest.approx(100.0, rel=0.01)
@@ -85,7 +85,7 @@ def test_cut_speed_is_100_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary
 
 
 def test_return_speed_is_200_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSummary) -> None:
-    speeds = meter.plateau_speeds_mm_s(STEP_RETURN)
+    speeds = meter.plateau_speeds_mm_s(meter.return_step)
     assert len(speeds) == CYCLES
     for speed in speeds:
         assert speed == pytest.approx(200.0, rel=0.01)
@@ -95,19 +95,19 @@ def test_return_speed_is_200_mm_s_in_every_cycle(meter: CycleMeter, hil: HilSumm
 def test_broaching_force_is_near_80_kn(meter: CycleMeter, hil: HilSummary,
                                       rig_spec: RigSpec) -> None:
     low, high = FORCE_KN[rig_spec.target]
-    force = meter.peak(STEP_CUT, "force_peak_kn")
+    force = meter.peak(meter.cut_step, "force_peak_kn")
     assert low <= force <= high
     hil.figure("broaching force estimate, peak", force, "kN")
 
 
 def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: HilSummary,
                                                       rig_spec: RigSpec) -> None:
-    error = meter.peak(STEP_CUT, "error_peak_mm")
+    error = meter.peak(meter.cut_step, "error_peak_mm")
     assert error <= TRACKING_BOUND_MM[rig_spec.target]
     hil.figure("tracking error in the cut, peak", error, "mm")
 
 
 def test_every_step_ran_once_per_cycle(meter: CycleMeter) -> None:
     counts = meter.step_counts()
-    for step in (2, 3, 4, 5, 6, 7, 8, 9):
+    for step in meter.cycle_steps:
         assert counts.get(step, 0) >= CYCLES, f"step {step} ran {counts.get(step, 0)} times"

@@ -1,4 +1,7 @@
-"""Bring-up, seen only on the bus: boot, identity, configuration, NMT, CiA 402, homing."""
+"""Bring-up, seen only on the bus: boot, identity, configuration, NMT, CiA 402, homing.
+
+Each per-node test runs for every axis of the rig's machine description (``node``).
+"""
 
 from __future__ import annotations
 
@@ -9,29 +12,41 @@ from dataclasses import dataclass
 import can
 import pytest
 
-from dbc import load_contract
+from dbc import MachineDescription, contract_for
+from dbc.cia301 import (
+    FunctionCode,
+    NmtCommand,
+    NmtState,
+    SdoAbortCode,
+    SdoClientCommand,
+    SdoServerCommand,
+    cob_id,
+)
 from dbc.cia402 import PowerState, state_from_statusword
+from dbc.codec import FrameCodec
 from hil_tests.rig import Rig
 from tools.bench import BenchOptions
 from tools.dashboard_types import DriveView
 
-NODES = (1, 2)
-CONTRACT = load_contract()
-TPDO1 = {node: CONTRACT.pdo("TPDO1", node) for node in NODES}
-RUNNING_STEPS = {2, 3, 4, 5, 6, 7, 8, 9}  # CTRL_STATUS: clamp .. lift_up
-
 
 def _running(rig: Rig) -> bool:
     step = rig.model.step
-    return step is not None and step in RUNNING_STEPS
+    return step is not None and step in {s.code for s in rig.machine.cycle.steps}
 
 
 @dataclass
 class Boot:
     """What the bus showed from power-on until the machine cycle started."""
 
+    machine: MachineDescription
     first_frames: list[can.Message]
     drives: dict[int, DriveView]
+
+    def feedback(self, node: int) -> FrameCodec:
+        """The codec of the node's cyclic feedback TPDO."""
+        axis = self.machine.axis_of_node(node)
+        assert axis is not None and axis.feedback_pdo is not None
+        return contract_for(self.machine).pdo(f"TPDO{axis.feedback_pdo.number}", node)
 
 
 _BOOT: dict[str, Boot] = {}
@@ -43,7 +58,9 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
     if "boot" not in _BOOT:
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
         assert rig.run_until(_running, timeout_s=15.0), "the machine cycle never started"
-        _BOOT["boot"] = Boot(list(rig.first_frames), {n: rig.drive(n) for n in NODES})
+        nodes = [axis.node_id for axis in rig.machine.axes]
+        _BOOT["boot"] = Boot(rig.machine, list(rig.first_frames),
+                             {n: rig.drive(n) for n in nodes})
     return _BOOT["boot"]
 
 
@@ -58,58 +75,96 @@ def _index(boot: Boot, cob_id: int, data: bytes, after: int = -1) -> int:
     raise AssertionError(f"no frame {cob_id:03X}#{data.hex()} on the bus")
 
 
-@pytest.mark.parametrize("node", NODES)
-def test_reset_communication_then_boot_up(booted: Boot, node: int) -> None:
-    reset = _index(booted, 0x000, bytes([0x82, node]))
-    _index(booted, 0x700 + node, b"\x00", after=reset)  # raises if no boot-up follows
+def test_reset_node_then_boot_up(booted: Boot, node: int) -> None:
+    reset = _index(booted, FunctionCode.NMT, bytes([NmtCommand.RESET_NODE, node]))
+    _index(booted, cob_id(FunctionCode.HEARTBEAT, node), bytes([NmtState.INITIALISING]),
+           after=reset)  # raises if no boot-up follows
 
 
-@pytest.mark.parametrize("node", NODES)
 def test_device_type_and_identity_are_read_and_right(booted: Boot, node: int) -> None:
     answers = {}
-    for msg in _frames(booted, 0x580 + node):
+    for msg in _frames(booted, cob_id(FunctionCode.SDO_TX, node)):
         command, index, sub = struct.unpack_from("<BHB", msg.data)
-        if command & 0xE0 == 0x40:  # expedited upload response
+        if command >> 5 == SdoServerCommand.INITIATE_UPLOAD:  # expedited upload response
             answers[(index, sub)] = struct.unpack_from("<I", msg.data, 4)[0]
-    assert answers[(0x1000, 0)] == 0x00020192
-    assert answers[(0x1018, 1)] == 0x42524348
+    axis = booted.machine.axis_of_node(node)
+    assert axis is not None
+    identity = axis.identity
+    assert answers[(0x1000, 0)] == identity.device_type
+    if identity.vendor_id is not None:
+        assert answers[(0x1018, 1)] == identity.vendor_id
+    if identity.product_code is not None:
+        assert answers[(0x1018, 2)] == identity.product_code
 
 
-@pytest.mark.parametrize("node", NODES)
 def test_every_configuration_write_is_acknowledged(booted: Boot, node: int) -> None:
-    requests = [m for m in _frames(booted, 0x600 + node) if m.data[0] & 0xE0 == 0x20]
-    answers = _frames(booted, 0x580 + node)
+    requests = [m for m in _frames(booted, cob_id(FunctionCode.SDO_RX, node))
+                if m.data[0] >> 5 == SdoClientCommand.INITIATE_DOWNLOAD]
+    answers = _frames(booted, cob_id(FunctionCode.SDO_TX, node))
     assert requests, "no SDO download during configuration"
-    assert not [m for m in answers if m.data[0] == 0x80], "an SDO transfer was aborted"
-    acknowledged = {bytes(m.data[1:4]) for m in answers if m.data[0] == 0x60}
-    assert {bytes(m.data[1:4]) for m in requests} <= acknowledged
+    aborted = [m for m in answers if m.data[0] >> 5 == SdoServerCommand.ABORT]
+    tolerated = [m for m in aborted if struct.unpack_from("<I", m.data, 4)[0] in (
+        SdoAbortCode.NO_OBJECT, SdoAbortCode.NO_SUBINDEX)]  # disabling a PDO it does not have
+    assert aborted == tolerated, "an SDO transfer was aborted"
+    acknowledged = {bytes(m.data[1:4]) for m in answers
+                    if m.data[0] >> 5 == SdoServerCommand.INITIATE_DOWNLOAD}
+    refused = {bytes(m.data[1:4]) for m in tolerated}
+    assert {bytes(m.data[1:4]) for m in requests} <= acknowledged | refused
 
 
-@pytest.mark.parametrize("node", NODES)
+def test_every_pdo_is_configured_then_read_back(booted: Boot, node: int) -> None:
+    """The CiA 301 procedure for each PDO of the description, then its read-back."""
+    axis = booted.machine.axis_of_node(node)
+    assert axis is not None
+    requests = [(m.data[0] >> 5, int.from_bytes(m.data[1:3], "little"), m.data[3],
+                 int.from_bytes(m.data[4:8], "little"))
+                for m in _frames(booted, cob_id(FunctionCode.SDO_RX, node))]
+    for transmit, pdos in ((True, axis.tpdos), (False, axis.rpdos)):
+        for pdo in pdos:
+            comm = (0x1800 if transmit else 0x1400) + pdo.number - 1
+            mapping = comm + 0x200
+            writes = [(index, sub, value) for command, index, sub, value in requests
+                      if command == SdoClientCommand.INITIATE_DOWNLOAD
+                      and index in (comm, mapping)]
+            cob = pdo.frame_cob_id(transmit, node)
+            entries = [(mapping, sub, obj.entry) for sub, obj in enumerate(pdo.mapped, 1)]
+            procedure = [(comm, 1, cob | 0x8000_0000), (mapping, 0, 0), *entries,
+                         (mapping, 0, len(pdo.mapped)), (comm, 1, cob)]
+            assert [w for w in writes if w in procedure] == procedure, f"PDO {comm:04X}"
+            reads = {(index, sub) for command, index, sub, _ in requests
+                     if command == SdoClientCommand.INITIATE_UPLOAD}
+            assert {(i, s) for i, s, _ in procedure} <= reads
+
+
 def test_nmt_start_makes_the_drive_operational(booted: Boot, node: int) -> None:
-    start = _index(booted, 0x000, bytes([0x01, node]))
-    beats = [m.data[0] for m in _frames(booted, 0x700 + node)]
-    assert 5 in beats
+    start = _index(booted, FunctionCode.NMT, bytes([NmtCommand.START, node]))
+    beats = [m.data[0] for m in _frames(booted, cob_id(FunctionCode.HEARTBEAT, node))]
+    assert NmtState.OPERATIONAL in beats
+    feedback = booted.feedback(node)
     first_tpdo = next(i for i, m in enumerate(booted.first_frames)
-                      if m.arbitration_id == TPDO1[node].frame_id)
+                      if m.arbitration_id == feedback.frame_id)
     assert first_tpdo > start
     assert booted.drives[node].nmt == "operational"
 
 
-@pytest.mark.parametrize("node", NODES)
 def test_cia402_states_are_walked_in_order_to_operation_enabled(booted: Boot, node: int) -> None:
-    states = [state_from_statusword(int(TPDO1[node].decode(m.data)[0]))
-              for m in _frames(booted, TPDO1[node].frame_id)]
+    feedback = booted.feedback(node)
+    states = [state_from_statusword(feedback.decode(m.data).statusword)
+              for m in _frames(booted, feedback.frame_id) if len(m.data) == feedback.length]
     walked = [s for i, s in enumerate(states) if i == 0 or states[i - 1] is not s]
     assert walked[:4] == [PowerState.SWITCH_ON_DISABLED, PowerState.READY_TO_SWITCH_ON,
                           PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED]
     assert booted.drives[node].state == "operation enabled"
 
 
-@pytest.mark.parametrize("node", NODES)
 def test_homing_is_attained_before_the_cycle(booted: Boot, node: int) -> None:
-    words = [int(TPDO1[node].decode(m.data)[0]) for m in _frames(booted, TPDO1[node].frame_id)]
+    axis = booted.machine.axis_of_node(node)
+    assert axis is not None
+    feedback = booted.feedback(node)
+    words = [feedback.decode(m.data).statusword for m in _frames(booted, feedback.frame_id)
+             if len(m.data) == feedback.length]
     attained = [w for w in words if w & (1 << 12) and w & (1 << 10) and not w & (1 << 13)]
-    assert attained, "statusword never showed homing attained (bits 12 and 10)"
-    mode = "CST" if node == 1 else "CSP"
-    assert booted.drives[node].mode == mode
+    if axis.homing is not None:
+        assert attained, "statusword never showed homing attained (bits 12 and 10)"
+    if axis.tpdo_with("modes_display") is not None:
+        assert booted.drives[node].mode == axis.mode.upper()

@@ -10,11 +10,12 @@ the detection time the case has.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import pytest
 
-from controller_fw.config import FirmwareConfig, SdoWrite, default_main_axis, default_main_writes
+from dbc import load_machine
+from dbc.machine import SdoWrite
 from drive_emulator.faults import Fault, FaultKind
 from hil_tests.faults_harness import inject_and_watch, run_to_mid_cut
 from hil_tests.rig import Rig
@@ -118,8 +119,10 @@ def test_tool_jam_is_held_at_the_torque_limit(open_rig: Callable[..., Rig],
 
 
 def _limited(writes: tuple[SdoWrite, ...]) -> BenchOptions:
-    main = replace(default_main_axis(), writes=(*default_main_writes(), *writes))
-    return BenchOptions(machine_cycle=True, seed=6, firmware=FirmwareConfig(main=main))
+    """The main drive with further SDO writes at configuration (the machine description's)."""
+    machine = load_machine()
+    machine = machine.replace_axis("main", writes=(*machine.axis("main").writes, *writes))
+    return BenchOptions(machine_cycle=True, seed=6, machine=machine)
 
 
 @pytest.mark.physics

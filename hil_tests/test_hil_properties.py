@@ -8,11 +8,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller_fw.config import FirmwareConfig, MachineCycleConfig
 from controller_fw.master import enable_command
 from controller_fw.sequencer import Sequencer
-from controller_fw.trajectory import MotionLimits, StrokeSpec
+from dbc import load_machine
 from dbc.cia402 import STATE_BITS, PowerState, state_from_statusword
+from dbc.machine_file import variant
 from drive_emulator.cia402 import Cia402Device
 
 CONTROLWORDS = st.sampled_from([0x00, 0x02, 0x06, 0x07, 0x0F, 0x80, 0x86, 0x1F, 0x0B, 0x04])
@@ -91,14 +91,13 @@ def test_machine_cycle_references_respect_every_limit(
     stroke_m: float, cut_m_s: float, return_m_s: float, lift_m_s: float, pause_at: float
 ) -> None:
     """Sampled at 1 kHz, with a feed hold and resume somewhere in the cycle."""
-    base = StrokeSpec()
-    stroke = replace(base, stroke_m=stroke_m, cut=replace(base.cut, velocity_m_s=cut_m_s),
-                     ret=replace(base.ret, velocity_m_s=return_m_s))
-    lift = MotionLimits(lift_m_s, 2.0, 20.0)
-    config = FirmwareConfig(stroke=stroke, cycle=MachineCycleConfig(lift=lift,
-                                                                    clamp_sensor=False))
-    seq = Sequencer(config, 1e-3)
-    seq.start_at(config.stroke.bottom_m, config.cycle.lift_park_m)
+    machine = variant(load_machine(), stroke_m=stroke_m, cut_speed_m_s=cut_m_s,
+                      return_speed_m_s=return_m_s)
+    profiles = tuple(replace(p, velocity_m_s=lift_m_s) if p.name == "lift" else p
+                     for p in machine.cycle.profiles)
+    machine = replace(machine, cycle=replace(machine.cycle, profiles=profiles))
+    seq = Sequencer(machine, 1, 1e-3)
+    seq.start_at({axis.name: axis.park_m for axis in machine.axes})
     dt = 1e-3
     pause_cycle = int(pause_at * seq.planned_cycle_s / dt)
     main, lift_ref = [], []
@@ -108,8 +107,8 @@ def test_machine_cycle_references_respect_every_limit(
         if k == pause_cycle + 500:
             seq.resume()
         seq.tick(None)
-        main.append((seq.main.position_m, seq.main.velocity_m_s))
-        lift_ref.append((seq.lift.position_m, seq.lift.velocity_m_s))
+        main.append((seq.reference("main").position_m, seq.reference("main").velocity_m_s))
+        lift_ref.append((seq.reference("lift").position_m, seq.reference("lift").velocity_m_s))
         if seq.finished:
             break
     assert seq.finished

@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import pytest
 
-from hil_tests.measure import STEP_CUT, STEP_RETURN, CycleMeter
+from hil_tests.measure import CycleMeter
 from hil_tests.rig import Rig
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions, PlantVariation
@@ -38,14 +38,14 @@ def test_default_controller_in_spec_on_every_draw(
 ) -> None:
     rig = open_rig(BenchOptions(machine_cycle=False, seed=SEED % 1000, plant=draw,
                                 material_factor=material))
-    meter = CycleMeter()
+    meter = CycleMeter(rig.machine)
     rig.add_listener(meter)
-    done = rig.run_until(lambda r: len(meter.plateau_speeds_mm_s(STEP_RETURN)) >= 1
+    done = rig.run_until(lambda r: len(meter.plateau_speeds_mm_s(meter.return_step)) >= 1
                          and r.model.step == 8, timeout_s=30.0)
     assert done and rig.firmware.status.fault is None, rig.firmware.status.fault
-    error = meter.peak(STEP_CUT, "error_peak_mm")
-    assert meter.plateau_speeds_mm_s(STEP_CUT)[0] == pytest.approx(100.0, rel=0.01)
-    assert meter.plateau_speeds_mm_s(STEP_RETURN)[0] == pytest.approx(200.0, rel=0.01)
+    error = meter.peak(meter.cut_step, "error_peak_mm")
+    assert meter.plateau_speeds_mm_s(meter.cut_step)[0] == pytest.approx(100.0, rel=0.01)
+    assert meter.plateau_speeds_mm_s(meter.return_step)[0] == pytest.approx(200.0, rel=0.01)
     assert error <= 0.05
     if error > WORST.get("error", 0.0):
         WORST["error"] = error

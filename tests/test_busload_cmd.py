@@ -47,15 +47,15 @@ def test_the_schedule_follows_the_sync_period() -> None:
 
 
 def test_frames_can_be_added_changed_and_removed(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = _run(["--frame", "RPDO2_N1=1", "--frame", "TPDO2_N1=1",
+    code, out, _ = _run(["--frame", "RPDO4_N1=1", "--frame", "TPDO2_N1=1",
                          "--frame", "TPDO3_N2=0"], capsys)
     assert code == 0
     base = bus_load(default_schedule(load_contract())).worst_case_pct
-    added = 100 * 1000 * frame_bits_worst_case(6) / 1e6  # RPDO2_N1 every SYNC
+    added = 100 * 1000 * frame_bits_worst_case(4) / 1e6  # RPDO4_N1 (event) every SYNC
     changed = 100 * (1000 - 100) * frame_bits_worst_case(8) / 1e6  # TPDO2_N1 was every 10th
     removed = 100 * 10 * frame_bits_worst_case(8) / 1e6  # TPDO3_N2 every 100th
     assert _worst_total(out) == pytest.approx(base + added + changed - removed, abs=0.01)
-    assert "RPDO2_N1" in out and "TPDO3_N2" not in out
+    assert "RPDO4_N1" in out and "TPDO3_N2" not in out
     assert "WARNING: worst-case load" in out and "above the 60 % limit" in out
 
 

@@ -23,7 +23,10 @@ def test_help_lists_the_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
     ("argv", "message"),
     [
         (["bench", "--seed", "x"], "seed must be an integer"),
-        (["bench", "--stroke-mm", "2000"], "stroke-mm must be > 0 and at most 1235"),
+        (["bench", "--stroke-mm", "2000"], "a 2000 mm stroke: axis main: moves: cut to 2.0 m "
+                                           "is outside soft_limits_m (-0.003, 1.238)"),
+        (["bench", "--stroke-mm", "-3"], "stroke-mm must be > 0"),
+        (["bench", "--machine", "/nonexistent.toml"], "cannot read the machine description"),
         (["bench", "--cut-speed", "-5"], "cut-speed must be > 0"),
         (["bench", "--duration", "nan"], "duration must be > 0"),
         (["bench", "--log-format", "csv"], "invalid choice"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Literal, cast
 
 import cantools
@@ -120,7 +121,7 @@ def _message(name: str) -> Message:
 
 def test_project_dbc_is_the_package_dbc() -> None:
     assert DBC_FILE == DBC_PATH
-    assert len(PROJECT_DB.messages) == 28
+    assert len(PROJECT_DB.messages) == len(load_contract().codecs)
 
 
 @pytest.mark.parametrize("name", MESSAGE_IDS)
@@ -336,7 +337,8 @@ def test_contract_lookups() -> None:
     assert contract.codec_for_id(0x77F) is contract.codec("HEARTBEAT_CTRL")
     assert contract.codec_for_id(0x123) is None
     assert contract.cycle_time_ms("TPDO3_N1") == 100
-    assert contract.cycle_time_ms("RPDO1_N2") == 0
+    assert contract.cycle_time_ms("RPDO4_N1") == 0  # event-driven
+    assert not contract.has("RPDO1_N2")  # the lift's command is its RPDO2
     assert contract.transmission_type("RPDO4_N1") == 255
     assert contract.transmission_type("SYNC") is None
     assert contract.pdo_mapping("RPDO4_N1") == (0x60FE0120,)
@@ -364,3 +366,23 @@ def test_contract_errors_name_the_frame_or_file(tmp_path: Path) -> None:
     muxed.write_text(MUX_DBC)
     with pytest.raises(ContractError, match=f"{re.escape(str(muxed))}: frame MUXED"):
         load_contract(muxed)
+
+
+def test_decode_names_every_value_after_its_signal() -> None:
+    contract = load_contract()
+    codec = contract.codec("TPDO1_N1")
+    data = codec.encode((0x0637, -123_456, 500))
+    frame = codec.decode(data)
+    assert frame == (0x0637, -123_456, 500)  # still the tuple of values, in signal order
+    assert (frame.statusword, frame.position_actual, frame.torque_actual) == (
+        0x0637, -123_456, 500)
+    assert type(frame)._fields == codec.field_names
+    target = SimpleNamespace()
+    codec.decode_into(target, data)
+    assert vars(target) == frame._asdict()
+    status = contract.codec("CTRL_STATUS")
+    decoded = status.decode(status.encode((5, 2, 0.0125, 80.5, 0)))
+    assert (decoded.cycle_step, decoded.tracking_error, decoded.cutting_force_estimate) == (
+        5, pytest.approx(0.0125), pytest.approx(80.5))
+    with pytest.raises(CodecError, match="frame TPDO1_N1: 2 data bytes, expected 8"):
+        codec.decode_into(target, data[:2])

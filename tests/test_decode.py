@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import csv
 import io
-import re
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pytest
 
-from dbc import load_contract
+from dbc import DBC_PATH, load_contract, load_machine
 from tools.bench import BenchOptions, run_bench
 from tools.cli import main
-from tools.decode import AXIS_SCALES, decode_log, si_factor, wide_columns
+from tools.decode import decode_log, si_factor, wide_columns
 from tools.log_io import load_log
 
 Trace = dict[str, npt.NDArray[np.float64]]
@@ -66,24 +65,25 @@ def test_one_row_per_frame_with_every_dbc_signal_as_a_column(
 
 def test_decoded_torque_and_positions_match_the_trace(wide: list[dict[str, str]],
                                                       trace: Trace) -> None:
-    scale = AXIS_SCALES[1]
+    scale = load_machine().axis("main").scaling
+    nm_per_permille = scale.rated_torque_nm / 1000
     times, torque_permille = _column(wide, "TPDO1_N1", "TorqueActual")
     _, position_inc = _column(wide, "TPDO1_N1", "PositionActual")
-    half_quantum_nm = scale.nm_per_permille / 2
+    half_quantum_nm = nm_per_permille / 2
     plant_nm = trace["motor_torque_nm"]
     # every traced cycle: the TPDO1 of that SYNC carries the firmware's position, to the inc
     index = np.searchsorted(times, trace["t_s"] - 1e-9)
     assert np.all(np.abs(times[index] - trace["t_s"]) < 1e-9)
-    position_mm = position_inc[index] * scale.metre_per_inc * 1e3
-    assert np.max(np.abs(position_mm - trace["position_mm"])) <= scale.metre_per_inc * 1e3
+    position_mm = position_inc[index] * scale.metres_per_increment * 1e3
+    assert np.max(np.abs(position_mm - trace["position_mm"])) <= scale.metres_per_increment * 1e3
     # the torque sampled at SYNC lies between the plant torques traced before and after it
     # (the trace records the plant after the controller's compute time), within quantisation
-    torque_nm = (torque_permille[index] * scale.nm_per_permille)[1:]
+    torque_nm = (torque_permille[index] * nm_per_permille)[1:]
     low = np.minimum(plant_nm[:-1], plant_nm[1:]) - half_quantum_nm
     high = np.maximum(plant_nm[:-1], plant_nm[1:]) + half_quantum_nm
     assert np.all((low <= torque_nm) & (torque_nm <= high))
     # so the peak on the bus is the plant's peak, within quantisation and one cycle's change
-    peak_nm = float(np.max(np.abs(torque_permille))) * scale.nm_per_permille
+    peak_nm = float(np.max(np.abs(torque_permille))) * nm_per_permille
     at = int(np.argmax(np.abs(plant_nm)))
     one_cycle_nm = float(np.max(np.abs(np.diff(plant_nm[max(at - 1, 0):at + 2]))))
     assert peak_nm == pytest.approx(float(np.abs(plant_nm[at])),
@@ -157,17 +157,17 @@ def test_a_bad_dbc_exits_2(run_dir: Path, tmp_path: Path,
     assert "no.dbc" in capsys.readouterr().err
 
 
-def test_axis_scales_are_the_dbc_comments() -> None:
-    db = load_contract().db
-    for node_id, scale in AXIS_SCALES.items():
-        tpdo1 = db.get_message_by_name(f"TPDO1_N{node_id}")
-        position = str(tpdo1.get_signal_by_name("PositionActual").comment)
-        torque = str(tpdo1.get_signal_by_name("TorqueActual").comment)
-        metre_per_inc = float(re.findall(r"([\d.e-]+) m of travel per inc", position)[0])
-        rated_nm = float(re.findall(r"rated ([\d.]+) N\*m", torque)[0])
-        assert scale.axis in position and scale.axis in torque
-        assert scale.metre_per_inc == metre_per_inc
-        assert scale.rated_torque_nm == rated_nm
-    assert si_factor("TPDO2_N2", "VelocityActual") == (2e-8, "m/s")
-    assert si_factor("CTRL_STATUS", "CuttingForceEstimate") == (1e3, "N")
-    assert si_factor("TPDO1_N1", "Statusword") is None
+def test_si_scaling_is_the_machine_description_s_factor_group(tmp_path: Path) -> None:
+    contract = load_contract()
+    assert si_factor(contract, "TPDO2_N2", "VelocityActual") == (2e-8, "m/s")
+    position = si_factor(contract, "TPDO1_N1", "PositionActual")
+    torque = si_factor(contract, "TPDO1_N1", "TorqueActual")
+    assert position is not None and position[0] == pytest.approx(5e-9) and position[1] == "m"
+    assert torque is not None and torque[0] == pytest.approx(0.075) and torque[1] == "N*m"
+    assert si_factor(contract, "CTRL_STATUS", "CuttingForceEstimate") == (1e3, "N")
+    assert si_factor(contract, "TPDO1_N1", "Statusword") is None
+    copy = tmp_path / "other.dbc"
+    copy.write_text(DBC_PATH.read_text(encoding="utf-8"), encoding="utf-8")
+    from_file = load_contract(copy)  # a DBC file alone has no factor group
+    assert from_file.machine is None
+    assert si_factor(from_file, "TPDO1_N1", "PositionActual") is None

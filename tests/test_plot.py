@@ -106,7 +106,7 @@ def test_absent_columns_leave_lines_out_not_the_figure(columns: Columns) -> None
     assert build_figures({}) == {}
 
 
-def test_lift_columns_get_their_own_figure(columns: Columns) -> None:
+def test_each_other_axis_gets_its_own_figure(columns: Columns) -> None:
     with_lift = dict(columns)
     with_lift["lift_position_mm"] = np.linspace(0.0, 700.0, len(columns["t_s"]))
     with_lift["lift_ref_position_mm"] = with_lift["lift_position_mm"] + 0.01
@@ -115,8 +115,8 @@ def test_lift_columns_get_their_own_figure(columns: Columns) -> None:
     lift = figures["lift"]
     assert [ax.get_ylabel() for ax in lift.axes] == ["position [mm]", "torque [N·m]"]
     assert [ax.get_title() for ax in lift.axes] == ["lift position", "lift torque"]
-    assert [line.get_label() for line in lift.axes[0].lines] == ["position_mm",
-                                                                 "ref_position_mm"]
+    assert [line.get_label() for line in lift.axes[0].lines] == ["ref_position_mm",
+                                                                 "position_mm"]
 
 
 def test_the_command_names_a_folder_without_a_trace(tmp_path: Path,

@@ -16,25 +16,25 @@ import json
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 import uuid
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
 
-from controller_fw.units import MAIN_AXIS_SCALING
-from dbc import load_contract
+from controller_fw.config import FirmwareConfig, SupervisionConfig
+from dbc import load_contract, load_machine
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, cob_id
 from dbc.cia402 import CMD_QUICK_STOP, SW_FAULT, PowerState, state_from_statusword
+from dbc.machine_file import with_stroke
 from drive_emulator.emcy import EMCY_HEARTBEAT, EMCY_SYNC_LOST
 from tools.procs import group_members, vcan0_present
 from tools.realtime_bench import RealtimeSession, SessionOptions, run_session
 from tools.realtime_summary import STARVED_STALL_MS, host_starved
-from transports.unixcan import ENV_DIRECTORY
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(900)]  # room to queue behind others
 
@@ -49,35 +49,29 @@ COMMUNICATION_LOSS = (EMCY_SYNC_LOST, EMCY_HEARTBEAT)
 ATTEMPTS = 3
 
 
-@pytest.fixture
-def unixcan_dir(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    """A private, short ``UNIXCAN_DIR`` (socket paths must fit sockaddr_un), for children too."""
-    directory = Path(tempfile.mkdtemp(prefix="uc-", dir="/tmp"))
-    monkeypatch.setenv(ENV_DIRECTORY, str(directory))
-    yield directory
-    for path in sorted(directory.rglob("*"), reverse=True):
-        path.rmdir() if path.is_dir() else path.unlink()
-    directory.rmdir()
-
-
 def _channel() -> str:
     return f"t{uuid.uuid4().hex[:10]}"
 
 
+MACHINE = with_stroke(load_machine(), STROKE_MM / 1e3)
+MAIN = MACHINE.axis("main")
+FEEDBACK = load_contract().pdo("TPDO1", MAIN.node_id)
+
+
 def _options(out_dir: Path, **overrides: Any) -> SessionOptions:
     settings: dict[str, Any] = {"interface": "unixcan", "channel": _channel(),
-                                "stroke_mm": STROKE_MM, "lock_timeout_s": LOCK_TIMEOUT_S,
+                                "machine": MACHINE, "lock_timeout_s": LOCK_TIMEOUT_S,
                                 **overrides}
     return SessionOptions(out_dir=out_dir, **settings)
 
 
 def _ram_mm(msg: can.Message) -> float:
-    position_inc = int.from_bytes(msg.data[2:6], "little", signed=True)
-    return MAIN_AXIS_SCALING.increments_to_m(position_inc) * 1e3
+    return MAIN.scaling.increments_to_m(FEEDBACK.decode(msg.data).position_actual) * 1e3
 
 
 def _mid_cut(msg: can.Message) -> bool:
-    return msg.arbitration_id == 0x181 and len(msg.data) == 8 and _ram_mm(msg) > CUTTING_MM
+    return (msg.arbitration_id == FEEDBACK.frame_id and len(msg.data) == FEEDBACK.length
+            and _ram_mm(msg) > CUTTING_MM)
 
 
 _starved = host_starved
@@ -135,12 +129,13 @@ def test_a_machine_cycle_runs_in_real_time_across_two_processes_within_spec(
     frames = list(can.LogReader(out / "can.log"))
     assert len(frames) == summary["log"]["frames"]
     assert summary["log"].get("receive_gaps", 0) == 0
-    syncs = sum(1 for msg in frames if msg.arbitration_id == 0x080)
+    syncs = sum(1 for msg in frames if msg.arbitration_id == SYNC_COB_ID)
     assert syncs == summary["timing"]["cycles"]
     codec = load_contract().codec("CTRL_TIMING")
-    timing = [codec.decode(bytes(msg.data)) for msg in frames if msg.arbitration_id == 0x3FF]
+    timing = [codec.decode(bytes(msg.data)) for msg in frames
+              if msg.arbitration_id == codec.frame_id]
     assert len(timing) == summary["timing"]["cycles"] // 100
-    assert timing[-1][2] <= summary["timing"]["overruns"]
+    assert timing[-1].overruns <= summary["timing"]["overruns"]
 
 
 # ---------------------------------------------------------------------- a process dies
@@ -152,12 +147,12 @@ def _until_mid_cut(session: RealtimeSession) -> bool:
 def test_killing_the_emulator_mid_cut_brings_the_firmware_to_its_safe_state(
     tmp_path: Path, unixcan_dir: Path
 ) -> None:
-    config = tmp_path / "firmware.toml"  # let the heartbeat consumer, not TPDO loss, see it
-    config.write_text("[supervision]\nfeedback_loss_cycles = 5000\n")
+    # let the heartbeat consumer, not TPDO loss, see it
+    config = FirmwareConfig(supervision=SupervisionConfig(feedback_loss_cycles=5000))
     killed: dict[Path, float] = {}
 
     def attempt(out: Path) -> dict[str, Any] | None:
-        with RealtimeSession(_options(out, config_path=config,
+        with RealtimeSession(_options(out, firmware=config,
                                       feedback_loss_cycles=None)) as session:
             if _until_mid_cut(session):
                 killed[out] = time.time()
@@ -177,17 +172,21 @@ def test_killing_the_emulator_mid_cut_brings_the_firmware_to_its_safe_state(
     assert firmware["fault"].startswith("node 1 (main) heartbeat lost")
     killed_s = killed[out]
     frames = [msg for msg in can.LogReader(out / "can.log") if msg.timestamp > killed_s]
-    commands: dict[int, list[tuple[float, int]]] = {0x201: [], 0x302: []}  # RPDO1 N1, RPDO2 N2
+    contract = load_contract()
+    codecs = [contract.pdo("RPDO1", 1), contract.pdo("RPDO2", 2)]  # the cyclic commands
+    commands: dict[int, list[tuple[float, int]]] = {codec.frame_id: [] for codec in codecs}
     for msg in frames:
-        if msg.arbitration_id in commands:
-            commands[msg.arbitration_id].append((msg.timestamp, msg.data[0] | msg.data[1] << 8))
-    first_stop_s = min(t for t, word in commands[0x201] if word == CMD_QUICK_STOP)
+        for codec in codecs:
+            if msg.arbitration_id == codec.frame_id:
+                word = codec.decode(msg.data).controlword
+                commands[msg.arbitration_id].append((msg.timestamp, word))
+    first_stop_s = min(t for t, word in commands[codecs[0].frame_id] if word == CMD_QUICK_STOP)
     assert 0.15 <= first_stop_s - killed_s <= 1.0  # heartbeat timeout 300 ms
-    for cob_id, words in commands.items():  # from then on every command is a quick stop
+    for frame_id, words in commands.items():  # from then on every command is a quick stop
         after = [word for t, word in words if t >= first_stop_s]
-        assert after, f"no command to 0x{cob_id:03X} after the fault"
+        assert after, f"no command to 0x{frame_id:03X} after the fault"
         assert set(after) == {CMD_QUICK_STOP}
-    syncs_after = sum(1 for msg in frames if msg.arbitration_id == 0x080 and
+    syncs_after = sum(1 for msg in frames if msg.arbitration_id == SYNC_COB_ID and
                       msg.timestamp >= first_stop_s)
     assert syncs_after > 100  # SYNC goes on while the quick stops run
 
@@ -195,18 +194,20 @@ def test_killing_the_emulator_mid_cut_brings_the_firmware_to_its_safe_state(
 def _read_object(session: RealtimeSession, node: int, index: int) -> int:
     """Expedited SDO upload of ``index``:0 from ``node``, over the session's bus."""
     asked_s = time.time()
-    session.send(can.Message(arbitration_id=0x600 + node, is_extended_id=False,
+    session.send(can.Message(arbitration_id=cob_id(FunctionCode.SDO_RX, node),
+                             is_extended_id=False,
                              data=bytes([0x40, index & 0xFF, index >> 8, 0, 0, 0, 0, 0])))
     answer = session.wait_for_frame(
-        lambda msg: msg.arbitration_id == 0x580 + node and msg.data[1:3] == index.to_bytes(
-            2, "little") and msg.data[0] & 0xE0 == 0x40, timeout_s=5.0, since_s=asked_s)
+        lambda msg: msg.arbitration_id == cob_id(FunctionCode.SDO_TX, node)
+        and msg.data[1:3] == index.to_bytes(2, "little") and msg.data[0] & 0xE0 == 0x40,
+        timeout_s=5.0, since_s=asked_s)
     assert answer is not None, f"node {node} did not answer the SDO upload of 0x{index:04X}"
     return int.from_bytes(answer.data[4:8], "little", signed=True)
 
 
 def _communication_loss_emcy(node: int) -> Callable[[can.Message], bool]:
     def matches(msg: can.Message) -> bool:
-        return (msg.arbitration_id == 0x080 + node and len(msg.data) >= 2
+        return (msg.arbitration_id == cob_id(FunctionCode.EMCY, node) and len(msg.data) >= 2
                 and int.from_bytes(msg.data[0:2], "little") in COMMUNICATION_LOSS)
 
     return matches
@@ -234,7 +235,7 @@ def test_killing_the_firmware_mid_cut_makes_the_drives_stop_with_their_fault_rea
                 assert emcy is not None, f"node {node} sent no EMCY for the lost master"
                 assert emcy.timestamp - killed_s < 1.0
                 assert _read_object(session, node, 0x6041) & SW_FAULT
-            standstill_inc_s = MAIN_AXIS_SCALING.m_to_increments(STANDSTILL_M_S)
+            standstill_inc_s = MAIN.scaling.m_to_increments(STANDSTILL_M_S)
             clock_s = time.monotonic()
             while ((abs(_read_object(session, 1, 0x606C)) > standstill_inc_s
                     or not _reaction_complete(session))

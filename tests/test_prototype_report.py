@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dbc import load_machine
 from tools.bench import BenchOptions, LockstepBench, run_bench
 from tools.cli import main
-from tools.trace import COLUMNS
+from tools.trace import Trace
 from tools.tuning.report import Array, prototype_report, report_of_result, report_of_run_dir
 
 OPTIONS = BenchOptions(stroke_mm=300.0)
@@ -71,7 +72,8 @@ def test_report_matches_a_hand_computation_from_the_run(tmp_path: Path) -> None:
 
 def test_lift_items_and_a_failing_item_from_columns() -> None:
     n = 1000
-    columns: dict[str, Array] = {name: np.zeros(n) for name in COLUMNS}
+    names = Trace(0, load_machine()).columns  # the machine cycle's: the lift's columns too
+    columns: dict[str, Array] = {name: np.zeros(n) for name in names}
     columns["t_s"] = np.arange(n, dtype=float) * 1e-3
     columns["motor_torque_nm"] = np.full(n, 80.0)  # above the 75 N·m continuous rating
     columns["motor_speed_rad_s"] = np.full(n, 100.0)

@@ -18,6 +18,7 @@ from controller_fw.realtime import RealtimeOptions, RealtimeRunner
 from controller_fw.status import Phase
 from controller_fw.timing import TimingStats
 from dbc import load_contract
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from drive_emulator.attach import EmulatorConfig, default_drives
 from tools.cli import main
 from tools.realtime_summary import host_stalls, host_starved
@@ -114,14 +115,15 @@ def test_ctrl_timing_carries_the_window_p99_max_overruns_and_missed_tpdos() -> N
         stats.record_sync(k * PERIOD_NS, k * PERIOD_NS + (70_000 if k == 50 else 0))
     stats.record_deadline(met=False, skipped_slots=2)
     stats.record_tpdos(on_time=set(), late=set(), expected={1})
-    p99_us, max_us, overruns, missed = codec.decode(stats.timing_frame(codec))
-    assert (p99_us, max_us, overruns, missed) == (70, 70, 3, 1)
+    frame = codec.decode(stats.timing_frame(codec))
+    assert (frame.sync_jitter_p99, frame.sync_jitter_max, frame.overruns,
+            frame.missed_tpdo) == (70, 70, 3, 1)
 
 
 # ----------------------------------------------------------------------------- the runner
 def _runner(channel: str, options: RealtimeOptions) -> tuple[RealtimeRunner, can.BusABC]:
     bus = can.Bus(interface="virtual", channel=channel)
-    return RealtimeRunner(bus, FirmwareConfig(), options), bus
+    return RealtimeRunner(bus, config=FirmwareConfig(), options=options), bus
 
 
 @pytest.mark.realtime
@@ -137,7 +139,7 @@ def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
         runner.view.shutdown()
         bus.shutdown()
     frames = _frames(observer)
-    syncs = [msg.timestamp for msg in frames if msg.arbitration_id == 0x080]
+    syncs = [msg.timestamp for msg in frames if msg.arbitration_id == SYNC_COB_ID]
     assert report.stopped_by == "duration reached"
     assert runner.firmware.status.phase is Phase.ESTOP  # still booting: nothing answered
     assert len(syncs) == report.timing["cycles"]
@@ -148,7 +150,8 @@ def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
     # max_sync_late_ns late and the next on time are at least 0.5 ms apart, less the
     # host's timestamping jitter
     assert periods_s[0] > 0.3e-3
-    timing = [msg for msg in frames if msg.arbitration_id == 0x3FF]
+    timing = [msg for msg in frames
+              if msg.arbitration_id == load_contract().codec("CTRL_TIMING").frame_id]
     assert len(timing) == report.timing["cycles"] // 100
     assert report.timing["deadlines"] == report.timing["cycles"] + report.timing["skipped_syncs"]
     assert set(report.as_dict()["scheduling"]) >= {"sched_fifo_priority", "notes"}
@@ -182,7 +185,7 @@ def test_missed_deadlines_are_counted_and_n_in_a_row_fault_the_firmware(
     assert report.stopped_by == "fault"
     assert report.timing["overruns"] >= 4
     assert report.timing["max_consecutive_overruns"] >= 4
-    syncs = [msg.timestamp for msg in _frames(observer) if msg.arbitration_id == 0x080]
+    syncs = [msg.timestamp for msg in _frames(observer) if msg.arbitration_id == SYNC_COB_ID]
     assert min(b - a for a, b in itertools.pairwise(syncs)) > 0.5e-3
 
 
@@ -229,14 +232,17 @@ def test_attached_drives_boot_and_answer_sdo_and_sync(virtual_channel: str,
         with drive_emulator.attach(bus) as drives:
             assert drives.running
             for node in (1, 2):
-                assert _wait_for(observer, 0x700 + node).data == b"\x00"  # boot-up
-            observer.send(can.Message(arbitration_id=0x602, is_extended_id=False,
+                boot_up = _wait_for(observer, cob_id(FunctionCode.HEARTBEAT, node))
+                assert boot_up.data == bytes([NmtState.INITIALISING])
+            observer.send(can.Message(arbitration_id=cob_id(FunctionCode.SDO_RX, 2),
+                                      is_extended_id=False,
                                       data=b"\x40\x00\x10\x00\x00\x00\x00\x00"))
-            answer = _wait_for(observer, 0x582)
+            answer = _wait_for(observer, cob_id(FunctionCode.SDO_TX, 2))
             assert int.from_bytes(answer.data[4:8], "little") == 0x00020192  # CiA 402 servo
-            observer.send(can.Message(arbitration_id=0x000, is_extended_id=False, data=b"\x01\x01"))
-            observer.send(can.Message(arbitration_id=0x080, is_extended_id=False, data=b""))
-            assert len(_wait_for(observer, 0x181).data) == 8
+            observer.send(can.Message(arbitration_id=FunctionCode.NMT, is_extended_id=False,
+                                      data=bytes([NmtCommand.START, 1])))
+            # factory state: TPDO1 is the statusword, sent when it changes (here: at start)
+            assert len(_wait_for(observer, cob_id(FunctionCode.TPDO1, 1)).data) == 2
         assert drives.wait(timeout_s=0.0)  # the service thread has ended
         summary = drives.summary()
     finally:
@@ -360,7 +366,7 @@ def test_host_stalls_are_the_longest_missed_run_and_service_gap_in_ms() -> None:
 
 
 @pytest.mark.parametrize(("session", "starved"), [
-    (_failed_session("firmware: node 1 (main): no TPDO1 for 10 cycles"), True),
+    (_failed_session("firmware: node 1 (main): no cyclic TPDO (0x181) for 10 cycles"), True),
     (_failed_session("node 2 EMCY 0x8700 sync controller: SYNC lost"), True),
     (_failed_session("firmware: main following error 0.7 mm", firmware_missed=12), True),
     (_failed_session("firmware: main following error 0.7 mm", emulator_gap_us=9_000), True),

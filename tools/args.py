@@ -8,7 +8,13 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
+
+from controller_fw.config import FirmwareConfig
+from controller_fw.config_file import load_config
+from dbc import MachineDescription, load_machine
+from dbc.machine_file import variant
 
 
 def positive_float(name: str, high: float | None = None) -> Callable[[str], float]:
@@ -94,3 +100,62 @@ def interrupts_at_cycle_ends() -> Iterator[StopRequest]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+STROKE_MAX_MM = 5000.0
+SPEED_MAX_MM_S = 1000.0
+
+
+def add_machine_options(parser: argparse.ArgumentParser, variants: bool = True) -> None:
+    """``--machine`` (and with ``variants`` the stroke options that vary it)."""
+    parser.add_argument("--machine", type=Path, default=None, metavar="FILE",
+                        help="machine description, TOML (default: the paper's machine, "
+                        "dbc/machine.toml)")
+    if not variants:
+        return
+    parser.add_argument("--stroke-only", action="store_true",
+                        help="the cutting axis's stroke alone (no other axis, no clamp)")
+    parser.add_argument("--stroke-mm", type=positive_float("stroke-mm", STROKE_MAX_MM),
+                        default=None, help="the cutting stroke, mm (default: the machine's)")
+    parser.add_argument("--cut-speed", type=positive_float("cut-speed", SPEED_MAX_MM_S),
+                        default=None, metavar="MM_S",
+                        help="cutting speed, mm/s (default: the machine's)")
+    parser.add_argument("--return-speed", type=positive_float("return-speed", SPEED_MAX_MM_S),
+                        default=None, metavar="MM_S",
+                        help="return speed, mm/s (default: the machine's)")
+
+
+def metres(value_mm: float | None) -> float | None:
+    """An optional length in mm as metres (None stays None: keep the machine's)."""
+    return None if value_mm is None else value_mm / 1e3
+
+
+def machine_from_args(args: argparse.Namespace) -> MachineDescription:
+    """The machine the options describe: ``--machine`` and its variants.
+
+    Raises:
+        DescriptionError: the file is unreadable or wrong, or a variant is impossible.
+    """
+    machine = load_machine(args.machine)
+    if not hasattr(args, "stroke_only"):
+        return machine
+    return variant(machine, stroke_only=args.stroke_only, stroke_m=metres(args.stroke_mm),
+                   cut_speed_m_s=metres(args.cut_speed),
+                   return_speed_m_s=metres(args.return_speed))
+
+
+def add_config_option(parser: argparse.ArgumentParser) -> None:
+    """``--config``: the firmware configuration file."""
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
+                        help="firmware configuration, TOML (default: the built-in one)")
+
+
+def config_from_args(args: argparse.Namespace) -> FirmwareConfig:
+    """The firmware configuration of ``--config`` (or the defaults).
+
+    Raises:
+        ConfigError: the file is unreadable or wrong.
+    """
+    if args.config is None:
+        return FirmwareConfig()
+    return load_config(args.config)

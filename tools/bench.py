@@ -1,9 +1,9 @@
 """``broach bench``: the machine in lockstep, every frame over CAN.
 
-Controller, both drives and their plants step one period at a time in one thread on a
-``lockstep`` bus; every frame goes through ``can.BusABC`` and the contract's codec, and a
-logger on the same bus writes the CAN log with python-can's writers. The same seed gives the
-same log, byte for byte.
+Controller, the drives of the machine description and their plants step one period at a time
+in one thread on a ``lockstep`` bus; every frame goes through ``can.BusABC`` and the contract's
+codec, and a logger on the same bus writes the CAN log with python-can's writers. The same seed
+gives the same log, byte for byte.
 """
 
 from __future__ import annotations
@@ -22,15 +22,17 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.control import CONTROLLER_NAMES
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
-from drive_emulator.config import lift_drive_config, main_drive_config
+from dbc import MachineDescription, load_machine
+from dbc.machine_file import variant
+from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
-from drive_emulator.plant import AxisParams, BroachParams, CuttingLoad, WorkpieceParams
-from tools.args import StopRequest, interrupts_at_cycle_ends
+from drive_emulator.machine import drive_configs, workpiece
+from drive_emulator.plant import PlantVariation
+from tools.args import StopRequest, interrupts_at_cycle_ends, metres
 from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
 
-PERIOD_NS = 1_000_000
 COMPUTE_OFFSET_NS = 600_000
 """The firmware computes this long after SYNC (as the real-time runner waits for TPDOs), so
 frames delayed by less than this still make the cycle. The drives are serviced again at that
@@ -39,77 +41,68 @@ in between, and one plant call per period gives the same result."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
 
-
-@dataclass(frozen=True)
-class PlantVariation:
-    """Scale factors on the main axis's plant, for robustness runs (1.0 = nominal).
-
-    Attributes:
-        mass: moving mass of the ram, tool and workpiece.
-        friction: every friction term (motor Coulomb, static, viscous; guide).
-        stiffness: axial stiffness of the screw (damping scaled to keep ζ).
-        tooth_scatter: relative standard deviation of the per-tooth force (absolute, not a
-            factor; None keeps the workpiece default).
-    """
-
-    mass: float = 1.0
-    friction: float = 1.0
-    stiffness: float = 1.0
-    tooth_scatter: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("mass", "friction", "stiffness"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"plant variation {name} must be > 0, got {getattr(self, name)}")
-
-    def apply(self, axis: AxisParams) -> AxisParams:
-        """The axis with these factors applied."""
-        f = self.friction
-        return replace(
-            axis,
-            moving_mass_kg=axis.moving_mass_kg * self.mass,
-            stiffness_n_m=axis.stiffness_n_m * self.stiffness,
-            damping_n_s_m=axis.damping_n_s_m * (self.stiffness * self.mass) ** 0.5,
-            coulomb_torque_nm=axis.coulomb_torque_nm * f,
-            static_torque_nm=axis.static_torque_nm * f,
-            viscous_nm_s_rad=axis.viscous_nm_s_rad * f,
-            guide_friction_coefficient=axis.guide_friction_coefficient * f,
-            guide_friction_offset_n=axis.guide_friction_offset_n * f,
-        )
+__all__ = ["BenchOptions", "BenchResult", "LockstepBench", "PlantVariation", "run_bench"]
 
 
 @dataclass(frozen=True)
 class BenchOptions:
-    """What a bench run does; every field has the default of ``broach bench``."""
+    """What a bench run does; a field left at None keeps the machine's or the configuration's.
+
+    Attributes:
+        seed: seed of the workpiece's per-tooth scatter.
+        machine: the machine description.
+        firmware: the firmware configuration.
+        stroke_mm: the cutting axis's stroke (None: the machine's).
+        cut_speed_mm_s: the cutting speed (None: the machine's).
+        return_speed_mm_s: the return speed (None: the machine's).
+        material_factor: the workpiece's material factor Kw.
+        duration_s: stop after this much simulated time (None: the planned cycles and more).
+        out_dir: the run folder to write (None: nothing written).
+        log_formats: CAN log suffixes.
+        controller: the position controller (None: the configuration's).
+        cycles: machine cycles (None: the configuration's).
+        machine_cycle: the whole machine cycle; False runs the cutting axis alone (no other
+            axis, no clamp).
+        trace: keep the per-cycle trace.
+        plant: scale factors on the cutting axis's plant.
+        write_pdos: the firmware configures the PDOs (False: it only verifies them).
+        drives: the emulated drives (None: the machine description's, with the seed's
+            workpiece and ``plant``), for a drive that differs from the description's.
+    """
 
     seed: int = 1
-    stroke_mm: float = 1235.0
-    cut_speed_mm_s: float = 100.0
-    return_speed_mm_s: float = 200.0
+    machine: MachineDescription = field(default_factory=load_machine)
+    firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
+    stroke_mm: float | None = None
+    cut_speed_mm_s: float | None = None
+    return_speed_mm_s: float | None = None
     material_factor: float = 1.0
     duration_s: float | None = None
     out_dir: Path | None = None
     log_formats: tuple[str, ...] = (".log",)
-    controller: str = "asmpid"
-    cycles: int = 1
+    controller: str | None = None
+    cycles: int | None = None
     machine_cycle: bool = False
     trace: bool = True
     plant: PlantVariation = field(default_factory=PlantVariation)
-    firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
+    write_pdos: bool = True
+    drives: tuple[DriveConfig, ...] | None = None
+
+    def machine_description(self) -> MachineDescription:
+        """The machine these options run: the stroke and speeds given, and the cutting axis
+        alone unless ``machine_cycle``."""
+        return variant(self.machine, stroke_only=not self.machine_cycle,
+                       stroke_m=metres(self.stroke_mm), cut_speed_m_s=metres(self.cut_speed_mm_s),
+                       return_speed_m_s=metres(self.return_speed_mm_s))
 
     def firmware_config(self) -> FirmwareConfig:
-        """The firmware configuration these options describe."""
-        base = self.firmware
-        stroke = replace(
-            base.stroke,
-            stroke_m=self.stroke_mm / 1e3,
-            cut=replace(base.stroke.cut, velocity_m_s=self.cut_speed_mm_s / 1e3),
-            ret=replace(base.stroke.ret, velocity_m_s=self.return_speed_mm_s / 1e3),
-        )
-        lift = base.lift if self.machine_cycle else None
-        controller = replace(base.controller, type=self.controller)
-        return replace(base, stroke=stroke, cycles=self.cycles, lift=lift,
-                       controller=controller)
+        """The firmware configuration with the cycles and controller given."""
+        config = self.firmware
+        if self.cycles is not None:
+            config = replace(config, cycles=self.cycles)
+        if self.controller is not None:
+            config = replace(config, controller=replace(config.controller, type=self.controller))
+        return config
 
 
 @dataclass
@@ -133,37 +126,35 @@ class LockstepBench:
 
     def __init__(self, options: BenchOptions, with_drive: bool = True) -> None:
         self.options = options
+        self.machine = machine = options.machine_description()
         config = options.firmware_config()
+        self.period_ns = machine.bus.period_ns
+        self.compute_offset_ns = min(COMPUTE_OFFSET_NS, self.period_ns * 6 // 10)
         self.channel = free_channel("bench")
         self.fw_bus = LockstepBus(channel=self.channel)
         self.log_bus = LockstepBus(channel=self.channel)
         self.buses = [self.fw_bus, self.log_bus]
         self.clock = self.fw_bus.clock
         plant = options.plant
-        workpiece = WorkpieceParams(material_factor=options.material_factor)
-        if plant.tooth_scatter is not None:
-            workpiece = replace(workpiece, tooth_scatter=plant.tooth_scatter)
-        cutting = CuttingLoad(BroachParams(), workpiece, seed=options.seed)
+        cutting = workpiece(options.seed, options.material_factor, plant.tooth_scatter)
         self.drives: list[ServoDrive] = []
         if with_drive:
-            main = main_drive_config(cutting)
-            main = replace(main, axis=plant.apply(main.axis))
-            self.drives.append(self._drive(main))
-            if config.lift is not None:
-                lift = replace(lift_drive_config(), start_position_m=config.cycle.lift_park_m)
-                self.drives.append(self._drive(lift))
-        self.firmware = Firmware(self.fw_bus, self.clock, config)
+            configs = options.drives or drive_configs(machine, cutting, plant)
+            for drive_config in configs:
+                self.drives.append(self._drive(drive_config))
+        self.firmware = Firmware(self.fw_bus, self.clock, machine, config,
+                                 write_pdos=options.write_pdos)
         duration_s = options.duration_s
         if duration_s is None:
             cycles = max(config.cycles, 1)
             duration_s = self.firmware.sequencer.planned_cycle_s * 1.2 * cycles + BOOT_ALLOWANCE_S
-        self.max_cycles = round(duration_s * 1e9 / PERIOD_NS)
-        self.trace = Trace(self.max_cycles if options.trace else 0)
+        self.max_cycles = round(duration_s * 1e9 / self.period_ns)
+        self.trace = Trace(self.max_cycles if options.trace else 0, machine)
         self.cycles = 0
         self.keep_frames = False
         self.frames: list[can.Message] = []
 
-    def _drive(self, config: Any) -> ServoDrive:
+    def _drive(self, config: DriveConfig) -> ServoDrive:
         compile_drive_kernels(config)  # not in the run's wall time (a fresh install compiles)
         bus = LockstepBus(channel=self.channel)
         self.buses.append(bus)
@@ -181,7 +172,7 @@ class LockstepBench:
 
     def step(self, writers: list[can.Listener] | None = None) -> int:
         """Run one control period: SYNC, drives, firmware, logger; return the time, ns."""
-        now_ns = self.clock.advance_to_ns(self.cycles * PERIOD_NS)
+        now_ns = self.clock.advance_to_ns(self.cycles * self.period_ns)
         self.cycles += 1
         fw = self.firmware
         fw.sync()
@@ -189,8 +180,8 @@ class LockstepBench:
         for drive in drives:
             drive.service()
         if drives and self.trace.capacity:
-            self.trace.sample_plant(drives[0], drives[1] if len(drives) > 1 else None)
-        self.clock.advance_to_ns(now_ns + COMPUTE_OFFSET_NS)
+            self.trace.sample_plant(drives)
+        self.clock.advance_to_ns(now_ns + self.compute_offset_ns)
         for drive in drives:
             if drive.injector is not None:
                 drive.service()
@@ -262,14 +253,14 @@ def run_bench(options: BenchOptions) -> BenchResult:
 def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
     fw = bench.firmware
     status, seq = fw.status, fw.sequencer
-    simulated_s = status.cycle * PERIOD_NS / 1e9
+    simulated_s = status.cycle * bench.period_ns / 1e9
     faults = [status.fault] if status.fault else []
     for drive in bench.drives:
         faults += [f"node {drive.node_id} EMCY 0x{code:04X} "
                    f"{ERROR_CODES.get(code, ('',))[0]}".rstrip()
                    for _, code in drive.emcy_log if code]
     if status.phase is not Phase.DONE and not faults:
-        faults.append(f"not finished within {bench.max_cycles * PERIOD_NS / 1e9:g} s")
+        faults.append(f"not finished within {bench.max_cycles * bench.period_ns / 1e9:g} s")
     summary = stroke_summary(bench.trace)
     summary.update(stroke_end_metrics(bench.trace))
     run_s = ((status.done_ns - status.run_start_ns) / 1e9
@@ -291,6 +282,8 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
         "realtime_factor": simulated_s / wall_s if wall_s > 0 else float("inf"),
         "us_per_cycle": wall_s / max(status.cycle, 1) * 1e6,
         "controller": fw.controller.name,
+        "machine": bench.machine.name,
+        "sync_period_us": bench.machine.bus.sync_period_us,
         "seed": bench.options.seed,
         "faults": faults,
     })

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -10,11 +11,18 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float, seed, sigterm_as_interrupt
+from controller_fw.errors import FirmwareError
+from dbc import load_machine
+from tools.args import (
+    add_config_option,
+    add_machine_options,
+    config_from_args,
+    positive_float,
+    seed,
+    sigterm_as_interrupt,
+)
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
 from tools.realtime_bench import add_realtime_arguments, run_from_args
-
-STROKE_MAX_MM = 1235.0
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
@@ -25,14 +33,8 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                         help="seed of the workpiece's per-tooth scatter (default 1)")
     parser.add_argument("--cycles", type=int, default=1, metavar="N",
                         help="machine cycles to run (default 1)")
-    parser.add_argument("--stroke-only", action="store_true",
-                        help="run the main-axis stroke alone (no lift, no clamp)")
-    parser.add_argument("--stroke-mm", type=positive_float("stroke-mm", STROKE_MAX_MM),
-                        default=STROKE_MAX_MM, help="main stroke, mm (default 1235)")
-    parser.add_argument("--cut-speed", type=positive_float("cut-speed", 300.0), default=100.0,
-                        metavar="MM_S", help="cutting speed, mm/s (default 100)")
-    parser.add_argument("--return-speed", type=positive_float("return-speed", 300.0),
-                        default=200.0, metavar="MM_S", help="return speed, mm/s (default 200)")
+    add_machine_options(parser)
+    add_config_option(parser)
     parser.add_argument("--material-factor", type=positive_float("material-factor", 3.0),
                         default=1.0, help="workpiece material factor Kw (default 1.0)")
     parser.add_argument("--duration", type=positive_float("duration", 36000.0), default=None,
@@ -48,17 +50,23 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
         raise SystemExit(_usage_error(f"--cycles must be >= 1, got {args.cycles}"))
     out_dir = args.out or Path("runs") / f"{args.command}-{datetime.now():%Y%m%d-%H%M%S}"
     formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
-    return BenchOptions(
-        seed=args.seed, stroke_mm=args.stroke_mm, cut_speed_mm_s=args.cut_speed,
-        return_speed_mm_s=args.return_speed, material_factor=args.material_factor,
-        duration_s=args.duration, out_dir=out_dir, log_formats=formats,
-        controller=getattr(args, "controller", "asmpid"), cycles=args.cycles,
-        machine_cycle=not args.stroke_only,
-    )
+    try:
+        options = BenchOptions(
+            seed=args.seed, machine=load_machine(args.machine), firmware=config_from_args(args),
+            stroke_mm=args.stroke_mm, cut_speed_mm_s=args.cut_speed,
+            return_speed_mm_s=args.return_speed, material_factor=args.material_factor,
+            duration_s=args.duration, out_dir=out_dir, log_formats=formats,
+            controller=getattr(args, "controller", None), cycles=args.cycles,
+            machine_cycle=not args.stroke_only,
+        )
+        options.machine_description()  # a variant the machine cannot run is a usage error
+    except (ValueError, FirmwareError) as exc:  # DescriptionError or ConfigError, named
+        raise SystemExit(_usage_error(str(exc))) from exc
+    return options
 
 
 def _usage_error(message: str) -> int:
-    print(f"broach: error: {message}")
+    print(f"broach: error: {message}", file=sys.stderr)
     return 2
 
 
@@ -71,8 +79,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "drives and plants exchange every frame over a CAN bus.",
     )
     add_run_options(bench)
-    bench.add_argument("--controller", choices=CONTROLLERS, default="asmpid",
-                       help="main-axis position controller (default asmpid)")
+    bench.add_argument("--controller", choices=CONTROLLERS, default=None,
+                       help="the cutting axis's position controller (default: the "
+                       "configuration's, asmpid)")
     add_realtime_arguments(bench)
     bench.set_defaults(handler=run)
 
@@ -89,11 +98,13 @@ def _rows(s: dict[str, Any]) -> list[tuple[str, str]]:
         ("peak motor torque", f"{s['motor_torque_peak_nm']:.1f} N·m"),
         ("peak motor power", f"{s['motor_power_peak_kw']:.2f} kW"),
     ]
-    if "lift_speed_peak_mm_s" in s:
-        rows += [
-            ("lift peak speed", f"{s['lift_speed_peak_mm_s']:.1f} mm/s"),
-            ("lift tracking error, peak", f"{s['lift_tracking_error_peak_mm']:.3f} mm"),
-        ]
+    for key in s:
+        if key.endswith("_speed_peak_mm_s"):
+            axis = key.removesuffix("_speed_peak_mm_s")
+            rows += [
+                (f"{axis} peak speed", f"{s[key]:.1f} mm/s"),
+                (f"{axis} tracking error, peak", f"{s[f'{axis}_tracking_error_peak_mm']:.3f} mm"),
+            ]
     rows += [
         ("cycles completed", f"{s['cycles_completed']}"),
         ("cycle time (planned)", f"{s['cycle_time_s']:.3f} s ({s['planned_cycle_time_s']:.3f} s)"),
@@ -118,7 +129,8 @@ def run(args: argparse.Namespace, console: Console) -> int:
         return 130
     s = result.summary
     what = "stroke" if args.stroke_only else "machine cycle"
-    table = Table(title=f"Broaching {what}, lockstep, {s['controller']}, seed {args.seed}")
+    table = Table(title=f"{s['machine']}: {what}, lockstep, {s['controller']}, "
+                        f"seed {args.seed}, SYNC {s['sync_period_us']} µs")
     table.add_column("figure")
     table.add_column("value", justify="right")
     for name, value in _rows(s):

@@ -18,8 +18,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from dbc import BusLoad, Contract, ContractError, ScheduledFrame, bus_load, load_contract
-from tools.args import positive_float
+from dbc import BusLoad, Contract, ContractError, ScheduledFrame, bus_load
+from tools.args import add_machine_options, positive_float
+from tools.decode import contract_of
 
 LOAD_LIMIT_PCT = 60.0
 MAX_EVERY_N_SYNCS = 240
@@ -121,10 +122,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     parser.add_argument("--bitrate", type=_bitrate, default=1_000_000, metavar="BIT_S",
                         help="bus bitrate, bit/s (default 1000000)")
-    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the contract)")
+    parser.add_argument("--dbc", type=Path, default=None,
+                        help="DBC file (default: the machine description's)")
+    add_machine_options(parser, variants=False)
     parser.add_argument("--period-us", type=positive_float("period-us", 1e6),
-                        default=DEFAULT_PERIOD_US, metavar="P",
-                        help="SYNC (communication cycle) period, µs (default 1000)")
+                        default=None, metavar="P",
+                        help="SYNC (communication cycle) period, µs (default: the machine's, "
+                        f"or {DEFAULT_PERIOD_US:g} for a DBC file)")
     parser.add_argument("--frame", type=frame_override, action="append", default=[],
                         metavar="NAME=N", help="send frame NAME every N SYNCs (0: not at all); "
                         "repeatable")
@@ -134,12 +138,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace, console: Console) -> int:
     """Print the table; a warning above the limit; 2 for a bad DBC or frame name."""
     try:
-        contract = load_contract(args.dbc)
-        load = bus_load(schedule(contract, args.period_us, args.frame), args.bitrate)
+        contract = contract_of(args.dbc, args.machine)
+        period_us = args.period_us or (contract.machine.bus.sync_period_us
+                                       if contract.machine is not None else DEFAULT_PERIOD_US)
+        load = bus_load(schedule(contract, period_us, args.frame), args.bitrate)
     except ContractError as exc:
         print(f"broach busload: error: {exc}", file=sys.stderr)
         return 2
-    console.print(load_table(load, args.period_us))
+    console.print(load_table(load, period_us))
     console.print(f"total: nominal {load.nominal_pct:.2f} %, worst case "
                   f"{load.worst_case_pct:.2f} % of {args.bitrate} bit/s")
     if load.worst_case_pct > 100.0:

@@ -1,4 +1,4 @@
-"""``broach control``: the controller firmware in real time at 1 kHz on a CAN bus.
+"""``broach control``: the controller firmware in real time at its SYNC period on a CAN bus.
 
 Brings the drives up and runs ``--cycles`` machine cycles (0: until stopped) with SYNC at
 absolute deadlines (:mod:`controller_fw.realtime`). The first SIGINT finishes the running
@@ -13,30 +13,32 @@ import argparse
 import json
 import signal
 from dataclasses import replace
-from pathlib import Path
 from types import FrameType
 from typing import Any, Final
 
 from rich.console import Console
 from rich.table import Table
 
-from controller_fw.config import (
-    RPDO_DEADLINE_MS,
-    FirmwareConfig,
-    SupervisionConfig,
-    with_rpdo_deadline,
-)
+from controller_fw.config import FirmwareConfig, SupervisionConfig
 from controller_fw.errors import FirmwareError
 from controller_fw.firmware import Firmware
 from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
 from controller_fw.status import Phase
-from tools.args import positive_float, rpdo_deadline_ms
+from dbc import MachineDescription
+from dbc.machine_file import with_rpdo_deadline
+from tools.args import (
+    add_config_option,
+    add_machine_options,
+    config_from_args,
+    machine_from_args,
+    positive_float,
+    rpdo_deadline_ms,
+)
 from tools.emulate_cmd import add_realtime_options, bus_stats
 from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
 from tools.procs import die_with_parent
 
 DEFAULT_PRIORITY: Final = 80
-STROKE_MAX_MM: Final = 1235.0
 EXIT_INTERRUPTED: Final = 130
 
 
@@ -44,22 +46,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``control`` to the ``broach`` subcommands."""
     parser = sub.add_parser(
         "control", help="run the controller firmware in real time on a CAN bus",
-        description="Run the controller firmware at 1 kHz against the wall clock: bring the "
-        "drives up and run machine cycles, SYNC at absolute deadlines.",
+        description="Run the controller firmware at the machine's SYNC period against the wall "
+        "clock: bring the drives up and run machine cycles, SYNC at absolute deadlines.",
     )
     add_bus_options(parser)
-    parser.add_argument("--config", type=Path, default=None,
-                        help="firmware configuration (TOML); default: the built-in one")
+    add_machine_options(parser)
+    add_config_option(parser)
     parser.add_argument("--cycles", type=int, default=None,
                         help="machine cycles to run, 0 = until stopped (default: the config's)")
-    parser.add_argument("--stroke-mm", type=positive_float("stroke-mm", STROKE_MAX_MM),
-                        default=None, help="main stroke, mm (default: the config's)")
-    parser.add_argument("--cut-speed", type=positive_float("cut-speed", 300.0), default=None,
-                        metavar="MM_S", help="cutting speed, mm/s (default: the config's)")
-    parser.add_argument("--return-speed", type=positive_float("return-speed", 300.0),
-                        default=None, metavar="MM_S", help="return speed, mm/s")
-    parser.add_argument("--no-lift", action="store_true",
-                        help="main stroke only: no lift axis, no clamp")
+    parser.add_argument("--verify-pdos", action="store_true",
+                        help="do not write the drives' PDO parameters, only read them back and "
+                        "refuse a drive whose PDOs differ from the machine description (drives "
+                        "configured by their own DCF tool or stored parameters)")
     parser.add_argument("--duration", type=positive_float("duration", 86_400.0), default=None,
                         metavar="S", help="quick-stop and end after S seconds")
     loop = parser.add_argument_group("loop timing")
@@ -71,9 +69,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                       help="consecutive missed deadlines that fault the firmware (default 10)")
     loop.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=None, metavar="MS",
                       help="the drives' RPDO deadline monitoring (0x1400:5 ...) written at "
-                      f"boot, ms (default: the config's, {RPDO_DEADLINE_MS})")
+                      "boot, ms (default: the machine's)")
     loop.add_argument("--feedback-loss-cycles", type=int, default=None, metavar="N",
-                      help="cycles in a row without a drive's TPDO1 that stop the machine "
+                      help="cycles in a row without a drive's cyclic TPDO that stop the machine "
                       f"(default: the config's, {SupervisionConfig().feedback_loss_cycles})")
     loop.add_argument("--run-through-faults", action="store_true",
                       help="with --duration: keep the loop (and its timing figures) going after "
@@ -82,31 +80,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.set_defaults(handler=run)
 
 
-def firmware_config(args: argparse.Namespace) -> FirmwareConfig:
-    """The configuration the options describe (``--config`` first, then the overrides)."""
-    if args.config is not None:
-        from controller_fw.config_file import load_config
-
-        config = load_config(args.config)
-    else:
-        config = FirmwareConfig()
-    if args.no_lift:
-        config = replace(config, lift=None)
+def machine_and_config(args: argparse.Namespace) -> tuple[MachineDescription, FirmwareConfig]:
+    """The machine and the configuration the options describe (``--machine`` and
+    ``--config`` first, then the options that vary them)."""
+    machine = machine_from_args(args)
     if args.rpdo_deadline_ms is not None:
-        config = with_rpdo_deadline(config, args.rpdo_deadline_ms)
+        machine = with_rpdo_deadline(machine, args.rpdo_deadline_ms)
+    config = config_from_args(args)
     if args.feedback_loss_cycles is not None:
         config = replace(config, supervision=replace(
             config.supervision, feedback_loss_cycles=args.feedback_loss_cycles))
     if args.cycles is not None:
         config = replace(config, cycles=args.cycles)
-    stroke = config.stroke
-    if args.stroke_mm is not None:
-        stroke = replace(stroke, stroke_m=args.stroke_mm / 1e3)
-    if args.cut_speed is not None:
-        stroke = replace(stroke, cut=replace(stroke.cut, velocity_m_s=args.cut_speed / 1e3))
-    if args.return_speed is not None:
-        stroke = replace(stroke, ret=replace(stroke.ret, velocity_m_s=args.return_speed / 1e3))
-    return replace(config, stroke=stroke)
+    return machine, config
 
 
 def realtime_options(args: argparse.Namespace) -> RealtimeOptions:
@@ -130,7 +116,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
         return 2
     try:
-        config = firmware_config(args)
+        machine, config = machine_and_config(args)
         options = realtime_options(args)
     except (FirmwareError, ValueError) as exc:  # a bad file, key or option value
         console.print(f"[red]{exc}")
@@ -142,7 +128,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         return 1
     where = describe_bus(args)
     try:
-        runner = RealtimeRunner(bus, config, options)
+        runner = RealtimeRunner(bus, machine, config, options, write_pdos=not args.verify_pdos)
         interrupts = 0
 
         def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -189,10 +175,10 @@ def firmware_summary(firmware: Firmware) -> dict[str, Any]:
         feedback, scaling = drive.feedback, drive.scaling
         drives.append({
             "node_id": drive.node_id, "axis": drive.axis.name, "nmt_state": drive.nmt_state,
-            "tpdo1_received_cycles": feedback.received_cycles,
-            "tpdo1_missed_cycles": feedback.missed_cycles,
+            "feedback_received_cycles": feedback.received_cycles,
+            "feedback_missed_cycles": feedback.missed_cycles,
             "emcy": [{"code": code, "error_register": register} for code, register in drive.emcy],
-            "mm_per_increment": scaling.metres_per_increment * 1e3 if scaling else None,
+            "mm_per_increment": scaling.metres_per_increment * 1e3,
         })
     return {
         "phase": status.phase.value, "fault": status.fault,

@@ -19,11 +19,19 @@ from typing import Any
 
 import can
 
-from dbc import Contract, frame_bits_nominal, frame_bits_worst_case, load_contract
+from dbc import (
+    AxisSpec,
+    Contract,
+    frame_bits_nominal,
+    frame_bits_worst_case,
+    load_contract,
+    load_machine,
+)
+from dbc.cia301 import NmtState
 from dbc.cia402 import MODE_CSP, MODE_CST, MODE_CSV, MODE_HOMING, state_from_statusword
+from dbc.codec import FrameCodec
 from dbc.emcy import emcy_meaning
 from tools.dashboard_stats import (
-    OPERATIONAL,
     Expected,
     SyncStats,
     expected_frames,
@@ -39,15 +47,13 @@ from tools.dashboard_types import (
     Snapshot,
     Trends,
 )
-from tools.decode import AXIS_SCALES
 
 DI_BITS = ((0x1, "-limit"), (0x2, "+limit"), (0x4, "home"), (0x8, "interlock"),
            (1 << 16, "clamp"))  # 0x60FD; bit 16 is the clamp-closed sensor of the main drive
 DO_BITS = ((0x1, "brake"), (1 << 16, "clamp valve"))
 MACHINE_FLAG_BITS = ((0x1, "homed"), (0x2, "clamped"), (0x4, "drives enabled"),
                      (0x8, "warning"), (0x10, "fault"))
-BOOT_UP = 0
-NMT_NAMES = {BOOT_UP: "boot-up", 4: "stopped", OPERATIONAL: "operational", 127: "pre-operational"}
+NMT_NAMES = {int(state): state.label for state in NmtState}
 MODE_NAMES = {MODE_HOMING: "homing", MODE_CSP: "CSP", MODE_CSV: "CSV", MODE_CST: "CST"}
 EMCY_HISTORY = 8
 EXTENDED_KEY = 1 << 31  # extended IDs are counted apart from 11-bit ones
@@ -55,14 +61,14 @@ _WORST_BITS = tuple(frame_bits_worst_case(n) for n in range(9))
 _NOMINAL_BITS = tuple(frame_bits_nominal(n) for n in range(9))
 
 Handler = Callable[[bytes | bytearray, float], None]
-Decode = Callable[[bytes | bytearray], tuple[Any, ...]]  # raw ints of integer signals
+Decode = Callable[[bytes | bytearray], Any]  # the frame's NamedTuple
 
 
 def _names(bits: Iterable[tuple[int, str]], word: int | None) -> tuple[str, ...]:
     return () if word is None else tuple(name for bit, name in bits if word & bit)
 
 
-def _decoded(method: Callable[[tuple[Any, ...], float], None], decode: Decode) -> Handler:
+def _decoded(method: Callable[[Any, float], None], decode: Decode) -> Handler:
     """A handler that decodes the data and passes the values to ``method``."""
 
     def handle(data: bytes | bytearray, t: float) -> None:
@@ -72,21 +78,22 @@ def _decoded(method: Callable[[tuple[Any, ...], float], None], decode: Decode) -
 
 
 class _Drive:
-    """Raw values of one drive as they last arrived."""
+    """Raw values of one drive as they last arrived, by object name (None: not seen yet)."""
 
-    def __init__(self, node_id: int) -> None:
-        self.node_id = node_id
+    def __init__(self, axis: AxisSpec) -> None:
+        self.node_id = axis.node_id
+        self.axis = axis
         self.nmt: int | None = None
         self.statusword: int | None = None
-        self.position_inc: int | None = None
-        self.torque_permille: int | None = None
-        self.velocity_inc_s: int | None = None
+        self.position_actual: int | None = None
+        self.torque_actual: int | None = None
+        self.velocity_actual: int | None = None
         self.digital_inputs: int | None = None
         self.digital_outputs: int | None = None
         self.error_code: int | None = None
-        self.following_error_inc: int | None = None
-        self.mode: int | None = None
-        self.thermal_pct: int | None = None
+        self.following_error_actual: int | None = None
+        self.modes_display: int | None = None
+        self.thermal_load: int | None = None
         self.emcy: deque[EmcyEvent] = deque(maxlen=EMCY_HISTORY)
         self.emcy_count = 0
         self.last_frame_s: float | None = None
@@ -102,8 +109,9 @@ class BusModel:
         self.window_s = window_s
         self.trend_s = trend_s
         c = self.contract
-        self.sync_period_s = max(c.cycle_time_ms("SYNC"), 1) / 1e3
-        self.drives = {node: _Drive(node) for node in AXIS_SCALES}
+        self.machine = c.machine or load_machine()
+        self.sync_period_s = self.machine.bus.period_s
+        self.drives = {axis.node_id: _Drive(axis) for axis in self.machine.axes}
         status = c.db.get_message_by_name("CTRL_STATUS").get_signal_by_name("CycleStep")
         self.step_names = {int(raw): str(name) for raw, name in (status.choices or {}).items()}
         self.frames_total = 0
@@ -209,11 +217,16 @@ class BusModel:
         handlers: dict[int, Handler] = {c.codec("SYNC").frame_id: self._on_sync,
                                         c.codec("NMT").frame_id: self._on_nmt}
         for node_id, drive in self.drives.items():
-            for kind, make in (("TPDO1", self._tpdo1), ("TPDO2", self._tpdo2),
-                               ("TPDO3", self._tpdo3), ("EMCY", self._emcy),
-                               ("HEARTBEAT", self._heartbeat), ("RPDO4", self._rpdo4)):
+            for kind, make in (("EMCY", self._emcy), ("HEARTBEAT", self._heartbeat)):
                 codec = c.pdo(kind, node_id)
                 handlers[codec.frame_id] = make(drive, codec.decode)
+            for pdo in drive.axis.tpdos:
+                codec = c.pdo(f"TPDO{pdo.number}", node_id)
+                handlers[codec.frame_id] = self._tpdo(drive, codec)
+            outputs = drive.axis.rpdo_with("digital_outputs")
+            if outputs is not None:
+                codec = c.pdo(f"RPDO{outputs.number}", node_id)
+                handlers[codec.frame_id] = self._outputs(drive, codec)
         for name, method in (("CTRL_STATUS", self._on_status), ("CTRL_ASMPID", self._on_asmpid),
                              ("CTRL_TIMING", self._on_timing),
                              ("HEARTBEAT_CTRL", self._on_controller_heartbeat)):
@@ -232,52 +245,43 @@ class BusModel:
     def _on_nmt(self, data: bytes | bytearray, t: float) -> None:
         self.last_nmt_command = (data[0], data[1])
 
-    def _tpdo1(self, drive: _Drive, decode: Decode) -> Handler:
+    def _tpdo(self, drive: _Drive, codec: FrameCodec) -> Handler:
+        """Store a TPDO's objects by name; the cutting axis's velocity feeds the speed trend."""
+        decode_into, length = codec.decode_into, codec.length
+        trend = (self.trend_speed if drive.axis.cutting and "velocity_actual" in codec.field_names
+                 else None)
+        mm = drive.axis.scaling.metres_per_increment * 1e3
+
         def handle(data: bytes | bytearray, t: float) -> None:
-            drive.statusword, drive.position_inc, drive.torque_permille = decode(data)
+            if len(data) != length:
+                raise ValueError(f"{codec.name}: {len(data)} data bytes, mapped {length}")
+            decode_into(drive, data)
             drive.last_frame_s = t
+            if trend is not None and drive.velocity_actual is not None:
+                trend.append((t, drive.velocity_actual * mm))
         return handle
 
-    def _tpdo2(self, drive: _Drive, decode: Decode) -> Handler:
-        trend = self.trend_speed if drive.node_id == 1 else None
-        metre_per_inc = AXIS_SCALES[drive.node_id].metre_per_inc
-
+    def _outputs(self, drive: _Drive, codec: FrameCodec) -> Handler:
         def handle(data: bytes | bytearray, t: float) -> None:
-            velocity, drive.digital_inputs = decode(data)
-            drive.velocity_inc_s = velocity
-            drive.last_frame_s = t
-            if trend is not None:
-                trend.append((t, velocity * metre_per_inc * 1e3))
-        return handle
-
-    def _tpdo3(self, drive: _Drive, decode: Decode) -> Handler:
-        def handle(data: bytes | bytearray, t: float) -> None:
-            (drive.error_code, drive.following_error_inc, drive.mode,
-             drive.thermal_pct) = decode(data)
-            drive.last_frame_s = t
+            drive.digital_outputs = codec.decode(data).digital_outputs
         return handle
 
     def _emcy(self, drive: _Drive, decode: Decode) -> Handler:
         def handle(data: bytes | bytearray, t: float) -> None:
-            code, register, manufacturer = decode(data)
-            drive.emcy.append(EmcyEvent(t, drive.node_id, code, register, manufacturer,
-                                        emcy_meaning(code)))
+            emcy = decode(data)
+            drive.emcy.append(EmcyEvent(t, drive.node_id, emcy.error_code, emcy.error_register,
+                                        emcy.manufacturer_error, emcy_meaning(emcy.error_code)))
             drive.emcy_count += 1
             drive.last_frame_s = t
         return handle
 
     def _heartbeat(self, drive: _Drive, decode: Decode) -> Handler:
         def handle(data: bytes | bytearray, t: float) -> None:
-            (state,) = decode(data)
+            state = decode(data).nmt_state
             if state != drive.nmt:
                 self._node_state_changed(drive.node_id, state, t)
             drive.nmt = state
             drive.last_frame_s = t
-        return handle
-
-    def _rpdo4(self, drive: _Drive, decode: Decode) -> Handler:
-        def handle(data: bytes | bytearray, t: float) -> None:
-            (drive.digital_outputs,) = decode(data)
         return handle
 
     def _node_state_changed(self, node_id: int, state: int, t: float) -> None:
@@ -285,27 +289,28 @@ class BusModel:
         for expected in self.expected.values():
             if expected.node_id != node_id:
                 continue
-            if (state == BOOT_UP if expected.is_heartbeat else state != OPERATIONAL):
+            if (state == NmtState.INITIALISING if expected.is_heartbeat
+                    else state != NmtState.OPERATIONAL):
                 expected.deactivate(self.totals.get(expected.key, 0), self.sync.count, t)
                 self.dlc.pop(expected.key, None)
 
-    def _on_status(self, values: tuple[float, ...], t: float) -> None:
-        step, count, error_mm, force_kn, flags = values
-        self.step, self.cycle_count, self.machine_flags = int(step), int(count), int(flags)
-        self.tracking_error_mm, self.force_kn = error_mm, force_kn
-        self.trend_error.append((t, error_mm))
-        self.trend_force.append((t, force_kn))
+    def _on_status(self, values: Any, t: float) -> None:
+        self.step, self.cycle_count = int(values.cycle_step), int(values.cycle_count)
+        self.machine_flags = int(values.machine_flags)
+        self.tracking_error_mm = values.tracking_error
+        self.force_kn = values.cutting_force_estimate
+        self.trend_error.append((t, values.tracking_error))
+        self.trend_force.append((t, values.cutting_force_estimate))
 
-    def _on_asmpid(self, values: tuple[float, ...], t: float) -> None:
-        s, kp, ki, kd = values
-        self.asmpid = (s, kp, ki, kd)
+    def _on_asmpid(self, values: Any, t: float) -> None:
+        self.asmpid = (values.sliding_surface, values.gain_kp, values.gain_ki, values.gain_kd)
 
-    def _on_timing(self, values: tuple[float, ...], t: float) -> None:
-        p99, worst, overruns, missed = values
-        self.timing = (int(p99), int(worst), int(overruns), int(missed))
+    def _on_timing(self, values: Any, t: float) -> None:
+        self.timing = (int(values.sync_jitter_p99), int(values.sync_jitter_max),
+                       int(values.overruns), int(values.missed_tpdo))
 
-    def _on_controller_heartbeat(self, values: tuple[float, ...], t: float) -> None:
-        self.controller_nmt = int(values[0])
+    def _on_controller_heartbeat(self, values: Any, t: float) -> None:
+        self.controller_nmt = int(values.nmt_state)
 
     # ------------------------------------------------------------------------------ snapshot
     def snapshot(self, now_s: float | None = None) -> Snapshot:
@@ -342,23 +347,24 @@ class BusModel:
         )
 
     def _drive_view(self, d: _Drive, now: float | None) -> DriveView:
-        scale = AXIS_SCALES[d.node_id]
-        mm = scale.metre_per_inc * 1e3
+        scale = d.axis.scaling
+        mm = scale.metres_per_increment * 1e3
         return DriveView(
             node_id=d.node_id,
-            axis=scale.axis,
+            axis=d.axis.name,
             present=d.last_frame_s is not None,
             nmt=None if d.nmt is None else NMT_NAMES.get(d.nmt, f"0x{d.nmt:02X}"),
             state=None if d.statusword is None else state_from_statusword(d.statusword).value,
             statusword=d.statusword,
-            mode=None if d.mode is None else MODE_NAMES.get(d.mode, str(d.mode)),
-            position_mm=None if d.position_inc is None else d.position_inc * mm,
-            velocity_mm_s=None if d.velocity_inc_s is None else d.velocity_inc_s * mm,
-            torque_nm=(None if d.torque_permille is None
-                       else d.torque_permille * scale.nm_per_permille),
-            following_error_mm=(None if d.following_error_inc is None
-                                else d.following_error_inc * mm),
-            i2t_pct=d.thermal_pct,
+            mode=None if d.modes_display is None else MODE_NAMES.get(d.modes_display,
+                                                                      str(d.modes_display)),
+            position_mm=None if d.position_actual is None else d.position_actual * mm,
+            velocity_mm_s=None if d.velocity_actual is None else d.velocity_actual * mm,
+            torque_nm=(None if d.torque_actual is None
+                       else scale.permille_to_nm(d.torque_actual)),
+            following_error_mm=(None if d.following_error_actual is None
+                                else d.following_error_actual * mm),
+            i2t_pct=d.thermal_load,
             error_code=d.error_code,
             inputs=_names(DI_BITS, d.digital_inputs),
             outputs=_names(DO_BITS, d.digital_outputs),

@@ -17,7 +17,6 @@ if TYPE_CHECKING:
     from tools.dashboard_model import BusModel
 
 SYNC_PERIODS_KEPT = 5000
-OPERATIONAL = 5
 
 
 class SyncStats:

@@ -1,8 +1,9 @@
 """The dashboard's screen: rich renderables built from a :class:`Snapshot`, sized to the terminal.
 
-At 80×24 everything fits: a header line, one panel per drive, the machine and the bus panels,
-three trend lines and a compact list of the COB-IDs. More rows show more COB-IDs; 120 columns
-and more put a full per-ID table beside the panels.
+At 80×24 a two-axis machine fits: a header line, one panel per drive (two a row), the machine
+and the bus panels, three trend lines and a compact list of the COB-IDs. More rows show more
+COB-IDs (and a third axis's row); 120 columns and more put a full per-ID table beside the
+panels.
 """
 
 from __future__ import annotations
@@ -284,12 +285,15 @@ def render(snapshot: Snapshot, width: int, height: int, source: str,
     wide = width >= WIDE_TABLE_COLUMNS
     main_width = width - TABLE_WIDTH - 1 if wide else width
     half = main_width // 2
-    drives = SideBySide([(drive_panel(d), w) for d, w in
-                         zip(snapshot.drives, (half, main_width - half), strict=False)])
+    drive_rows = [SideBySide([(drive_panel(d), w) for d, w in
+                              zip(snapshot.drives[i:i + 2], (half, main_width - half),
+                                  strict=False)])
+                  for i in range(0, len(snapshot.drives), 2)]  # two drives a row
     middle = SideBySide([(machine_panel(snapshot.machine), half),
                          (bus_panel(snapshot.bus, lost), main_width - half)])
-    used = 1 + PANEL_ROWS_DRIVE + PANEL_ROWS_MACHINE + 3
-    parts: list[RenderableType] = [drives, middle, *trend_lines(snapshot.trends, main_width)]
+    used = 1 + PANEL_ROWS_DRIVE * len(drive_rows) + PANEL_ROWS_MACHINE + 3
+    parts: list[RenderableType] = [*drive_rows, middle,
+                                   *trend_lines(snapshot.trends, main_width)]
     if not wide:
         parts.extend(frame_list(snapshot.bus.rows, width, height - used))
         return Group(header(snapshot, source, silent_s, error), *parts)

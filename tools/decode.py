@@ -13,7 +13,8 @@ Two layouts (``--format``):
 ``frame``; error frames are ``error frame``; a frame shorter than its DBC length is not decoded and
 says so in ``note``. Values are the DBC's physical values (drive units: inc, inc/s, per-mille).
 
-The SI scaling of the drive signals is :data:`AXIS_SCALES` (from the DBC comments of each axis).
+The SI scaling of the drive signals is each axis's factor group in the machine description
+(``--machine``; a ``--dbc`` file alone has none).
 """
 
 from __future__ import annotations
@@ -29,62 +30,39 @@ from typing import IO, Final
 import can
 from rich.console import Console
 
-from dbc import CodecError, Contract, ContractError, Number, load_contract
+from dbc import CodecError, Contract, ContractError, Number, contract_for, load_contract
+from dbc.objects import OBJECTS
+from tools.args import add_machine_options
 from tools.log_io import ToolError, read_log
 
-
-@dataclass(frozen=True)
-class AxisScale:
-    """How one axis's drive units map to SI, as the DBC comments state them.
-
-    Attributes:
-        axis: Axis name.
-        metre_per_inc: Ram (or lift) travel per encoder increment, m.
-        rated_torque_nm: Rated torque 0x6076, the base of the per-mille torque values, N·m.
-    """
-
-    axis: str
-    metre_per_inc: float
-    rated_torque_nm: float
-
-    @property
-    def nm_per_permille(self) -> float:
-        """Torque of one per-mille of rated torque, N·m."""
-        return self.rated_torque_nm / 1000.0
-
-
-#: SI scaling per node-ID: main axis 5 mm per motor rev at 1,000,000 inc/rev, 75 N·m rated;
-#: lift 20 mm per rev direct, 22 N·m rated (the DBC comments of TPDO1/TPDO2 of each node).
-AXIS_SCALES: Final[dict[int, AxisScale]] = {
-    1: AxisScale("main", 5e-9, 75.0),
-    2: AxisScale("lift", 2e-8, 22.0),
-}
-
-_POSITION_SIGNALS: Final = ("PositionActual", "TargetPosition", "FollowingErrorActual")
-_VELOCITY_SIGNALS: Final = ("VelocityActual", "TargetVelocity")
-_TORQUE_SIGNALS: Final = ("TorqueActual", "TargetTorque")
 _CONTROLLER_SI: Final[dict[tuple[str, str], tuple[float, str]]] = {
     ("CTRL_STATUS", "TrackingError"): (1e-3, "m"),
     ("CTRL_STATUS", "CuttingForceEstimate"): (1e3, "N"),
 }
+_QUANTITY_BY_SIGNAL: Final = {obj.signal: obj.quantity for obj in OBJECTS if obj.quantity}
 
 
-def si_factor(frame: str, signal: str) -> tuple[float, str] | None:
-    """Factor from the DBC's physical value to SI, and the SI unit; None if it has none."""
+def si_factor(contract: Contract, frame: str, signal: str) -> tuple[float, str] | None:
+    """Factor from the DBC's physical value to SI, and the SI unit; None if it has none.
+
+    Drive signals scale through their axis's factor group in the contract's machine
+    description; a contract read from a DBC file alone has no SI scaling for them.
+    """
     controller = _CONTROLLER_SI.get((frame, signal))
     if controller is not None:
         return controller
     node_id = _node_of(frame)
-    scale = AXIS_SCALES.get(node_id) if node_id is not None else None
-    if scale is None:
+    machine = contract.machine
+    axis = machine.axis_of_node(node_id) if machine is not None and node_id is not None else None
+    quantity = _QUANTITY_BY_SIGNAL.get(signal)
+    if axis is None or quantity is None:
         return None
-    if signal in _POSITION_SIGNALS:
-        return scale.metre_per_inc, "m"
-    if signal in _VELOCITY_SIGNALS:
-        return scale.metre_per_inc, "m/s"
-    if signal in _TORQUE_SIGNALS:
-        return scale.nm_per_permille, "N*m"
-    return None
+    scaling = axis.scaling
+    if quantity == "position":
+        return scaling.metres_per_increment, "m"
+    if quantity == "velocity":
+        return scaling.metres_per_increment, "m/s"
+    return scaling.rated_torque_nm / 1000.0, "N*m"
 
 
 def _node_of(frame: str) -> int | None:
@@ -152,7 +130,7 @@ def wide_columns(contract: Contract, si: bool) -> list[str]:
     for codec in contract.codecs:
         for name in codec.signal_names:
             columns.append(f"{codec.name}.{name}")
-            factor = si_factor(codec.name, name) if si else None
+            factor = si_factor(contract, codec.name, name) if si else None
             if factor is not None:
                 columns.append(f"{codec.name}.{name}[{factor[1]}]")
     return columns
@@ -172,7 +150,7 @@ def write_csv(frames: Iterable[DecodedFrame], out: IO[str], contract: Contract,
                    frame.data.hex().upper(), frame.note] + [""] * (len(columns) - 6)
             for name, value in frame.signals:
                 row[position[f"{frame.frame}.{name}"]] = _text(value)
-                factor = si_factor(frame.frame, name) if si else None
+                factor = si_factor(contract, frame.frame, name) if si else None
                 if factor is not None:
                     row[position[f"{frame.frame}.{name}[{factor[1]}]"]] = repr(value * factor[0])
             writer.writerow(row)
@@ -187,7 +165,7 @@ def write_csv(frames: Iterable[DecodedFrame], out: IO[str], contract: Contract,
             writer.writerow([*head, "", frame.data.hex().upper(), frame.note or "raw"])
         for name, value in frame.signals:
             writer.writerow([*head, name, _text(value), units[(frame.frame, name)]])
-            factor = si_factor(frame.frame, name) if si else None
+            factor = si_factor(contract, frame.frame, name) if si else None
             if factor is not None:
                 writer.writerow([*head, f"{name}[{factor[1]}]", repr(value * factor[0]),
                                  factor[1]])
@@ -201,15 +179,28 @@ def _units(contract: Contract, frame: str) -> list[str]:
     return [by_name[name] for name in contract.codec(frame).signal_names]
 
 
+def contract_of(dbc: Path | None, machine: Path | None) -> Contract:
+    """The contract of ``--dbc`` (a DBC file) or else of ``--machine`` (default: the paper's).
+
+    Raises:
+        ContractError: the file cannot be read (DescriptionError for a description).
+    """
+    if dbc is not None:
+        return load_contract(dbc)
+    from dbc import load_machine
+
+    return contract_for(load_machine(machine))
+
+
 def decode_log(log: Path, out: IO[str], dbc: Path | None = None, layout: str = "wide",
-               si: bool = False) -> int:
+               si: bool = False, machine: Path | None = None) -> int:
     """Decode a log file into CSV; return the number of frames.
 
     Raises:
         LogError: The log cannot be read.
-        ContractError: The DBC cannot be read.
+        ContractError: The DBC or the machine description cannot be read.
     """
-    contract = load_contract(dbc)
+    contract = contract_of(dbc, machine)
     return write_csv(decode_frames(read_log(log), contract), out, contract, layout, si)
 
 
@@ -228,14 +219,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         help="wide: one row per frame (default); long: one row per signal")
     parser.add_argument("--si", action="store_true",
                         help="also give positions, velocities, torques and forces in SI units")
-    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the contract)")
+    parser.add_argument("--dbc", type=Path, default=None,
+                        help="DBC file (default: the machine description's; no SI scaling)")
+    add_machine_options(parser, variants=False)
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
     """Decode the log; 2 if the log or the DBC cannot be read."""
     try:
-        contract = load_contract(args.dbc)
+        contract = contract_of(args.dbc, args.machine)
         frames = decode_frames(read_log(args.log), contract)
         if args.output is None:
             count = write_csv(frames, sys.stdout, contract, args.format, args.si)

@@ -1,8 +1,10 @@
-"""``broach emulate``: both emulated drives in real time on a CAN bus until stopped.
+"""``broach emulate``: the machine's emulated drives in real time on a CAN bus until stopped.
 
-Node 1 (main, with a workpiece to cut) and node 2 (lift) answer any CANopen master on the bus
-(``broach control``, a real controller, canopen's tools); SIGINT or SIGTERM stops them
-cleanly. ``--summary`` writes the drives' states, EMCYs and service figures as JSON.
+One drive per axis of the machine description (the paper's: node 1 main, with a workpiece to
+cut, and node 2 lift), booting as a real drive ships (factory PDO mappings, no SYNC watchdog),
+answers any CANopen master on the bus (``broach control``, a real controller, canopen's
+tools); SIGINT or SIGTERM stops them cleanly. ``--summary`` writes the drives' states, EMCYs
+and service figures as JSON.
 """
 
 from __future__ import annotations
@@ -22,14 +24,22 @@ import can
 from rich.console import Console
 from rich.table import Table
 
+from dbc import DescriptionError
 from drive_emulator.attach import EmulatorConfig, attach, default_drives
-from tools.args import positive_float, seed
+from tools.args import add_machine_options, machine_from_args, positive_float, seed
 from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
 from tools.procs import die_with_parent
 from transports.clock import RealtimeGrant
 
 STOP_SIGNALS: Final = {signal.SIGINT, signal.SIGTERM}
 DEFAULT_PRIORITY: Final = 70
+
+
+def default_parameter_dir() -> Path:
+    """Where ``broach emulate`` keeps stored parameters by default: the user's state
+    directory (``$XDG_STATE_HOME/broach/drives``, else ``~/.local/state/broach/drives``)."""
+    state = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(state) / "broach" / "drives"
 
 
 def add_realtime_options(parser: argparse.ArgumentParser, default_priority: int) -> None:
@@ -49,22 +59,27 @@ def add_realtime_options(parser: argparse.ArgumentParser, default_priority: int)
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``emulate`` to the ``broach`` subcommands."""
     parser = sub.add_parser(
-        "emulate", help="run both emulated drives in real time on a CAN bus until stopped",
-        description="Run the emulated main (node 1) and lift (node 2) drives against the wall "
-        "clock on a CAN bus (vcan0, can0, unixcan...) until SIGINT or SIGTERM.",
+        "emulate", help="run the machine's emulated drives in real time on a CAN bus",
+        description="Run one emulated drive per axis of the machine description (default: "
+        "main, node 1, and lift, node 2) against the wall clock on a CAN bus (vcan0, can0, "
+        "unixcan...) until SIGINT or SIGTERM.",
     )
     add_bus_options(parser)
+    add_machine_options(parser)
     parser.add_argument("--seed", type=seed, default=1,
                         help="seed of the workpiece's per-tooth scatter (default 1)")
     parser.add_argument("--material-factor", type=positive_float("material-factor", 3.0),
                         default=1.0, help="workpiece material factor Kw (default 1.0)")
-    parser.add_argument("--no-lift", action="store_true", help="emulate the main drive only")
     parser.add_argument("--sync-loss-factor", type=positive_float("sync-loss-factor", 1000.0),
                         default=None, metavar="F",
                         help="SYNC missing for F cycle periods (0x1006) is SYNC loss "
                         "(default: the drives' own, 3)")
     parser.add_argument("--service-period-us", type=int, default=200,
                         help="service the drives at least this often, µs (default 200)")
+    parser.add_argument("--parameter-dir", type=Path, default=None, metavar="DIR",
+                        help="where the drives keep the parameters a master stores (0x1010), "
+                        "one node-<id>.json each; they survive a restart (default: "
+                        f"{default_parameter_dir()})")
     add_realtime_options(parser, DEFAULT_PRIORITY)
     parser.set_defaults(handler=run)
 
@@ -76,14 +91,26 @@ def run(args: argparse.Namespace, console: Console) -> int:
     if not 10 <= args.service_period_us <= 1000:
         console.print(f"[red]--service-period-us must be 10..1000, got {args.service_period_us}")
         return 2
-    drives = default_drives(args.seed, args.material_factor)
+    try:
+        drives = default_drives(args.seed, args.material_factor, machine_from_args(args))
+    except (DescriptionError, ValueError) as exc:
+        console.print(f"[red]{exc}")
+        return 2
+    parameter_dir = args.parameter_dir or default_parameter_dir()
+    try:
+        parameter_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError as exc:
+        console.print(f"[red]--parameter-dir {parameter_dir}: {exc.strerror or exc}")
+        return 2
+    drives = tuple(replace(cfg, parameter_file=parameter_dir / f"node-{cfg.node_id}.json")
+                   for cfg in drives)
     if args.sync_loss_factor is not None:
         if args.sync_loss_factor < 1.5:
             console.print(f"[red]--sync-loss-factor must be >= 1.5, got {args.sync_loss_factor}")
             return 2
         drives = tuple(replace(cfg, sync_loss_factor=args.sync_loss_factor) for cfg in drives)
     config = EmulatorConfig(
-        drives=drives[:1] if args.no_lift else drives,
+        drives=drives,
         service_period_ns=args.service_period_us * 1000,
         priority=None if args.no_rt else args.priority,
         cpus=tuple(args.cpu) if args.cpu else None, manage_gc=True,
@@ -106,8 +133,8 @@ def run(args: argparse.Namespace, console: Console) -> int:
         emulator.start()
         try:
             nodes = ", ".join(f"node {cfg.node_id}" for cfg in config.drives)
-            console.print(f"emulating {nodes} on {where} (pid {os.getpid()}); "
-                          "Ctrl-C or SIGTERM stops")
+            console.print(f"emulating {nodes} on {where} (pid {os.getpid()}); stored "
+                          f"parameters in {parameter_dir}; Ctrl-C or SIGTERM stops")
             if args.ready_file is not None:
                 args.ready_file.write_text(f"{os.getpid()}\n")
             signal.sigwait(STOP_SIGNALS)

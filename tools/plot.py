@@ -7,7 +7,7 @@ Figures (file name: content):
 - ``torque_power.png``: motor torque (actual and commanded) and mechanical power;
 - ``tracking_error.png``: the firmware's tracking error and the true ram deviation;
 - ``asmpid_gains.png``: sliding surface and adapted KP, KI, KD over the cycle;
-- ``lift.png``: every ``lift_*`` column that is not all zero, when the trace has any.
+- ``<axis>.png``: for every other axis of the machine (the lift), its ``<axis>_*`` columns.
 
 Columns a trace does not have are left out; a figure with none of its columns is not drawn.
 Figures are drawn with matplotlib's Agg canvas (no display, no global backend switch).
@@ -29,8 +29,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.console import Console
 
-from tools.decode import AXIS_SCALES
-from tools.trace import STEP_CODES
+from tools.trace import AXIS_COLUMNS, load_columns
 
 Array = npt.NDArray[np.float64]
 Columns = Mapping[str, Array]
@@ -41,7 +40,7 @@ UNIT_SUFFIXES = (("_mm_s", "mm/s"), ("_rad_s", "rad/s"), ("_permille", "‰"), (
                  ("_nm", "N·m"), ("_kn", "kN"), ("_n", "N"), ("_kw", "kW"), ("_s", "s"))
 QUANTITIES = {"mm": "position", "mm/s": "velocity", "N·m": "torque", "rad/s": "speed",
               "‰": "torque", "N": "force", "kN": "force", "kW": "power"}
-SHADED_PHASES = (("cut", "#fde2c8"), ("return", "#d6e6f5"))
+SHADED_PHASES = (("cut", "cut_step", "#fde2c8"), ("return", "return_step", "#d6e6f5"))
 
 
 class PlotError(Exception):
@@ -58,8 +57,7 @@ def load_trace(run_dir: Path) -> dict[str, Array]:
     if not path.is_file():
         raise PlotError(f"{run_dir}: no trace.npz (is it a bench run folder?)")
     try:
-        with np.load(path) as archive:
-            return {name: np.asarray(archive[name], dtype=float) for name in archive.files}
+        return load_columns(path)
     except (OSError, ValueError) as exc:
         raise PlotError(f"cannot read {path}: {exc}") from exc
 
@@ -75,8 +73,10 @@ def _shade_phases(ax: Axes, columns: Columns) -> None:
     if "phase" not in columns or "t_s" not in columns:
         return
     t, phase = columns["t_s"], columns["phase"]
-    for name, colour in SHADED_PHASES:
-        inside = np.flatnonzero(phase == STEP_CODES[name])
+    for name, code, colour in SHADED_PHASES:
+        if code not in columns:
+            continue
+        inside = np.flatnonzero(phase == float(columns[code]))
         if inside.size:
             ax.axvspan(t[inside[0]], t[inside[-1]], color=colour, alpha=0.6, lw=0,
                        label=f"{name} step", zorder=0)
@@ -144,10 +144,8 @@ def force(c: Columns) -> Figure:
 def torque_power(c: Columns) -> Figure:
     """Motor torque (actual, commanded) and mechanical power."""
     fig, (torque, power) = _figure("Main motor torque and power", 2)
-    command = c.get("torque_command_permille")
-    nm_per_permille = AXIS_SCALES[1].nm_per_permille
     _lines(torque, c, [("motor torque", c.get("motor_torque_nm")),
-                       ("torque command", None if command is None else command * nm_per_permille)],
+                       ("torque command", c.get("torque_command_nm"))],
            "a) motor torque", "torque [N·m]")
     tq, speed = c.get("motor_torque_nm"), c.get("motor_speed_rad_s")
     power_kw = None if tq is None or speed is None else tq * speed / 1e3
@@ -178,21 +176,28 @@ def asmpid_gains(c: Columns) -> Figure:
     return fig
 
 
-def lift(c: Columns) -> Figure | None:
-    """Every ``lift_*`` column, one axis per unit; None without lift columns."""
+def axis_names(c: Columns) -> list[str]:
+    """The axes whose per-axis columns the trace holds (``<axis>_ref_position_mm``...)."""
+    suffix = f"_{AXIS_COLUMNS[0]}"
+    return [name.removesuffix(suffix) for name in c if name.endswith(suffix)]
+
+
+def axis_figure(c: Columns, axis: str) -> Figure | None:
+    """Every ``<axis>_*`` column, one plot per unit; None when all are zero."""
     groups: dict[str, list[str]] = {}
-    for name in sorted(c):
-        if name.startswith("lift_") and np.any(c[name] != 0):  # all zero: no lift in the run
+    for column in AXIS_COLUMNS:
+        name = f"{axis}_{column}"
+        if name in c and np.any(c[name] != 0):
             groups.setdefault(_unit_of(name), []).append(name)
     if not groups:
         return None
     order = list(QUANTITIES)
     units = sorted(groups, key=lambda unit: order.index(unit) if unit in order else len(order))
-    fig, axes = _figure("Lift axis", len(units))
+    fig, axes = _figure(f"{axis} axis", len(units))
     for ax, unit in zip(axes, units, strict=True):
         quantity = QUANTITIES.get(unit, "value")
-        _lines(ax, c, [(name.removeprefix("lift_"), c[name]) for name in groups[unit]],
-               f"lift {quantity}", f"{quantity} [{unit}]")
+        _lines(ax, c, [(name.removeprefix(f"{axis}_"), c[name]) for name in groups[unit]],
+               f"{axis} {quantity}", f"{quantity} [{unit}]")
     return fig
 
 
@@ -203,10 +208,17 @@ def build_figures(columns: Columns) -> dict[str, Figure]:
         return figures
     for stem, make in (("position_velocity", position_velocity), ("force", force),
                        ("torque_power", torque_power), ("tracking_error", tracking_error),
-                       ("asmpid_gains", asmpid_gains), ("lift", lift)):
+                       ("asmpid_gains", asmpid_gains)):
         fig = make(columns)
         if fig is not None and any(ax.lines for ax in fig.axes):
             figures[stem] = fig
+    cutting = columns.get("cutting_axis_index")
+    for index, axis in enumerate(axis_names(columns)):
+        if cutting is not None and index == int(cutting):
+            continue  # the figures above are the cutting axis's
+        axis_fig = axis_figure(columns, axis)
+        if axis_fig is not None and any(ax.lines for ax in axis_fig.axes):
+            figures[axis] = axis_fig
     return figures
 
 

@@ -1,12 +1,14 @@
-"""``broach bench --realtime``: emulator and firmware as separate processes at 1 kHz.
+"""``broach bench --realtime``: emulator and firmware as separate processes at the SYNC rate.
 
 A session puts the CAN log recorder on the bus (a thread of this process), starts
-``broach emulate`` and waits until its drives are up, then starts ``broach control`` (and
+``broach emulate`` and waits until its drives are up (unless the drives are external: real
+ones, or an emulator started elsewhere), then starts ``broach control`` (and
 ``broach dashboard`` when asked and available), all children in one process group that dies
-with this process. It runs until the firmware ends (N machine cycles done, a fault, its
-``--duration``) or it is stopped, then tears down in order (firmware, emulator, the rest),
-removes the ``unixcan`` sockets it leaves, and writes ``summary.json`` from the children's
-summaries and the CAN log.
+with this process. Both programs get the session's machine description and firmware
+configuration as files in the run folder (``machine.toml``, ``firmware.toml``). It runs until
+the firmware ends (N machine cycles done, a fault, its ``--duration``) or it is stopped, then
+tears down in order (firmware, emulator, the rest), removes the ``unixcan`` sockets it
+leaves, and writes ``summary.json`` from the children's summaries and the CAN log.
 
 The bus is ``--interface/--channel`` when given, else SocketCAN ``vcan0`` when the machine
 has it, else the cross-process ``unixcan`` bus on a channel of its own, with the Unix
@@ -24,7 +26,7 @@ import signal
 import subprocess
 import sys
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -33,7 +35,12 @@ from typing import Any, Final
 import can
 from rich.console import Console
 
-from tools.args import rpdo_deadline_ms
+from controller_fw.config import FirmwareConfig
+from controller_fw.config_file import dump_config
+from controller_fw.errors import FirmwareError
+from dbc import MachineDescription, load_machine
+from dbc.machine_file import dump_machine
+from tools.args import config_from_args, machine_from_args, rpdo_deadline_ms
 from tools.procs import (
     MachineLock,
     ProcessGroup,
@@ -47,6 +54,8 @@ from tools.realtime_summary import print_summary, session_summary
 from transports.unixcan import default_directory
 
 SESSION_QLEN: Final = 256
+MACHINE_FILE: Final = "machine.toml"
+CONFIG_FILE: Final = "firmware.toml"
 READY_TIMEOUT_S: Final = 60.0
 FIRMWARE_STOP_TIMEOUT_S: Final = 10.0
 CHILD_STOP_TIMEOUT_S: Final = 5.0
@@ -65,18 +74,21 @@ class SessionOptions:
         out_dir: run folder: can.log, summary.json, each child's summary and output.
         interface: python-can interface; None picks vcan0 or unixcan.
         channel: channel on that interface; None: vcan0, or a fresh unixcan channel.
-        cycles: machine cycles the firmware runs (0: until stopped).
-        stroke_mm, cut_speed_mm_s, return_speed_mm_s: overrides of the firmware's stroke.
-        seed, material_factor: the workpiece of the emulated main drive.
-        config_path: firmware configuration (TOML) for ``broach control --config``.
-        no_lift: main stroke only, no lift drive.
+        machine: the machine both programs run (written to ``machine.toml`` in the run
+            folder and given to both as ``--machine``).
+        firmware: the firmware configuration (written to ``firmware.toml``, given to the
+            firmware as ``--config``); its ``cycles`` are the machine cycles it runs (0: until
+            stopped).
+        external_drives: the drives are on the bus already (real ones, or an emulator
+            started elsewhere): no emulator is started.
+        seed, material_factor: the workpiece of the emulated cutting axis.
         duration_s: the firmware quick-stops and ends after this long.
         dashboard: also start ``broach dashboard`` on the bus, in this terminal.
         log_formats: CAN log suffixes (``.log``, ``.blf``).
         sync_loss_factor: the drives' SYNC-loss detection in cycle periods (None: theirs, 3).
         max_overruns: consecutive missed deadlines that fault the firmware (None: its 10).
         rpdo_deadline_ms: the drives' RPDO deadline the firmware configures (None: its 10).
-        feedback_loss_cycles: cycles without a drive's TPDO1 that stop the machine (None: the
+        feedback_loss_cycles: cycles without a drive's cyclic TPDO that stop the machine (None: the
             firmware configuration's, 10).
             These four defaults (20 periods) tolerate the stalls of several ms a shared
             virtual machine's host causes, which would otherwise stop the machine.
@@ -88,14 +100,11 @@ class SessionOptions:
     out_dir: Path
     interface: str | None = None
     channel: str | None = None
-    cycles: int = 1
-    stroke_mm: float | None = None
-    cut_speed_mm_s: float | None = None
-    return_speed_mm_s: float | None = None
+    machine: MachineDescription = field(default_factory=load_machine)
+    firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
+    external_drives: bool = False
     seed: int = 1
     material_factor: float = 1.0
-    config_path: Path | None = None
-    no_lift: bool = False
     duration_s: float | None = None
     dashboard: bool = False
     log_formats: tuple[str, ...] = (".log",)
@@ -156,6 +165,8 @@ class RealtimeSession:
                 self.notes.append(f"waited {waited_s:.0f} s for another real-time session")
         for name in ("emulator.json", "firmware.json", "emulator.ready", "summary.json"):
             self._path(name).unlink(missing_ok=True)
+        self._path(MACHINE_FILE).write_text(dump_machine(opts.machine), encoding="utf-8")
+        self._path(CONFIG_FILE).write_text(dump_config(opts.firmware), encoding="utf-8")
         if self.interface == "unixcan":
             self.qlen = raise_unix_dgram_qlen(SESSION_QLEN)
             self.notes.append(self.qlen.note)
@@ -167,9 +178,10 @@ class RealtimeSession:
                                        for suffix in opts.log_formats]
         self.recorder = BusRecorder(self.bus, writers).start()
         parent = ("--parent-pid", str(os.getpid()))
-        self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
-                         output=self._path("emulator.out"))
-        self._wait_ready()
+        if not opts.external_drives:
+            self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
+                             output=self._path("emulator.out"))
+            self._wait_ready()
         self.group.spawn("firmware", self._cli("control", *parent, *self._control_args()),
                          output=self._path("firmware.out"))
         if opts.dashboard:
@@ -179,26 +191,21 @@ class RealtimeSession:
     def _emulate_args(self) -> list[str]:
         opts = self.options
         args = ["--seed", str(opts.seed), "--material-factor", repr(opts.material_factor),
+                "--machine", str(self._path(MACHINE_FILE)),
+                "--parameter-dir", str(self._path("parameters")),
                 "--summary", str(self._path("emulator.json")),
                 "--ready-file", str(self._path("emulator.ready"))]
-        if opts.no_lift:
-            args.append("--no-lift")
         if opts.sync_loss_factor is not None:
             args += ["--sync-loss-factor", repr(opts.sync_loss_factor)]
         return [*args, *opts.emulate_args]
 
     def _control_args(self) -> list[str]:
         opts = self.options
-        args = ["--cycles", str(opts.cycles), "--summary", str(self._path("firmware.json"))]
-        for flag, value in (("--stroke-mm", opts.stroke_mm), ("--cut-speed", opts.cut_speed_mm_s),
-                            ("--return-speed", opts.return_speed_mm_s),
-                            ("--duration", opts.duration_s)):
-            if value is not None:
-                args += [flag, repr(value)]
-        if opts.config_path is not None:
-            args += ["--config", str(opts.config_path)]
-        if opts.no_lift:
-            args.append("--no-lift")
+        args = ["--summary", str(self._path("firmware.json")),
+                "--machine", str(self._path(MACHINE_FILE)),
+                "--config", str(self._path(CONFIG_FILE))]
+        if opts.duration_s is not None:
+            args += ["--duration", repr(opts.duration_s)]
         if opts.max_overruns is not None:
             args += ["--max-overruns", str(opts.max_overruns)]
         if opts.rpdo_deadline_ms is not None:
@@ -341,7 +348,7 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
     """``--realtime`` and its bus and dashboard options, for ``broach bench``."""
     group = parser.add_argument_group("real time (--realtime)")
     group.add_argument("--realtime", action="store_true",
-                       help="run emulator and firmware as separate processes at 1 kHz "
+                       help="run emulator and firmware as separate processes at the SYNC rate "
                        "against the wall clock (--duration is then wall time)")
     group.add_argument("--interface", default=None,
                        help="python-can interface (default: socketcan on vcan0 if present, "
@@ -359,7 +366,7 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
                        help="drives: no RPDO for MS ms is an RPDO timeout (default 20, as "
                        "--max-overruns; the firmware's own is 10)")
     group.add_argument("--feedback-loss-cycles", type=int, default=20, metavar="N",
-                       help="firmware: N cycles without a drive's TPDO1 stop the machine "
+                       help="firmware: N cycles without a drive's cyclic TPDO stop the machine "
                        "(default 20; its own is 10)")
 
 
@@ -371,11 +378,15 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
     formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
     out_dir = args.out or Path("runs") / f"bench-rt-{datetime.now():%Y%m%d-%H%M%S}"
     interface, channel = choose_bus(args.interface, args.channel)
+    try:
+        machine = machine_from_args(args)
+        firmware = replace(config_from_args(args), cycles=args.cycles)
+    except (ValueError, FirmwareError) as exc:  # DescriptionError, ConfigError: named
+        console.print(f"[red]{exc}")
+        return 2
     options = SessionOptions(
-        out_dir=out_dir, interface=interface, channel=channel, cycles=args.cycles,
-        stroke_mm=args.stroke_mm, cut_speed_mm_s=args.cut_speed,
-        return_speed_mm_s=args.return_speed, seed=args.seed,
-        material_factor=args.material_factor, no_lift=getattr(args, "stroke_only", False),
+        out_dir=out_dir, interface=interface, channel=channel, machine=machine,
+        firmware=firmware, seed=args.seed, material_factor=args.material_factor,
         duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
         sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
         rpdo_deadline_ms=args.rpdo_deadline_ms, feedback_loss_cycles=args.feedback_loss_cycles,

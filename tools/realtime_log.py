@@ -3,7 +3,7 @@
 :class:`BusRecorder` reads one bus and hands every frame to python-can writers
 (``can.Logger``), and lets the session wait for a frame that satisfies a condition.
 
-:func:`axis_moves_from_log` measures an axis's moves from nothing but its TPDO1 positions and
+:func:`axis_moves_from_log` measures an axis's moves from nothing but its cyclic TPDO positions and
 their timestamps in a CAN log, as one would on a real machine: the longest move up and the
 longest move down, each with its mean speed on the constant-speed plateau (a least-squares
 slope of position over time, the acceleration ends trimmed) and its speed ripple.
@@ -24,6 +24,8 @@ from typing import Any, Final
 import can
 import numpy as np
 
+from dbc import AxisSpec, MachineDescription, contract_for
+from dbc.codec import FrameCodec
 from tools.log_io import read_log
 from transports.clock import enter_realtime
 
@@ -206,15 +208,16 @@ class Move:
         return dict(vars(self))
 
 
-def tpdo1_positions(frames: Iterable[can.Message], node_id: int) -> tuple[Any, Any]:
-    """Timestamps (s) and raw positions (increments) of a drive's TPDO1 frames."""
-    cob_id = 0x180 + node_id
+def feedback_positions(frames: Iterable[can.Message], codec: FrameCodec) -> tuple[Any, Any]:
+    """Timestamps (s) and positions (increments) of a drive's cyclic feedback frames (the
+    codec of the TPDO that maps ``position_actual``)."""
     times: list[float] = []
     positions: list[int] = []
+    frame_id, length, decode = codec.frame_id, codec.length, codec.decode
     for msg in frames:
-        if msg.arbitration_id == cob_id and len(msg.data) >= 6 and not msg.is_error_frame:
+        if msg.arbitration_id == frame_id and len(msg.data) == length and not msg.is_error_frame:
             times.append(msg.timestamp)
-            positions.append(int.from_bytes(msg.data[2:6], "little", signed=True))
+            positions.append(decode(msg.data).position_actual)
     return np.asarray(times, dtype=float), np.asarray(positions, dtype=float)
 
 
@@ -265,7 +268,11 @@ def axis_moves(t_s: Any, position_mm: Any) -> dict[str, Move]:
     return moves
 
 
-def axis_moves_from_log(path: Path, node_id: int, mm_per_increment: float) -> dict[str, Move]:
-    """The longest moves up and down of drive ``node_id`` in the CAN log at ``path``."""
-    t_s, position_inc = tpdo1_positions(read_log(path), node_id)
-    return axis_moves(t_s, position_inc * mm_per_increment)
+def axis_moves_from_log(path: Path, machine: MachineDescription, axis: AxisSpec
+                        ) -> dict[str, Move]:
+    """The longest moves up and down of ``axis`` in the CAN log at ``path``."""
+    pdo = axis.feedback_pdo
+    assert pdo is not None  # the description checks it
+    codec = contract_for(machine).pdo(f"TPDO{pdo.number}", axis.node_id)
+    t_s, position_inc = feedback_positions(read_log(path), codec)
+    return axis_moves(t_s, position_inc * axis.scaling.metres_per_increment * 1e3)

@@ -2,7 +2,8 @@
 
 The summary joins what each part wrote: the firmware's figures and the loop's timing
 (``firmware.json``), the drives' states and EMCYs (``emulator.json``), the speeds measured
-from the main drive's TPDO1 positions in the CAN log, and what the system permitted.
+from the cutting axis's cyclic feedback positions in the CAN log, and what the system
+permitted.
 An EMCY counts as a fault of the run when the drive sent it before the controller's loop
 ended; those after it (the drives noticing the controller is gone) are listed apart.
 """
@@ -17,15 +18,16 @@ from typing import TYPE_CHECKING, Any, Final
 from rich.console import Console
 from rich.table import Table
 
-from controller_fw.units import MAIN_AXIS_SCALING
-from tools.log_io import ToolError
+from dbc import MachineDescription, contract_for
+from dbc.cia301 import SYNC_COB_ID
+from dbc.emcy import emcy_meaning
+from tools.log_io import ToolError, read_log
 from tools.procs import vcan0_present
 from tools.realtime_log import axis_moves_from_log
 
 if TYPE_CHECKING:
     from tools.realtime_bench import RealtimeSession
 
-MAIN_NODE: Final = 1
 TIMING_KEYS: Final = (
     "cycles", "deadlines", "overruns", "missed_deadline_rate", "missed_tpdo_cycles",
     "sync_jitter_p50_us", "sync_jitter_p99_us", "sync_jitter_p999_us", "sync_jitter_max_us",
@@ -42,13 +44,6 @@ def _load(path: Path) -> dict[str, Any] | None:
     return loaded
 
 
-def _main_mm_per_increment(firmware: dict[str, Any] | None) -> float:
-    for drive in (firmware or {}).get("drives", []):
-        if drive.get("node_id") == MAIN_NODE and drive.get("mm_per_increment"):
-            return float(drive["mm_per_increment"])
-    return MAIN_AXIS_SCALING.metres_per_increment * 1e3
-
-
 def _emcy(emulator: dict[str, Any] | None, end_ns: int | None) -> tuple[list[str], list[str]]:
     during: list[str] = []
     after: list[str] = []
@@ -59,6 +54,40 @@ def _emcy(emulator: dict[str, Any] | None, end_ns: int | None) -> tuple[list[str
             text = f"node {drive['node_id']} EMCY 0x{entry['code']:04X} {entry['meaning']}"
             late = end_ns is not None and entry["monotonic_ns"] > end_ns
             (after if late else during).append(text)
+    return during, after
+
+
+def _emcy_from_log(log_path: Path, machine: MachineDescription,
+                   wall_s: float | None) -> tuple[list[str], list[str]]:
+    """The EMCYs of external drives as the CAN log has them: those sent while the
+    controller's loop ran, and those after it (the log's clock is the bus's, so the end is the
+    loop's length after its first SYNC)."""
+    during: list[str] = []
+    after: list[str] = []
+    if not log_path.exists():
+        return during, after
+    contract = contract_for(machine)
+    codecs = {codec.frame_id: (axis.node_id, codec) for axis in machine.axes
+              for codec in (contract.pdo("EMCY", axis.node_id),)}
+    first_sync_s: float | None = None
+    try:
+        frames = list(read_log(log_path))
+    except ToolError:
+        return during, after
+    for msg in frames:
+        if msg.arbitration_id == SYNC_COB_ID and first_sync_s is None:
+            first_sync_s = msg.timestamp
+        found = codecs.get(msg.arbitration_id)
+        if found is None or len(msg.data) != found[1].length:
+            continue
+        node_id, codec = found
+        code = codec.decode(msg.data).error_code
+        if code == 0:
+            continue
+        text = f"node {node_id} EMCY 0x{code:04X} {emcy_meaning(code)}"
+        late = (wall_s is not None and first_sync_s is not None
+                and msg.timestamp - first_sync_s > wall_s)
+        (after if late else during).append(text)
     return during, after
 
 
@@ -75,21 +104,27 @@ def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[
         faults.append("the firmware wrote no summary (it did not end by itself)")
     elif firmware["phase"] == "fault":
         faults.append(f"firmware: {firmware['fault']}")
-    if emulator is None:
+    external = session.options.external_drives
+    if emulator is None and not external:
         faults.append("the emulator wrote no summary (it did not end by itself)")
-    during, after = _emcy(emulator, timing["end_monotonic_ns"] if timing else None)
+    if external:
+        during, after = _emcy_from_log(out / "can.log", session.options.machine,
+                                       timing["wall_s"] if timing else None)
+    else:
+        during, after = _emcy(emulator, timing["end_monotonic_ns"] if timing else None)
     faults += during
     for name, code in exit_codes.items():
         if code not in EXPECTED_EXIT.get(name, (0,)):
             faults.append(f"{name} ended with exit code {code}")
     summary: dict[str, Any] = {
         "mode": "realtime", "interface": session.interface, "channel": session.channel,
-        "cycles_requested": session.options.cycles,
+        "cycles_requested": session.options.firmware.cycles,
+        "drives": "external" if external else "emulated",
         "phase": firmware["phase"] if firmware else None,
         "machine_cycles_completed": firmware["machine_cycles_completed"] if firmware else 0,
         "stopped_by": timing["stopped_by"] if timing else None,
     }
-    summary |= _speeds(out / "can.log", _main_mm_per_increment(firmware))
+    summary |= _speeds(out / "can.log", session.options.machine)
     summary |= {key: timing[key] for key in TIMING_KEYS} if timing else {}
     summary |= {
         "faults": faults,
@@ -113,14 +148,15 @@ def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[
     return summary
 
 
-def _speeds(log_path: Path, mm_per_increment: float) -> dict[str, Any]:
+def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
     nan = float("nan")
     figures: dict[str, Any] = {"cut_speed_mean_mm_s": nan, "cut_speed_ripple_pct": nan,
                                "return_speed_mean_mm_s": nan, "main_moves": {}}
-    if not log_path.exists():
+    axis = machine.cutting_axis
+    if not log_path.exists() or axis is None:
         return figures
     try:
-        moves = axis_moves_from_log(log_path, MAIN_NODE, mm_per_increment)
+        moves = axis_moves_from_log(log_path, machine, axis)
     except (ToolError, ValueError) as exc:
         figures["main_moves_error"] = str(exc)
         return figures
@@ -179,7 +215,7 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
 
 
 STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost", "heartbeat lost",
-                  "no TPDO1", "0x8130", "0x8700", "0x8250")
+                  "no cyclic TPDO", "0x8130", "0x8700", "0x8250")
 """Faults that say the host did not let a session run, rather than a defect: missed deadlines,
 TPDOs or heartbeats missing at the firmware, and the drives' watchdogs (master heartbeat
 0x8130, SYNC 0x8700, RPDO deadline 0x8250)."""

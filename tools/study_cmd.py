@@ -8,8 +8,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float, sigterm_as_interrupt
-from tools.bench_cmd import STROKE_MAX_MM
+from tools.args import STROKE_MAX_MM, positive_float, sigterm_as_interrupt
 from tools.tune_cmd import (
     INTERRUPTED,
     add_sweep_options,

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.trace import STEP_CODES, Trace
+from tools.trace import Trace
 
 PLATEAU_TOLERANCE_MM_S = 0.01
 
@@ -25,11 +25,11 @@ def stroke_summary(trace: Trace) -> dict[str, Any]:
     force_n = trace.column("cutting_force_n")
     ram_v = trace.column("ram_velocity_mm_s")
     ref_v = trace.column("ref_velocity_mm_s")
-    cut = (phase == STEP_CODES["cut"]) & (force_n > 0)
+    cut = (phase == trace.cut_step) & (force_n > 0)
     if cut.any():  # the plateau: cutting while the reference runs at cutting speed
         cut_speed = float(np.max(ref_v[cut]))
         cut &= np.abs(ref_v - cut_speed) < PLATEAU_TOLERANCE_MM_S
-    ret = phase == STEP_CODES["return"]
+    ret = phase == trace.return_step
     if ret.any():
         return_speed = float(np.min(ref_v[ret]))
         ret &= np.abs(ref_v - return_speed) < PLATEAU_TOLERANCE_MM_S
@@ -59,21 +59,29 @@ def stroke_summary(trace: Trace) -> dict[str, Any]:
         "motor_torque_peak_nm": float(np.max(np.abs(torque))) if torque.size else 0.0,
         "motor_power_peak_kw": float(np.max(power_kw)) if power_kw.size else 0.0,
         "cut_duration_s": float(np.count_nonzero(cut)) * _period_s(trace),
-        **_lift_summary(trace),
+        **_axes_summary(trace),
     }
 
 
-def _lift_summary(trace: Trace) -> dict[str, Any]:
-    """Peak speed, peak tracking error (reference minus true position) and torque of the lift."""
-    position = trace.column("lift_position_mm")
-    if not position.size or not np.any(position):
-        return {}
-    ref = trace.column("lift_ref_position_mm")
-    return {
-        "lift_speed_peak_mm_s": float(np.max(np.abs(trace.column("lift_velocity_mm_s")))),
-        "lift_tracking_error_peak_mm": float(np.max(np.abs(ref - position))),
-        "lift_motor_torque_peak_nm": float(np.max(np.abs(trace.column("lift_motor_torque_nm")))),
-    }
+def _axes_summary(trace: Trace) -> dict[str, Any]:
+    """Peak speed, peak tracking error (reference minus true position) and torque of every
+    axis but the cutting one: ``<axis>_speed_peak_mm_s`` and so on."""
+    figures: dict[str, Any] = {}
+    for axis in trace.machine.axes:
+        if axis.cutting:
+            continue
+        name = axis.name
+        position = trace.column(f"{name}_position_mm")
+        if not position.size:
+            continue
+        ref = trace.column(f"{name}_ref_position_mm")
+        figures.update({
+            f"{name}_speed_peak_mm_s": float(np.max(np.abs(trace.column(f"{name}_velocity_mm_s")))),
+            f"{name}_tracking_error_peak_mm": float(np.max(np.abs(ref - position))),
+            f"{name}_motor_torque_peak_nm": float(
+                np.max(np.abs(trace.column(f"{name}_motor_torque_nm")))),
+        })
+    return figures
 
 
 def _period_s(trace: Trace) -> float:
@@ -96,8 +104,8 @@ def stroke_end_metrics(trace: Trace) -> dict[str, float]:
     error = trace.column("error_mm")
     t = trace.column("t_s")
     results: dict[str, list[float]] = {"top": [], "bottom": [], "top_s": [], "bottom_s": []}
-    for name, where, sign in (("cut", "top", 1.0), ("return", "bottom", -1.0)):
-        in_move = phase == STEP_CODES[name]
+    for code, where, sign in ((trace.cut_step, "top", 1.0), (trace.return_step, "bottom", -1.0)):
+        in_move = phase == code
         ends = np.flatnonzero(in_move[:-1] & ~in_move[1:]) + 1
         for end in ends:
             window = slice(end, min(end + 2000, error.size))

@@ -1,25 +1,28 @@
-"""Per-cycle trace of a bench run: what the firmware saw and what the plant really did."""
+"""Per-cycle trace of a bench run: what the firmware saw and what the plants really did.
+
+The columns are those of the cutting axis's loop (reference, measured and true ram position
+and velocity, cutting force, motor torque and speed, controller internals) and, for every axis
+of the machine description, ``<axis>_ref_position_mm``, ``<axis>_position_mm`` (the plant's),
+``<axis>_velocity_mm_s`` and ``<axis>_motor_torque_nm``. The ``phase`` column holds the step's
+CycleStep code from the description; ``trace.npz`` carries the step names and codes with it.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from controller_fw.firmware import Firmware
+from dbc.machine import MachineDescription
 from drive_emulator.drive import ServoDrive
 
 Array = npt.NDArray[np.float64]
 
-STEP_CODES = {
-    "": 0, "settle": 1, "cut": 2, "top_dwell": 3, "return": 4, "bottom_dwell": 5, "clamp": 6,
-    "lift_down": 7, "engage": 8, "retrieve": 9, "unclamp": 10, "lift_up": 11,
-}
-"""Codes of the sequencer's step names in the ``phase`` column."""
-
-COLUMNS = (
+LOOP_COLUMNS = (
     "t_s",
     "phase",
     "ref_position_mm",
@@ -27,6 +30,7 @@ COLUMNS = (
     "position_mm",
     "error_mm",
     "torque_command_permille",
+    "torque_command_nm",
     "ram_position_mm",
     "ram_velocity_mm_s",
     "cutting_force_n",
@@ -36,81 +40,119 @@ COLUMNS = (
     "kp",
     "ki",
     "kd",
-    "lift_ref_position_mm",
-    "lift_position_mm",
-    "lift_velocity_mm_s",
-    "lift_motor_torque_nm",
-    "cycle_index",
 )
+AXIS_COLUMNS = ("ref_position_mm", "position_mm", "velocity_mm_s", "motor_torque_nm")
+"""Per-axis columns, each as ``<axis>_<column>``."""
+CYCLE_INDEX = "cycle_index"
+
+
+def axis_columns(name: str) -> tuple[str, ...]:
+    """The per-axis columns of axis ``name``."""
+    return tuple(f"{name}_{column}" for column in AXIS_COLUMNS)
 
 
 @dataclass
 class Trace:
-    """Columns of equal length, one row per control cycle."""
+    """Columns of equal length, one row per control cycle.
+
+    Attributes:
+        capacity: rows it can hold.
+        machine: the machine it traces (its axes make the per-axis columns).
+        columns: every column name, in order.
+        cut_step: CycleStep code of the cut.
+        return_step: CycleStep code of the return.
+    """
 
     capacity: int
+    machine: MachineDescription
     data: Array = field(init=False)
     rows: int = 0
 
     def __post_init__(self) -> None:
-        self.data = np.zeros((len(COLUMNS), self.capacity))
-        self._plant: tuple[float, ...] = (0.0,) * 8
+        names = [name for axis in self.machine.axes for name in axis_columns(axis.name)]
+        self.columns: tuple[str, ...] = (*LOOP_COLUMNS, *names, CYCLE_INDEX)
+        self._index = {name: i for i, name in enumerate(self.columns)}
+        self.data = np.zeros((len(self.columns), self.capacity))
+        self.cut_step, self.return_step = self.machine.stroke_steps()
+        self._cutting = next((i for i, a in enumerate(self.machine.axes) if a.cutting), None)
+        self._ram: tuple[float, ...] = (0.0,) * 5
+        self._plants: list[float] = [0.0] * (3 * len(self.machine.axes))
 
     def column(self, name: str) -> Array:
-        """One column, trimmed to the rows recorded."""
-        return self.data[COLUMNS.index(name), : self.rows]
+        """One column, trimmed to the rows recorded.
 
-    def sample_plant(self, main: ServoDrive, lift: ServoDrive | None) -> None:
+        Raises:
+            KeyError: no such column in this trace.
+        """
+        return self.data[self._index[name], : self.rows]
+
+    def has(self, name: str) -> bool:
+        """Whether the trace has a column ``name``."""
+        return name in self._index
+
+    def sample_plant(self, drives: list[ServoDrive]) -> None:
         """Keep the plants' state at SYNC, when the firmware's feedback is sampled."""
-        model = main.model
-        lift_model = lift.model if lift is not None else None
-        self._plant = (
-            model.position_m * 1e3,
-            model.velocity_m_s * 1e3,
-            model.peak_cutting_force_n,
-            model.motor_torque_nm,
-            model.motor_speed_rad_s,
-            lift_model.position_m * 1e3 if lift_model is not None else 0.0,
-            lift_model.velocity_m_s * 1e3 if lift_model is not None else 0.0,
-            lift_model.motor_torque_nm if lift_model is not None else 0.0,
-        )
+        plants = self._plants
+        for i, drive in enumerate(drives):
+            model = drive.model
+            plants[3 * i: 3 * i + 3] = (model.position_m * 1e3, model.velocity_m_s * 1e3,
+                                        model.motor_torque_nm)
+        if self._cutting is not None and self._cutting < len(drives):
+            model = drives[self._cutting].model
+            self._ram = (model.position_m * 1e3, model.velocity_m_s * 1e3,
+                         model.peak_cutting_force_n, model.motor_torque_nm,
+                         model.motor_speed_rad_s)
 
     def record(self, t_s: float, firmware: Firmware) -> None:
         """Append one cycle: the firmware's values and the plants' at the cycle's SYNC."""
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
-        ref = seq.main
-        internals = firmware.controller.internals()
-        (ram_mm, ram_v, force_n, torque_nm, speed_rad_s,
-         lift_mm, lift_v, lift_torque_nm) = self._plant
+        loop = firmware.cutting
         row = self.data[:, self.rows]
-        row[:] = (
-            t_s,
-            STEP_CODES.get(seq.step.name, 0),
-            ref.position_m * 1e3,
-            ref.velocity_m_s * 1e3,
-            firmware.position_mm,
-            firmware.output.error_mm,
-            firmware.output.torque_permille,
-            ram_mm,
-            ram_v,
-            force_n,
-            torque_nm,
-            speed_rad_s,
-            internals.get("s_mm_s", 0.0),
-            internals.get("kp", 0.0),
-            internals.get("ki", 0.0),
-            internals.get("kd", 0.0),
-            seq.lift.position_m * 1e3 if lift_mm else 0.0,
-            lift_mm,
-            lift_v,
-            lift_torque_nm,
-            seq.cycles_completed,
-        )
+        if loop is not None:
+            ref = seq.references[loop.name]
+            internals = loop.controller.internals() if loop.controller is not None else {}
+            command = loop.output.torque_permille
+            row[:len(LOOP_COLUMNS)] = (
+                t_s, seq.step.code, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
+                loop.position_mm, loop.output.error_mm, command,
+                loop.drive.scaling.permille_to_nm(command), *self._ram,
+                internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
+                internals.get("ki", 0.0), internals.get("kd", 0.0))
+        else:
+            row[0], row[1] = t_s, seq.step.code
+        start = len(LOOP_COLUMNS)
+        plants = self._plants
+        for i, axis in enumerate(self.machine.axes):
+            reference = seq.references[axis.name]
+            row[start + 4 * i: start + 4 * i + 4] = (reference.position_m * 1e3,
+                                                     *plants[3 * i: 3 * i + 3])
+        row[-1] = seq.cycles_completed
         self.rows += 1
 
     def save_npz(self, path: str) -> None:
-        """Write the trace as a compressed numpy archive, one array per column."""
-        columns: dict[str, Any] = {name: self.column(name) for name in COLUMNS}
-        np.savez_compressed(path, **columns)
+        """Write the trace as a compressed numpy archive: one array per column, and the
+        description's step names and codes (``step_names``, ``step_codes``), the codes of the
+        cut and the return (``cut_step``, ``return_step``), the axis names (``axes``) and
+        which of them is the cutting axis (``cutting_axis_index``, -1: none)."""
+        columns: dict[str, Any] = {name: self.column(name) for name in self.columns}
+        steps = self.machine.cycle.steps
+        np.savez_compressed(
+            path, **columns, step_names=np.array([s.name for s in steps]),
+            step_codes=np.array([s.code for s in steps]),
+            cut_step=np.array(self.cut_step), return_step=np.array(self.return_step),
+            axes=np.array([a.name for a in self.machine.axes]),
+            cutting_axis_index=np.array(-1 if self._cutting is None else self._cutting))
+
+
+def load_columns(path: Path) -> dict[str, Array]:
+    """The numeric arrays of a ``trace.npz`` (the columns and the step codes; the names of
+    steps and axes left out).
+
+    Raises:
+        OSError: the file cannot be read; ValueError: it is not a numpy archive.
+    """
+    with np.load(path) as archive:
+        return {name: np.asarray(archive[name], dtype=float) for name in archive.files
+                if archive[name].dtype.kind in "biuf"}

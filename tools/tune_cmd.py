@@ -11,9 +11,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float, seed, sigterm_as_interrupt
+from tools.args import STROKE_MAX_MM, positive_float, seed, sigterm_as_interrupt
 from tools.bench import CONTROLLERS
-from tools.bench_cmd import STROKE_MAX_MM
 from tools.tuning.engines import ENGINE_NAMES, Engine, EngineError, make_engine
 from tools.tuning.scenarios import tuning_scenarios
 from tools.tuning.session import ResumeError, SweepFiles, tune_in_folder

@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tools.bench import BenchResult
-from tools.trace import COLUMNS
+from tools.trace import load_columns
 
 Array = npt.NDArray[np.float64]
 
@@ -94,7 +94,7 @@ class PrototypeReport:
 
 def columns_of(result: BenchResult) -> dict[str, Array]:
     """The trace columns of a bench result by name."""
-    return {name: result.trace.column(name) for name in COLUMNS}
+    return {name: result.trace.column(name) for name in result.trace.columns}
 
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, Array]]:
@@ -104,9 +104,7 @@ def load_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, Array]]:
         if not path.is_file():
             raise FileNotFoundError(f"{run_dir}: no {path.name} (not a run folder?)")
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
-    with np.load(trace_path) as archive:
-        columns = {name: np.asarray(archive[name], dtype=float) for name in archive.files}
-    return summary, columns
+    return summary, load_columns(trace_path)
 
 
 def screw_force_n(columns: Mapping[str, Array], mass_kg: float = MOVING_MASS_KG) -> Array:
