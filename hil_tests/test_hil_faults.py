@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import pytest
 
 from dbc import load_machine
+from dbc.cia301 import FunctionCode, cob_id
 from dbc.machine import SdoWrite
 from drive_emulator.faults import Fault, FaultKind
 from hil_tests.faults_harness import inject_and_watch, run_to_mid_cut
@@ -24,6 +25,7 @@ from tools.bench import BenchOptions
 
 pytestmark = pytest.mark.injection
 STROKE_LIMIT_MM = 1235.0 + 3.0
+RPDO1_1 = cob_id(FunctionCode.RPDO1, 1)
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,7 @@ class Case:
 CASES = (
     Case("SYNC loss", Fault(FaultKind.SYNC_LOSS, node_id=1), 1, (1, 0x8700),
          "main: EMCY 0x8700, quick stop, brake; lift quick-stopped", 0.30, 12.0),
-    Case("RPDO timeout", Fault(FaultKind.DROP, node_id=1, cob_ids=(0x201,)), 1, (1, 0x8250),
+    Case("RPDO timeout", Fault(FaultKind.DROP, node_id=1, cob_ids=(RPDO1_1,)), 1, (1, 0x8250),
          "main: EMCY 0x8250, quick stop, brake", 0.30, 12.0),
     Case("master heartbeat loss", Fault(FaultKind.HEARTBEAT_LOSS, node_id=1), 1, (1, 0x8130),
          "main: EMCY 0x8130 after 300 ms, quick stop", 0.55, 40.0),

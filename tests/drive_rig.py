@@ -23,6 +23,7 @@ from dbc.cia301 import (
     NmtCommand,
     NmtState,
     PdoObject,
+    SdoClientCommand,
     cob_id,
     pdo_cob_id,
 )
@@ -40,6 +41,7 @@ PERIOD_NS = 1_000_000
 MASTER_NODE_ID = 0x7F
 MASTER_HEARTBEAT_ID = cob_id(FunctionCode.HEARTBEAT, MASTER_NODE_ID)
 NO_CHANGE_ON_ERROR = 1  # 0x1029:1: a communication error leaves the NMT state as it is
+EXPEDITED, SIZE_INDICATED = 0x02, 0x01  # e and s of an initiate download
 
 
 class DriveRig:
@@ -104,7 +106,7 @@ class DriveRig:
             self.cycles += 1
             hb = self.master_heartbeat_ms
             if hb and self.cycles % hb == 0:
-                self.send(MASTER_HEARTBEAT_ID, b"\x05")
+                self.send(MASTER_HEARTBEAT_ID, bytes([NmtState.OPERATIONAL]))
             if sync:
                 self.send(SYNC_COB_ID)
             new += self.service()
@@ -140,7 +142,8 @@ class DriveRig:
               signed: bool = False) -> bytes:
         """Expedited download; the answer."""
         data = value.to_bytes(size, "little", signed=signed)
-        command = 0x23 | ((4 - size) << 2)
+        command = (SdoClientCommand.INITIATE_DOWNLOAD << 5 | (4 - size) << 2 | EXPEDITED
+                   | SIZE_INDICATED)
         return self.sdo(struct.pack("<BHB", command, index, subindex) + data.ljust(4, b"\0"))
 
     def write_ok(self, index: int, subindex: int, value: int, size: int,
@@ -153,7 +156,8 @@ class DriveRig:
 
     def read(self, index: int, subindex: int = 0, signed: bool = False) -> int:
         """Expedited upload of an integer object."""
-        answer = self.sdo(struct.pack("<BHB", 0x40, index, subindex) + bytes(4))
+        request = struct.pack("<BHB", SdoClientCommand.INITIATE_UPLOAD << 5, index, subindex)
+        answer = self.sdo(request + bytes(4))
         assert answer[0] & 0xF3 == 0x43, f"read 0x{index:04X}:{subindex}: {answer.hex()}"
         size = 4 - ((answer[0] >> 2) & 3)
         return int.from_bytes(answer[4 : 4 + size], "little", signed=signed)

@@ -9,7 +9,11 @@ from typing import Any
 import can
 import pytest
 
+from dbc import load_machine
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, cob_id
 from tools.bench import BenchOptions, BenchResult, run_bench
+
+CONTROLLER_NODE_ID = load_machine().bus.controller_node_id
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +69,11 @@ def test_run_folder_has_the_summary_and_a_readable_can_log(stroke: BenchResult) 
     assert written["faults"] == []
     frames = list(can.LogReader(stroke.out_dir / "can.log"))
     ids = {frame.arbitration_id for frame in frames}
-    assert {0x080, 0x181, 0x201, 0x701, 0x77F, 0x1FF, 0x2FF} <= ids
-    syncs = [frame for frame in frames if frame.arbitration_id == 0x080]
+    assert {SYNC_COB_ID, cob_id(FunctionCode.TPDO1, 1), cob_id(FunctionCode.RPDO1, 1),
+            cob_id(FunctionCode.HEARTBEAT, 1), cob_id(FunctionCode.HEARTBEAT, CONTROLLER_NODE_ID),
+            cob_id(FunctionCode.TPDO1, CONTROLLER_NODE_ID),
+            cob_id(FunctionCode.TPDO2, CONTROLLER_NODE_ID)} <= ids
+    syncs = [frame for frame in frames if frame.arbitration_id == SYNC_COB_ID]
     assert len(syncs) == stroke.firmware.status.cycle
 
 

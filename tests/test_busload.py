@@ -15,6 +15,7 @@ from dbc import (
     frame_bits_worst_case,
     load_contract,
 )
+from dbc.cia301 import SYNC_COB_ID
 
 DBC_FILE = Path(__file__).resolve().parents[1] / "dbc" / "broach.dbc"
 
@@ -94,7 +95,7 @@ def test_bad_frames_are_rejected_by_name(data_bytes: int, period_s: float, messa
 
 
 def test_bad_bitrate_id_and_dlc_are_rejected() -> None:
-    schedule = [ScheduledFrame("SYNC", 0x80, 0, 0.001)]
+    schedule = [ScheduledFrame("SYNC", SYNC_COB_ID, 0, 0.001)]
     for bitrate_bit_s in (0, -1_000_000):
         with pytest.raises(ContractError, match="bitrate"):
             bus_load(schedule, bitrate_bit_s=bitrate_bit_s)

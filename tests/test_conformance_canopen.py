@@ -23,7 +23,7 @@ from canopen.network import PeriodicMessageTask
 from canopen.sdo.exceptions import SdoAbortedError
 from drive_thread import DriveThreads
 
-from dbc.cia301 import SdoAbortCode
+from dbc.cia301 import FunctionCode, NmtState, SdoAbortCode, cob_id
 from dbc.eds import eds_path, product
 from drive_emulator.config import (
     LIFT_PRODUCT_CODE,
@@ -38,6 +38,11 @@ MAIN, LIFT = 1, 2
 PRODUCT_CODES = {MAIN: MAIN_PRODUCT_CODE, LIFT: LIFT_PRODUCT_CODE}
 HEARTBEAT_MS = 100  # what the master writes to 0x1017 (factory: 0, none)
 NO_CHANGE_ON_ERROR = 1  # 0x1029:1 as the firmware writes it (factory: 0, pre-operational)
+MASTER_NODE_ID = 0x7F
+MASTER_HEARTBEAT_ID = cob_id(FunctionCode.HEARTBEAT, MASTER_NODE_ID)
+OPERATIONAL_BEAT = bytes([NmtState.OPERATIONAL])
+MAIN_SDO_TX = cob_id(FunctionCode.SDO_TX, MAIN)
+MAIN_EMCY = cob_id(FunctionCode.EMCY, MAIN)
 
 
 class FrameLog(can.Listener):
@@ -88,7 +93,7 @@ def master(parameter_dir: Path) -> Iterator[Master]:
                replace(lift_drive_config(), start_position_m=0.35, sync_loss_factor=10.0,
                        parameter_file=parameter_dir / "node2.json")]
     drives = DriveThreads(configs, "virtual", channel)
-    heartbeat = network.send_periodic(0x77F, b"\x05", HEARTBEAT_PERIOD_S)
+    heartbeat = network.send_periodic(MASTER_HEARTBEAT_ID, OPERATIONAL_BEAT, HEARTBEAT_PERIOD_S)
     network.sync.start(SYNC_PERIOD_S)
     world = Master(network, nodes, log, drives, heartbeat)
     try:
@@ -167,7 +172,8 @@ def test_boot_identity_device_type_and_sdo_aborts(master: Master) -> None:
     for node_id, code in PRODUCT_CODES.items():
         node = master.nodes[node_id]
         _reset(node)
-        assert master.log.of(0x700 + node_id)[-1] == b"\x00"  # boot-up
+        boot_up = master.log.of(cob_id(FunctionCode.HEARTBEAT, node_id))[-1]
+        assert boot_up == bytes([NmtState.INITIALISING])
         assert node.sdo[0x1000].raw == 0x00020192
         assert node.sdo[0x1018][1].raw == 0x42524348
         assert node.sdo[0x1018][2].raw == code
@@ -183,7 +189,7 @@ def test_boot_identity_device_type_and_sdo_aborts(master: Master) -> None:
     with pytest.raises(SdoAbortedError) as missing:
         main.sdo.upload(0x6123, 0)
     assert missing.value.code == 0x06020000
-    answers = master.log.of(0x581)
+    answers = master.log.of(MAIN_SDO_TX)
     assert struct.pack("<BHBI", 0x80, 0x6041, 0, 0x06010002) in answers
 
 
@@ -193,7 +199,8 @@ def test_pdo_remap_and_nmt_start(master: Master) -> None:
     assert node.sdo[0x1A00][0].raw == 3
     assert node.sdo[0x1A00][2].raw == 0x60610008
     assert node.sdo[0x1400][2].raw == 255
-    assert len(master.log.of(0x181)[-1]) == 7  # statusword, mode display, position
+    tpdo1 = master.log.of(cob_id(FunctionCode.TPDO1, MAIN))[-1]
+    assert len(tpdo1) == 7  # statusword, mode display, position
     assert node.nmt.wait_for_heartbeat(1.0) == "OPERATIONAL"
     node.tpdo.read()  # canopen reads the mapping back over SDO
     assert [var.index for var in node.tpdo[1]] == [0x6041, 0x6061, 0x6064]
@@ -281,7 +288,7 @@ def test_homing_modes(master: Master) -> None:
 def test_fault_is_signalled_refused_while_present_and_reset(master: Master) -> None:
     node = master.nodes[MAIN]
     _prepare(node)
-    node.sdo[0x1016][1].raw = (0x7F << 16) | 300
+    node.sdo[0x1016][1].raw = (MASTER_NODE_ID << 16) | 300
     node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
     _transmit(node, 1, Target_torque=114)
     node.state = "OPERATION ENABLED"
@@ -299,16 +306,17 @@ def test_fault_is_signalled_refused_while_present_and_reset(master: Master) -> N
     assert node.state == "FAULT"
     assert node.sdo[0x603F].raw == 0x8130
     assert node.sdo[0x1003][1].raw == 0x8130
-    assert master.log.of(0x81)[-1] == bytes([0x30, 0x81, 0x11, 0, 0, 0, 0, 0])
+    assert master.log.of(MAIN_EMCY)[-1] == bytes([0x30, 0x81, 0x11, 0, 0, 0, 0, 0])
     node.controlword = 0x80
     _statusword(node)
     assert node.state == "FAULT"  # the master is still silent
-    master.heartbeat = master.network.send_periodic(0x77F, b"\x05", HEARTBEAT_PERIOD_S)
+    master.heartbeat = master.network.send_periodic(MASTER_HEARTBEAT_ID, OPERATIONAL_BEAT,
+                                                    HEARTBEAT_PERIOD_S)
     node.nmt.wait_for_heartbeat(1.0)
     node.controlword = 0x00
     node.reset_from_fault()
     assert node.state == "OPERATION ENABLED"
-    assert master.log.of(0x81)[-1] == bytes(8)  # EMCY 0x0000, error register 0
+    assert master.log.of(MAIN_EMCY)[-1] == bytes(8)  # EMCY 0x0000, error register 0
     assert node.emcy.active == []
     node.state = "SWITCH ON DISABLED"
 
@@ -343,7 +351,7 @@ def test_block_upload_of_the_device_name(master: Master) -> None:
     _reset(node)
     with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as stream:
         assert stream.read() == product(MAIN_PRODUCT_CODE).name.encode()
-    answers = master.log.of(0x581)
+    answers = master.log.of(MAIN_SDO_TX)
     assert bytes.fromhex("c608100017000000") in answers  # block upload, CRC, 23 bytes
     assert b"\x84ve\0\0\0\0\0" in answers  # the last of four segments
 
@@ -355,7 +363,7 @@ def test_block_download_of_the_quick_stop_deceleration(master: Master) -> None:
     with node.sdo.open(0x6085, 0, "wb", size=4, block_transfer=True) as stream:
         stream.write(struct.pack("<I", 250_000_000))
     assert node.sdo[0x6085].raw == 250_000_000
-    answers = master.log.of(0x581)
+    answers = master.log.of(MAIN_SDO_TX)
     assert bytes.fromhex("a4856000" "7f000000") in answers  # initiate: CRC, blksize 127
     assert bytes.fromhex("a100000000000000") in answers  # end: the CRC was right
     node.sdo[0x6085].raw = default

@@ -10,7 +10,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from dbc import frame_bits_nominal, frame_bits_worst_case, load_contract
+from dbc import frame_bits_nominal, frame_bits_worst_case, load_contract, load_machine
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from dbc.emcy import emcy_meaning, error_register_text
 from drive_emulator.drive import ERROR_CODES
 from tools.bench import BenchOptions, LockstepBench, run_bench
@@ -20,6 +21,13 @@ from tools.log_io import load_log
 
 MM_PER_INC = 5e-6
 NM_PER_PERMILLE = 0.075
+CONTROLLER_NODE_ID = load_machine().bus.controller_node_id
+CTRL_STATUS_ID = cob_id(FunctionCode.TPDO1, CONTROLLER_NODE_ID)
+CTRL_ASMPID_ID = cob_id(FunctionCode.TPDO2, CONTROLLER_NODE_ID)
+TPDO1_1 = cob_id(FunctionCode.TPDO1, 1)
+TPDO2_1 = cob_id(FunctionCode.TPDO2, 1)
+TPDO3_1 = cob_id(FunctionCode.TPDO3, 1)
+HEARTBEAT_1 = cob_id(FunctionCode.HEARTBEAT, 1)
 
 
 class Collect(can.Listener):
@@ -96,7 +104,7 @@ def test_drive_fields_in_si_from_the_log(frames: list[can.Message],
     assert drive.position_mm == pytest.approx(trace["position_mm"][row], abs=1e-9)
     assert drive.torque_nm is not None
     assert _between_rows(drive.torque_nm, trace["motor_torque_nm"], row, NM_PER_PERMILLE / 2)
-    tpdo2 = _last(frames, 0x281, cut_s)
+    tpdo2 = _last(frames, TPDO2_1, cut_s)
     speed_mm_s = trace["motor_speed_rad_s"] * 25 / 5 / (2 * np.pi)  # 5 mm of ram per rev
     assert drive.velocity_mm_s is not None
     assert _between_rows(drive.velocity_mm_s, speed_mm_s, _row_at(trace, tpdo2.timestamp),
@@ -120,17 +128,17 @@ def test_machine_fields_from_the_log(frames: list[can.Message],
     machine = model.snapshot().machine
     assert (machine.step, machine.step_name) == (5, "cut")
     assert machine.cycle_count == 0
-    status = _last(frames, 0x1FF, cut_s)
+    status = _last(frames, CTRL_STATUS_ID, cut_s)
     at_status = _row_at(trace, status.timestamp)
     assert machine.tracking_error_mm == pytest.approx(trace["error_mm"][at_status], abs=1e-4)
     assert machine.force_kn is not None and 50.0 < machine.force_kn < 90.0
-    asmpid = _last(frames, 0x2FF, cut_s)
+    asmpid = _last(frames, CTRL_ASMPID_ID, cut_s)
     at_asmpid = _row_at(trace, asmpid.timestamp)
     assert machine.kp == pytest.approx(trace["kp"][at_asmpid], abs=0.01)
     assert machine.ki == pytest.approx(trace["ki"][at_asmpid], abs=0.1)
     assert machine.kd == pytest.approx(trace["kd"][at_asmpid], abs=1e-4)
     assert machine.sliding_surface_mm_s == pytest.approx(trace["s_mm_s"][at_asmpid], abs=0.01)
-    assert machine.controller_nmt == 5
+    assert machine.controller_nmt == NmtState.OPERATIONAL
 
 
 def test_bus_rates_load_and_sync_from_the_log(frames: list[can.Message]) -> None:
@@ -154,7 +162,7 @@ def test_bus_rates_load_and_sync_from_the_log(frames: list[can.Message]) -> None
     assert bus.load_worst_pct == pytest.approx(worst_bits / 1e6 * 100, rel=0.01)
     assert bus.load_nominal_pct == pytest.approx(nominal_bits / 1e6 * 100, rel=0.01)
     assert 25.0 < bus.load_worst_pct < 60.0
-    assert bus.sync.count == sum(f.arbitration_id == 0x080 for f in frames)
+    assert bus.sync.count == sum(f.arbitration_id == SYNC_COB_ID for f in frames)
     assert bus.sync.mean_period_us == pytest.approx(1000.0, abs=0.01)
     assert bus.sync.jitter_max_us == pytest.approx(0.0, abs=0.01)  # lockstep: exact periods
     assert bus.sync.gaps == 0
@@ -184,7 +192,7 @@ def _copy(msg: can.Message, **changes: object) -> can.Message:
 def test_missing_late_duplicate_malformed_and_error_frames_are_counted(
         frames: list[can.Message], cut_s: float) -> None:
     part = [f for f in frames if cut_s - 1.0 <= f.timestamp < cut_s]
-    tpdo1 = [i for i, f in enumerate(part) if f.arbitration_id == 0x181]
+    tpdo1 = [i for i, f in enumerate(part) if f.arbitration_id == TPDO1_1]
     dropped = {tpdo1[10], tpdo1[20], tpdo1[30]}
     late_from = tpdo1[40]  # TPDO1 of one SYNC comes after the next SYNC
     doubled = tpdo1[60]
@@ -197,14 +205,14 @@ def test_missing_late_duplicate_malformed_and_error_frames_are_counted(
             held = msg
             continue
         edited.append(msg)
-        if held is not None and msg.arbitration_id == 0x080:
+        if held is not None and msg.arbitration_id == SYNC_COB_ID:
             edited.append(held)
             held = None
         if i == doubled:
             edited.append(msg)
     t = part[-1].timestamp
     edited += [
-        can.Message(timestamp=t, arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02"),
+        can.Message(timestamp=t, arbitration_id=TPDO1_1, is_extended_id=False, data=b"\x01\x02"),
         can.Message(timestamp=t, is_error_frame=True),
         can.Message(timestamp=t, arbitration_id=0x123, is_extended_id=False, data=b"\x00"),
         can.Message(timestamp=t, arbitration_id=0x1ABCDEF, is_extended_id=True, data=b""),
@@ -222,17 +230,18 @@ def test_missing_late_duplicate_malformed_and_error_frames_are_counted(
 
 def test_missing_slow_frames_and_a_silent_node(frames: list[can.Message], cut_s: float) -> None:
     part = [f for f in frames if cut_s - 1.0 <= f.timestamp < cut_s + 1.0]
-    tpdo2 = [f for f in part if f.arbitration_id == 0x281]
+    tpdo2 = [f for f in part if f.arbitration_id == TPDO2_1]
     model = BusModel()
     model.feed_all(f for f in part if f is not tpdo2[50])
     assert model.snapshot().row("TPDO2_N1").missing == 1
-    heartbeats = [f for f in part if f.arbitration_id == 0x701]
+    heartbeats = [f for f in part if f.arbitration_id == HEARTBEAT_1]
     model = BusModel()
     model.feed_all(f for f in part if f is not heartbeats[5])
     assert model.snapshot().row("HEARTBEAT_N1").missing == 1
     # a node that stops talking: everything it owes becomes missing
     model = BusModel()
-    model.feed_all(f for f in part if f.timestamp < cut_s or f.arbitration_id not in (0x181, 0x281))
+    model.feed_all(f for f in part
+                   if f.timestamp < cut_s or f.arbitration_id not in (TPDO1_1, TPDO2_1))
     snapshot = model.snapshot()
     assert snapshot.row("TPDO1_N1").missing == pytest.approx(1000, abs=2)
     assert snapshot.row("TPDO2_N1").missing == pytest.approx(100, abs=1)
@@ -242,9 +251,9 @@ def test_a_node_reset_restarts_what_is_expected(frames: list[can.Message], cut_s
     part = [f for f in frames if cut_s - 1.0 <= f.timestamp < cut_s]
     t = part[-1].timestamp
     after = [_copy(f, timestamp=f.timestamp + 1.0) for f in part
-             if f.arbitration_id not in (0x181, 0x281, 0x381, 0x701)]
-    boot = can.Message(timestamp=t + 0.0005, arbitration_id=0x701, is_extended_id=False,
-                       data=b"\x00")
+             if f.arbitration_id not in (TPDO1_1, TPDO2_1, TPDO3_1, HEARTBEAT_1)]
+    boot = can.Message(timestamp=t + 0.0005, arbitration_id=HEARTBEAT_1, is_extended_id=False,
+                       data=bytes([NmtState.INITIALISING]))
     model = BusModel()
     model.feed_all([*part, boot, *after])
     snapshot = model.snapshot()
@@ -268,8 +277,8 @@ def test_emcy_of_a_fault_is_decoded_with_its_history() -> None:
     model.feed_all(collect.frames)
     # a later reset of the error, as a drive sends it
     last_s = collect.frames[-1].timestamp
-    model.feed(can.Message(timestamp=last_s, arbitration_id=0x081, is_extended_id=False,
-                           data=bytes(8)))
+    model.feed(can.Message(timestamp=last_s, arbitration_id=cob_id(FunctionCode.EMCY, 1),
+                           is_extended_id=False, data=bytes(8)))
     drive = model.snapshot().drive(1)
     assert drive.state == "fault"
     assert drive.error_code == 0x8611
@@ -312,12 +321,12 @@ def test_model_cost_per_frame_keeps_up_with_1khz(frames: list[can.Message]) -> N
 def test_the_model_uses_the_contract_given() -> None:
     contract = load_contract()
     model = BusModel(contract, bitrate_bit_s=500_000)
-    model.feed(can.Message(timestamp=0.0, arbitration_id=0x080, is_extended_id=False))
-    model.feed(can.Message(timestamp=0.0015, arbitration_id=0x080, is_extended_id=False))
+    model.feed(can.Message(timestamp=0.0, arbitration_id=SYNC_COB_ID, is_extended_id=False))
+    model.feed(can.Message(timestamp=0.0015, arbitration_id=SYNC_COB_ID, is_extended_id=False))
     snapshot = model.snapshot()
     assert snapshot.bus.bitrate_bit_s == 500_000
     assert snapshot.bus.sync.gaps == 1  # one period of 1.5 ms
-    model.feed(can.Message(timestamp=1.5, arbitration_id=0x080, is_extended_id=False))
+    model.feed(can.Message(timestamp=1.5, arbitration_id=SYNC_COB_ID, is_extended_id=False))
     assert model.snapshot().bus.load_worst_pct == pytest.approx(100 * 2 * 55 / 1.0 / 500_000)
     silent = model.snapshot(now_s=5.0)
     assert silent.bus.frames_per_s == 0.0 and silent.bus.load_worst_pct == 0.0
@@ -325,13 +334,15 @@ def test_the_model_uses_the_contract_given() -> None:
 
 def test_the_lift_drive_has_its_own_scaling() -> None:
     model = BusModel()
-    frame = can.Message(timestamp=0.0, arbitration_id=0x182, is_extended_id=False,
+    frame = can.Message(timestamp=0.0, arbitration_id=cob_id(FunctionCode.TPDO1, 2),
+                        is_extended_id=False,
                         data=(0x0633).to_bytes(2, "little") + (-50_000).to_bytes(4, "little",
                         signed=True) + (-500).to_bytes(2, "little", signed=True))
     model.feed(frame)
-    model.feed(can.Message(timestamp=0.0, arbitration_id=0x702, is_extended_id=False,
-                           data=b"\x7f"))
-    model.feed(can.Message(timestamp=0.0, arbitration_id=0x282, is_extended_id=False,
+    model.feed(can.Message(timestamp=0.0, arbitration_id=cob_id(FunctionCode.HEARTBEAT, 2),
+                           is_extended_id=False, data=bytes([NmtState.PRE_OPERATIONAL])))
+    model.feed(can.Message(timestamp=0.0, arbitration_id=cob_id(FunctionCode.TPDO2, 2),
+                           is_extended_id=False,
                            data=(1_000_000).to_bytes(4, "little") + (0x5).to_bytes(4, "little")))
     lift = model.snapshot().drive(2)
     assert lift.axis == "lift" and lift.nmt == "pre-operational"

@@ -8,13 +8,20 @@ import can
 import pytest
 from rich.console import Console
 
+from dbc import load_machine
+from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from tools.dashboard_model import BusModel
 from tools.dashboard_types import Snapshot
 from tools.dashboard_view import SPARK, render, sparkline
 
+CONTROLLER_NODE_ID = load_machine().bus.controller_node_id
+CTRL_STATUS_ID = cob_id(FunctionCode.TPDO1, CONTROLLER_NODE_ID)
+CTRL_ASMPID_ID = cob_id(FunctionCode.TPDO2, CONTROLLER_NODE_ID)
+OPERATIONAL_BEAT = bytes([NmtState.OPERATIONAL])
 
-def _frame(t: float, cob_id: int, data: bytes) -> can.Message:
-    return can.Message(timestamp=t, arbitration_id=cob_id, is_extended_id=False, data=data)
+
+def _frame(t: float, frame_id: int, data: bytes) -> can.Message:
+    return can.Message(timestamp=t, arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 @pytest.fixture(scope="module")
@@ -23,25 +30,29 @@ def snapshot() -> Snapshot:
     model = BusModel()
     for cycle in range(2000):
         t = cycle / 1000
-        model.feed(_frame(t, 0x080, b""))
+        model.feed(_frame(t, SYNC_COB_ID, b""))
         position_inc = 20_000 * cycle
-        model.feed(_frame(t, 0x181, (0x1237).to_bytes(2, "little")
+        model.feed(_frame(t, cob_id(FunctionCode.TPDO1, 1), (0x1237).to_bytes(2, "little")
                           + position_inc.to_bytes(4, "little", signed=True)
                           + (800).to_bytes(2, "little", signed=True)))
-        model.feed(_frame(t, 0x201, bytes(4)))
+        model.feed(_frame(t, cob_id(FunctionCode.RPDO1, 1), bytes(4)))
         if cycle % 10 == 0:
-            model.feed(_frame(t, 0x281, (20_000_000).to_bytes(4, "little") + bytes(4)))
-            model.feed(_frame(t, 0x1FF, bytes([5, 0, 0]) + (120).to_bytes(2, "little")
+            model.feed(_frame(t, cob_id(FunctionCode.TPDO2, 1),
+                              (20_000_000).to_bytes(4, "little") + bytes(4)))
+            model.feed(_frame(t, CTRL_STATUS_ID, bytes([5, 0, 0]) + (120).to_bytes(2, "little")
                               + (7500).to_bytes(2, "little") + b"\x07"))
         if cycle % 20 == 0:
-            model.feed(_frame(t, 0x2FF, (12).to_bytes(2, "little", signed=True)
+            model.feed(_frame(t, CTRL_ASMPID_ID, (12).to_bytes(2, "little", signed=True)
                               + (9300).to_bytes(2, "little") + (9300).to_bytes(2, "little")
                               + (580).to_bytes(2, "little")))
         if cycle % 100 == 0:
-            model.feed(_frame(t, 0x381, bytes(2) + (40).to_bytes(4, "little") + b"\x0a\x0c"))
-            model.feed(_frame(t, 0x701, b"\x05"))
-            model.feed(_frame(t, 0x77F, b"\x05"))
-    model.feed(_frame(1.9995, 0x081, (0x8611).to_bytes(2, "little") + b"\x21" + bytes(5)))
+            model.feed(_frame(t, cob_id(FunctionCode.TPDO3, 1),
+                              bytes(2) + (40).to_bytes(4, "little") + b"\x0a\x0c"))
+            model.feed(_frame(t, cob_id(FunctionCode.HEARTBEAT, 1), OPERATIONAL_BEAT))
+            model.feed(_frame(t, cob_id(FunctionCode.HEARTBEAT, CONTROLLER_NODE_ID),
+                              OPERATIONAL_BEAT))
+    model.feed(_frame(1.9995, cob_id(FunctionCode.EMCY, 1),
+                      (0x8611).to_bytes(2, "little") + b"\x21" + bytes(5)))
     return model.snapshot()
 
 

@@ -15,6 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dbc import DBC_PATH, CodecError, ContractError, FrameCodec, Number, load_contract
+from dbc.cia301 import MAX_NODE_ID, FunctionCode, cob_id
 
 DBC_FILE = Path(__file__).resolve().parents[1] / "dbc" / "broach.dbc"
 
@@ -252,7 +253,7 @@ def test_signal_names_are_sorted_by_start_bit() -> None:
         "ModesDisplay",
         "ThermalLoad",
     )
-    assert (codec.frame_id, codec.length) == (0x382, 8)
+    assert (codec.frame_id, codec.length) == (cob_id(FunctionCode.TPDO3, 2), 8)
 
 
 def test_scaled_decode_returns_float_and_identity_returns_int() -> None:
@@ -334,7 +335,8 @@ def test_contract_lookups() -> None:
     assert load_contract() is contract
     assert load_contract(DBC_FILE) is contract
     assert contract.pdo("RPDO2", 2) is contract.codec("RPDO2_N2")
-    assert contract.codec_for_id(0x77F) is contract.codec("HEARTBEAT_CTRL")
+    heartbeat_ctrl = cob_id(FunctionCode.HEARTBEAT, MAX_NODE_ID)
+    assert contract.codec_for_id(heartbeat_ctrl) is contract.codec("HEARTBEAT_CTRL")
     assert contract.codec_for_id(0x123) is None
     assert contract.cycle_time_ms("TPDO3_N1") == 100
     assert contract.cycle_time_ms("RPDO4_N1") == 0  # event-driven

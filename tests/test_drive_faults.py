@@ -10,7 +10,7 @@ from dataclasses import replace
 import pytest
 from drive_rig import DriveRig
 
-from dbc.cia301 import NmtState
+from dbc.cia301 import FunctionCode, NmtCommand, NmtState, cob_id
 from dbc.cia402 import (
     CMD_ENABLE_OPERATION,
     CMD_FAULT_RESET,
@@ -24,6 +24,11 @@ from drive_emulator.faults import Fault, FaultInjector, FaultKind
 from drive_emulator.plant import CuttingLoad
 
 CSP = 8
+TPDO1_1 = cob_id(FunctionCode.TPDO1, 1)
+RPDO1_1 = cob_id(FunctionCode.RPDO1, 1)
+SDO_TX_1 = cob_id(FunctionCode.SDO_TX, 1)
+SDO_RX_1 = cob_id(FunctionCode.SDO_RX, 1)
+HEARTBEAT_1 = cob_id(FunctionCode.HEARTBEAT, 1)
 
 
 @pytest.fixture
@@ -52,9 +57,9 @@ def test_dropped_rpdos_at_a_seeded_rate_are_counted_and_deterministic(channel: s
     counts = []
     for run in range(2):
         world = DriveRig(f"{channel}-{run}")
-        injector = FaultInjector(world.drive, [Fault(FaultKind.DROP, cob_ids=(0x201,),
+        injector = FaultInjector(world.drive, [Fault(FaultKind.DROP, cob_ids=(RPDO1_1,),
                                                      rate=0.3)], seed=11)
-        world.nmt(0x01)
+        world.nmt(NmtCommand.START)
         world.step(200, rpdo=world.rpdo1(0x06))
         counts.append(injector.counts["rx drop"])
         assert world.state() is PowerState.READY_TO_SWITCH_ON
@@ -63,50 +68,50 @@ def test_dropped_rpdos_at_a_seeded_rate_are_counted_and_deterministic(channel: s
 
 
 def test_dropped_tpdos_never_reach_the_bus(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.DROP, direction="tx", cob_ids=(0x181,),
+    FaultInjector(rig.drive, [Fault(FaultKind.DROP, direction="tx", cob_ids=(TPDO1_1,),
                                     duration_s=0.0505)])
-    rig.nmt(0x01)
-    assert rig.of(0x181, rig.step(50)) == []
-    assert len(rig.of(0x181, rig.step(10))) == 10
+    rig.nmt(NmtCommand.START)
+    assert rig.of(TPDO1_1, rig.step(50)) == []
+    assert len(rig.of(TPDO1_1, rig.step(10))) == 10
 
 
 def test_delayed_tpdos_arrive_late(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, direction="tx", cob_ids=(0x181,),
+    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, direction="tx", cob_ids=(TPDO1_1,),
                                     delay_ms=3.0)])
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     frames = rig.step(10)
-    stamps = [round(m.timestamp * 1e3) for m in frames if m.arbitration_id == 0x181]
+    stamps = [round(m.timestamp * 1e3) for m in frames if m.arbitration_id == TPDO1_1]
     assert stamps == list(range(4, 11))  # the TPDO of SYNC k arrives at k + 3 ms
 
 
 def test_delayed_requests_are_answered_late(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, cob_ids=(0x601,), delay_ms=2.0)])
-    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    FaultInjector(rig.drive, [Fault(FaultKind.DELAY, cob_ids=(SDO_RX_1,), delay_ms=2.0)])
+    rig.send(SDO_RX_1, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
     assert rig.service() == []
     rig.step(1, sync=False)
-    assert rig.of(0x581, rig.step(1, sync=False)) == [bytes.fromhex("4300100092010200")]
+    assert rig.of(SDO_TX_1, rig.step(1, sync=False)) == [bytes.fromhex("4300100092010200")]
 
 
 def test_duplicated_sdo_request_is_answered_twice(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.DUPLICATE, cob_ids=(0x601,))])
-    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
-    assert rig.of(0x581, rig.service()) == [bytes.fromhex("4300100092010200")] * 2
+    FaultInjector(rig.drive, [Fault(FaultKind.DUPLICATE, cob_ids=(SDO_RX_1,))])
+    rig.send(SDO_RX_1, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    assert rig.of(SDO_TX_1, rig.service()) == [bytes.fromhex("4300100092010200")] * 2
 
 
 def test_corrupted_rpdo_is_refused_with_emcy_8210(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(0x201,),
+    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(RPDO1_1,),
                                     corruption="truncate")])
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     frames = rig.step(5, rpdo=rig.rpdo1(0x06))
     assert rig.emcy(frames) == [(0x8210, 0x11)]
     assert rig.state() is PowerState.SWITCH_ON_DISABLED
 
 
 def test_corrupted_sdo_request_gets_an_abort(rig: DriveRig) -> None:
-    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(0x601,),
+    FaultInjector(rig.drive, [Fault(FaultKind.CORRUPT, cob_ids=(SDO_RX_1,),
                                     corruption="truncate")], seed=3)
-    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
-    answer = rig.of(0x581, rig.service())[0]
+    rig.send(SDO_RX_1, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    answer = rig.of(SDO_TX_1, rig.service())[0]
     assert answer[0] == 0x80 and struct.unpack_from("<I", answer, 4)[0] == 0x06070010
 
 
@@ -138,7 +143,7 @@ def test_encoder_noise_shows_in_the_position_without_a_fault(rig: DriveRig) -> N
     target = _holding(rig)
     FaultInjector(rig.drive, [Fault(FaultKind.ENCODER_NOISE, noise_inc=200.0)], seed=5)
     frames = rig.step(500, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
-    positions = [struct.unpack_from("<i", d, 2)[0] for d in rig.of(0x181, frames)]
+    positions = [struct.unpack_from("<i", d, 2)[0] for d in rig.of(TPDO1_1, frames)]
     assert 120 < statistics.pstdev(positions) < 300
     assert rig.emcy(frames) == []
     assert abs(rig.drive.model.position_m - 0.3) < 1e-5
@@ -200,7 +205,7 @@ def test_tool_jam_holds_the_torque_limit_then_motor_blocked_stops_it(channel: st
 
 
 def test_error_passive_warns_with_emcy_8120_and_clears(rig: DriveRig) -> None:
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     FaultInjector(rig.drive, [Fault(FaultKind.ERROR_PASSIVE, start_s=0.002, duration_s=0.05)])
     frames = rig.step(10)
     assert rig.emcy(frames) == [(0x8120, 0x11)]
@@ -229,7 +234,7 @@ def test_bus_off_stops_the_node_when_0x1029_asks(rig: DriveRig) -> None:
     FaultInjector(rig.drive, [Fault(FaultKind.BUS_OFF, start_s=0.0, duration_s=0.3)])
     rig.step(310, rpdo=rig.rpdo2(CMD_ENABLE_OPERATION, target))
     assert rig.drive.nmt_state is NmtState.STOPPED
-    assert rig.of(0x701, rig.step(100))[-1] == bytes([NmtState.STOPPED])
+    assert rig.of(HEARTBEAT_1, rig.step(100))[-1] == bytes([NmtState.STOPPED])
 
 
 def test_fault_at_a_ram_position(rig: DriveRig) -> None:

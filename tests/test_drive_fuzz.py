@@ -8,18 +8,39 @@ import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dbc.cia301 import NmtState, SdoAbortCode, SdoClientCommand
+from dbc.cia301 import (
+    BROADCAST_NODE_ID,
+    SYNC_COB_ID,
+    FunctionCode,
+    NmtCommand,
+    NmtState,
+    SdoAbortCode,
+    SdoClientCommand,
+    cob_id,
+)
 from dbc.cia402 import PowerState
 from drive_emulator.config import main_drive_config
 from drive_emulator.drive import ServoDrive
 from transports.lockstep import LockstepBus
 
 NODE = 1
-NMT_NEXT = {0x01: NmtState.OPERATIONAL, 0x02: NmtState.STOPPED,
-            0x80: NmtState.PRE_OPERATIONAL, 0x81: NmtState.PRE_OPERATIONAL,
-            0x82: NmtState.PRE_OPERATIONAL}
-INTERESTING_IDS = [0x000, 0x080, 0x081, 0x181, 0x201, 0x301, 0x401, 0x501, 0x581, 0x601,
-                   0x602, 0x701, 0x77F]
+NMT_ID = int(FunctionCode.NMT)
+RPDO1_ID = cob_id(FunctionCode.RPDO1, NODE)
+RPDO_IDS = tuple(cob_id(code, NODE) for code in (
+    FunctionCode.RPDO1, FunctionCode.RPDO2, FunctionCode.RPDO3, FunctionCode.RPDO4))
+SDO_RX_ID = cob_id(FunctionCode.SDO_RX, NODE)
+SDO_TX_ID = cob_id(FunctionCode.SDO_TX, NODE)
+DOWNLOADS = (SdoClientCommand.DOWNLOAD_SEGMENT, SdoClientCommand.INITIATE_DOWNLOAD,
+             SdoClientCommand.BLOCK_DOWNLOAD)
+NMT_NEXT: dict[int, NmtState] = {
+    NmtCommand.START: NmtState.OPERATIONAL, NmtCommand.STOP: NmtState.STOPPED,
+    NmtCommand.ENTER_PRE_OPERATIONAL: NmtState.PRE_OPERATIONAL,
+    NmtCommand.RESET_NODE: NmtState.PRE_OPERATIONAL,
+    NmtCommand.RESET_COMMUNICATION: NmtState.PRE_OPERATIONAL}
+INTERESTING_IDS = [NMT_ID, SYNC_COB_ID, cob_id(FunctionCode.EMCY, NODE),
+                   cob_id(FunctionCode.TPDO1, NODE), *RPDO_IDS, SDO_TX_ID, SDO_RX_ID,
+                   cob_id(FunctionCode.SDO_RX, 2), cob_id(FunctionCode.HEARTBEAT, NODE),
+                   cob_id(FunctionCode.HEARTBEAT, 0x7F)]
 
 
 @st.composite
@@ -32,7 +53,7 @@ def frames(draw: st.DrawFn) -> can.Message:
         arbitration_id = draw(st.one_of(st.sampled_from(INTERESTING_IDS),
                                         st.integers(0, 0x7FF)))
     data = draw(st.binary(min_size=0, max_size=8))
-    if arbitration_id == 0x000 and not extended and draw(st.booleans()):
+    if arbitration_id == NMT_ID and not extended and draw(st.booleans()):
         data = bytes([draw(st.sampled_from([*NMT_NEXT, 0x03, 0x7F])),
                       draw(st.sampled_from([0, NODE, 2, 0x7F]))])
     remote = draw(st.booleans()) if draw(st.integers(0, 9)) == 0 else False
@@ -43,9 +64,9 @@ def frames(draw: st.DrawFn) -> can.Message:
 
 
 def _is_nmt_command(msg: can.Message) -> bool:
-    return (msg.arbitration_id == 0 and not msg.is_extended_id and not msg.is_remote_frame
+    return (msg.arbitration_id == NMT_ID and not msg.is_extended_id and not msg.is_remote_frame
             and not msg.is_error_frame and len(msg.data) == 2 and msg.data[0] in NMT_NEXT
-            and msg.data[1] in (0, NODE))
+            and msg.data[1] in (BROADCAST_NODE_ID, NODE))
 
 
 def _may_command_the_drive(msg: can.Message, nmt: NmtState, block_transfer: bool = False
@@ -54,9 +75,9 @@ def _may_command_the_drive(msg: can.Message, nmt: NmtState, block_transfer: bool
     may be a segment), or an RPDO while operational: could legitimately change the state."""
     if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
         return False
-    if msg.arbitration_id == 0x600 + NODE:
-        return len(msg.data) == 8 and (block_transfer or msg.data[0] >> 5 in (0, 1, 6))
-    return nmt is NmtState.OPERATIONAL and msg.arbitration_id in (0x201, 0x301, 0x401, 0x501)
+    if msg.arbitration_id == SDO_RX_ID:
+        return len(msg.data) == 8 and (block_transfer or msg.data[0] >> 5 in DOWNLOADS)
+    return nmt is NmtState.OPERATIONAL and msg.arbitration_id in RPDO_IDS
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -85,13 +106,13 @@ def test_random_frames_never_raise_nor_change_state_without_a_command(
                 assert drive.device.state is PowerState.SWITCH_ON_DISABLED
             answers = []
             while (out := master.recv(0.0)) is not None:
-                if out.arbitration_id == 0x580 + NODE:
+                if out.arbitration_id == SDO_TX_ID:
                     answers.append(bytes(out.data))
             plain = not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame)
-            if plain and msg.arbitration_id == 0x600 + NODE and nmt_before is not (
+            if plain and msg.arbitration_id == SDO_RX_ID and nmt_before is not (
                     NmtState.STOPPED):
                 _check_sdo_answer(bytes(msg.data), answers, block_before)
-            elif not (plain and msg.arbitration_id == 0x600 + NODE):
+            elif not (plain and msg.arbitration_id == SDO_RX_ID):
                 assert answers == []
     finally:
         master.shutdown()
@@ -129,24 +150,25 @@ def test_random_frames_between_syncs_keep_an_enabled_drive_running(
     bus = LockstepBus(channel=channel)
     try:
         drive = ServoDrive(bus, master.clock, main_drive_config())
-        master.send(can.Message(arbitration_id=0, data=bytes([1, NODE]), is_extended_id=False))
+        master.send(can.Message(arbitration_id=NMT_ID, data=bytes([NmtCommand.START, NODE]),
+                                is_extended_id=False))
         for command in (0x06, 0x07, 0x0F):
-            master.send(can.Message(arbitration_id=0x201, data=command.to_bytes(2, "little")
+            master.send(can.Message(arbitration_id=RPDO1_ID, data=command.to_bytes(2, "little")
                                     + bytes(2), is_extended_id=False))
             master.clock.advance_ns(1_000_000)
-            master.send(can.Message(arbitration_id=0x080, is_extended_id=False))
+            master.send(can.Message(arbitration_id=SYNC_COB_ID, is_extended_id=False))
             drive.service()
         assert drive.device.state is PowerState.OPERATION_ENABLED
         for msg in sequence:
             if _is_nmt_command(msg) or _may_command_the_drive(msg, NmtState.OPERATIONAL):
                 continue
-            if not msg.is_extended_id and msg.arbitration_id in (0x080, 0x600 + NODE):
+            if not msg.is_extended_id and msg.arbitration_id in (SYNC_COB_ID, SDO_RX_ID):
                 continue  # SYNC and SDO are exercised above
             master.send(msg)
             master.clock.advance_ns(1_000_000)
-            master.send(can.Message(arbitration_id=0x201, data=bytes([0x0F, 0, 0, 0]),
+            master.send(can.Message(arbitration_id=RPDO1_ID, data=bytes([0x0F, 0, 0, 0]),
                                     is_extended_id=False))
-            master.send(can.Message(arbitration_id=0x080, is_extended_id=False))
+            master.send(can.Message(arbitration_id=SYNC_COB_ID, is_extended_id=False))
             drive.service()
             assert drive.device.state is PowerState.OPERATION_ENABLED
             assert drive.nmt_state is NmtState.OPERATIONAL

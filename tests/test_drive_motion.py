@@ -9,6 +9,7 @@ from dataclasses import replace
 import pytest
 from drive_rig import DriveRig
 
+from dbc.cia301 import NmtCommand
 from dbc.cia402 import (
     CMD_ENABLE_OPERATION,
     CMD_QUICK_STOP,
@@ -93,7 +94,7 @@ def test_csp_following_error_faults_with_emcy_8611_and_brakes(rig: DriveRig) -> 
 
 def test_brake_opens_only_after_the_release_delay(rig: DriveRig) -> None:
     rig.write_ok(0x6060, 0, 10, 1)
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     rig.step(rpdo=rig.rpdo1(CMD_SHUTDOWN))
     rig.step(2, rpdo=rig.rpdo1(CMD_ENABLE_OPERATION, 500))  # 37.5 N·m asked at once
     enabled_at = rig.cycles
@@ -227,7 +228,7 @@ def test_overspeed_faults_with_emcy_8400(rig: DriveRig) -> None:
 
 
 def test_i2t_warning_bit(rig: DriveRig) -> None:
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     rig.drive.model.set_i2t_load(0.95)
     rig.step()
     assert rig.statusword() & SW_WARNING

@@ -6,10 +6,24 @@ import itertools
 from collections.abc import Iterator
 
 import pytest
-from drive_rig import DriveRig
+from drive_rig import MASTER_HEARTBEAT_ID, DriveRig
 
-from dbc.cia301 import NmtState, SdoAbortCode
+from dbc.cia301 import (
+    BROADCAST_NODE_ID,
+    COB_ID_INVALID,
+    FunctionCode,
+    NmtCommand,
+    NmtState,
+    SdoAbortCode,
+    cob_id,
+)
 from dbc.cia402 import CMD_ENABLE_OPERATION, CMD_FAULT_RESET, PowerState
+
+HEARTBEAT_1 = cob_id(FunctionCode.HEARTBEAT, 1)
+TPDO1_1 = cob_id(FunctionCode.TPDO1, 1)
+EMCY_1 = cob_id(FunctionCode.EMCY, 1)
+SDO_RX_1 = cob_id(FunctionCode.SDO_RX, 1)
+BOOT_UP = bytes([NmtState.INITIALISING])
 
 
 @pytest.fixture
@@ -20,65 +34,65 @@ def rig(channel: str) -> Iterator[DriveRig]:
 
 
 def test_boot_up_message_is_0x701_with_one_zero_byte(rig: DriveRig) -> None:
-    assert [(m.arbitration_id, bytes(m.data)) for m in rig.frames] == [(0x701, b"\x00")]
+    assert [(m.arbitration_id, bytes(m.data)) for m in rig.frames] == [(HEARTBEAT_1, BOOT_UP)]
     assert rig.nmt_state() is NmtState.PRE_OPERATIONAL
     assert rig.state() is PowerState.SWITCH_ON_DISABLED
 
 
 def test_no_heartbeat_nor_watchdog_until_configured(rig: DriveRig) -> None:
     assert (rig.read(0x1017), rig.read(0x1016, 1), rig.read(0x1006)) == (0, 0, 0)
-    rig.nmt(0x01)
+    rig.nmt(NmtCommand.START)
     rig.step(500, sync=False)
-    assert rig.of(0x701) == [b"\x00"]  # the boot-up only
+    assert rig.of(HEARTBEAT_1) == [BOOT_UP]  # the boot-up only
     assert rig.emcy() == [] and rig.nmt_state() is NmtState.OPERATIONAL
 
 
 def test_heartbeat_every_100_ms_carries_the_nmt_state(rig: DriveRig) -> None:
     rig.configure()
     rig.step(100, sync=False)
-    assert rig.of(0x701) == [b"\x00", b"\x7f"]
-    rig.nmt(0x01)
+    assert rig.of(HEARTBEAT_1) == [BOOT_UP, bytes([NmtState.PRE_OPERATIONAL])]
+    rig.nmt(NmtCommand.START)
     rig.step(100, sync=False)
-    assert rig.of(0x701)[-1] == b"\x05"
-    rig.nmt(0x02)
+    assert rig.of(HEARTBEAT_1)[-1] == bytes([NmtState.OPERATIONAL])
+    rig.nmt(NmtCommand.STOP)
     rig.step(100, sync=False)
-    assert rig.of(0x701)[-1] == b"\x04"
-    beats = [m.timestamp for m in rig.frames if m.arbitration_id == 0x701][1:]
+    assert rig.of(HEARTBEAT_1)[-1] == bytes([NmtState.STOPPED])
+    beats = [m.timestamp for m in rig.frames if m.arbitration_id == HEARTBEAT_1][1:]
     assert [round(b - a, 6) for a, b in itertools.pairwise(beats)] == [0.1, 0.1]
 
 
 def test_heartbeat_period_follows_0x1017(rig: DriveRig) -> None:
     rig.write_ok(0x1017, 0, 20, 2)
     new = rig.step(100, sync=False)
-    assert len(rig.of(0x701, new)) == 5
+    assert len(rig.of(HEARTBEAT_1, new)) == 5
     rig.write_ok(0x1017, 0, 0, 2)
-    assert rig.of(0x701, rig.step(300, sync=False)) == []
+    assert rig.of(HEARTBEAT_1, rig.step(300, sync=False)) == []
 
 
 def test_pdos_only_in_operational(rig: DriveRig) -> None:
     rig.configure()  # TPDO1 on every SYNC, RPDO1 controlword + target torque
-    assert rig.of(0x181, rig.step(5)) == []
-    rig.nmt(0x01)
-    assert len(rig.of(0x181, rig.step(5))) == 5
-    rig.nmt(0x80)
-    assert rig.of(0x181, rig.step(5)) == []
+    assert rig.of(TPDO1_1, rig.step(5)) == []
+    rig.nmt(NmtCommand.START)
+    assert len(rig.of(TPDO1_1, rig.step(5))) == 5
+    rig.nmt(NmtCommand.ENTER_PRE_OPERATIONAL)
+    assert rig.of(TPDO1_1, rig.step(5)) == []
     rig.send(*rig.rpdo1(0x06))
     rig.step()
     assert rig.state() is PowerState.SWITCH_ON_DISABLED  # RPDO ignored
 
 
 def test_sdo_is_not_answered_in_stopped_and_nmt_still_is(rig: DriveRig) -> None:
-    rig.nmt(0x02)
-    rig.send(0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    rig.nmt(NmtCommand.STOP)
+    rig.send(SDO_RX_1, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
     assert rig.service() == []
-    rig.nmt(0x80)
+    rig.nmt(NmtCommand.ENTER_PRE_OPERATIONAL)
     assert rig.read(0x1000) == 0x00020192
 
 
 def test_nmt_for_another_node_is_ignored_and_broadcast_is_obeyed(rig: DriveRig) -> None:
-    rig.nmt(0x01, node=5)
+    rig.nmt(NmtCommand.START, node=5)
     assert rig.nmt_state() is NmtState.PRE_OPERATIONAL
-    rig.nmt(0x01, node=0)
+    rig.nmt(NmtCommand.START, node=BROADCAST_NODE_ID)
     assert rig.nmt_state() is NmtState.OPERATIONAL
 
 
@@ -86,8 +100,8 @@ def test_reset_node_restores_every_object_and_the_power_state(rig: DriveRig) -> 
     rig.write_ok(0x6085, 0, 123_456, 4)
     rig.write_ok(0x1017, 0, 50, 2)
     rig.enable(10)
-    frames = rig.nmt(0x81)
-    assert rig.of(0x701, frames) == [b"\x00"]
+    frames = rig.nmt(NmtCommand.RESET_NODE)
+    assert rig.of(HEARTBEAT_1, frames) == [BOOT_UP]
     assert rig.read(0x6085) == 400_000_000  # the drive's power-on value for its axis
     assert rig.read(0x1017) == 0  # the factory value
     assert rig.state() is PowerState.SWITCH_ON_DISABLED
@@ -98,8 +112,8 @@ def test_reset_node_restores_every_object_and_the_power_state(rig: DriveRig) -> 
 def test_reset_communication_restores_only_the_communication_objects(rig: DriveRig) -> None:
     rig.write_ok(0x6085, 0, 123_456, 4)
     rig.write_ok(0x1017, 0, 50, 2)
-    frames = rig.nmt(0x82)
-    assert rig.of(0x701, frames) == [b"\x00"]
+    frames = rig.nmt(NmtCommand.RESET_COMMUNICATION)
+    assert rig.of(HEARTBEAT_1, frames) == [BOOT_UP]
     assert rig.read(0x1017) == 0  # the factory value
     assert rig.read(0x6085) == 123_456
 
@@ -116,7 +130,7 @@ def test_master_heartbeat_loss_sends_emcy_8130_and_brakes(rig: DriveRig) -> None
     _enabled_with_master(rig)
     rig.master_heartbeat_ms = 0
     frames = rig.step(400, rpdo=rig.rpdo1(CMD_ENABLE_OPERATION, 0))
-    assert rig.of(0x81, frames) == [bytes([0x30, 0x81, 0x11, 0, 0, 0, 0, 0])]
+    assert rig.of(EMCY_1, frames) == [bytes([0x30, 0x81, 0x11, 0, 0, 0, 0, 0])]
     assert rig.state() is PowerState.FAULT
     assert rig.braked()
     assert rig.read(0x603F) == 0x8130
@@ -132,7 +146,7 @@ def test_fault_reset_is_refused_until_the_master_heartbeat_is_back(rig: DriveRig
     rig.write_ok(0x6040, 0, CMD_FAULT_RESET, 2)
     assert rig.state() is PowerState.FAULT
     rig.write_ok(0x6040, 0, 0, 2)
-    rig.send(0x77F, b"\x05")
+    rig.send(MASTER_HEARTBEAT_ID, bytes([NmtState.OPERATIONAL]))
     rig.step()
     rig.write_ok(0x6040, 0, CMD_FAULT_RESET, 2)
     assert rig.state() is PowerState.SWITCH_ON_DISABLED
@@ -177,14 +191,14 @@ def test_abort_connection_option_quick_stop_keeps_the_error_a_warning(rig: Drive
     rig.step(400)
     assert rig.state() is PowerState.SWITCH_ON_DISABLED  # quick stop, completed
     assert rig.emcy()[-1] == (0x8130, 0x11)
-    rig.send(0x77F, b"\x05")
+    rig.send(MASTER_HEARTBEAT_ID, bytes([NmtState.OPERATIONAL]))
     rig.step()
     assert rig.emcy()[-1] == (0x0000, 0x00)
 
 
 def test_short_rpdo_gets_emcy_8210_and_is_not_applied(rig: DriveRig) -> None:
-    rig.nmt(0x01)
-    rig.send(0x201, b"\x06")
+    rig.nmt(NmtCommand.START)
+    rig.send(cob_id(FunctionCode.RPDO1, 1), b"\x06")
     frames = rig.step()
     assert rig.emcy(frames) == [(0x8210, 0x11)]
     assert rig.state() is PowerState.SWITCH_ON_DISABLED
@@ -195,7 +209,7 @@ def test_short_rpdo_gets_emcy_8210_and_is_not_applied(rig: DriveRig) -> None:
 
 
 def test_emcy_cob_id_follows_0x1014_and_bit_31_silences_it(rig: DriveRig) -> None:
-    rig.write_ok(0x1014, 0, 0x8000_0081, 4)
+    rig.write_ok(0x1014, 0, COB_ID_INVALID | EMCY_1, 4)
     rig.drive.raise_fault(0x8611, "test")
     assert rig.emcy(rig.service()) == []
     assert rig.read(0x603F) == 0x8611
@@ -213,7 +227,7 @@ def test_error_behaviour_defaults_to_pre_operational(rig: DriveRig) -> None:
     frames = rig.step(400, rpdo=rig.rpdo1(CMD_ENABLE_OPERATION, 0))
     assert rig.emcy(frames) == [(0x8130, 0x11)]
     assert rig.nmt_state() is NmtState.PRE_OPERATIONAL
-    assert rig.of(0x181, rig.step(2)) == []  # the PDOs stop
+    assert rig.of(TPDO1_1, rig.step(2)) == []  # the PDOs stop
 
 
 def test_error_behaviour_no_change_keeps_the_pdos_going(rig: DriveRig) -> None:
@@ -224,7 +238,7 @@ def test_error_behaviour_no_change_keeps_the_pdos_going(rig: DriveRig) -> None:
     frames = rig.step(400, rpdo=rig.rpdo1(CMD_ENABLE_OPERATION, 0))
     assert rig.emcy(frames) == [(0x8130, 0x11)]
     assert rig.nmt_state() is NmtState.OPERATIONAL
-    assert rig.of(0x181, rig.step(2))  # the PDOs go on
+    assert rig.of(TPDO1_1, rig.step(2))  # the PDOs go on
 
 
 @pytest.mark.parametrize(("behaviour", "expected"), [
@@ -242,8 +256,8 @@ def test_heartbeat_loss_changes_the_nmt_state_as_0x1029_says(
     assert rig.nmt_state() is expected
     assert rig.state() is PowerState.FAULT  # 0x6007 still reacts
     frames = rig.step(100)
-    assert rig.of(0x181, frames) == []
-    assert rig.of(0x701, frames) == [bytes([expected])]
+    assert rig.of(TPDO1_1, frames) == []
+    assert rig.of(HEARTBEAT_1, frames) == [bytes([expected])]
 
 
 def test_sync_loss_enters_pre_operational_when_0x1029_asks(rig: DriveRig) -> None:
@@ -265,8 +279,8 @@ def test_rpdo_deadline_stops_the_node_when_0x1029_asks(rig: DriveRig) -> None:
     frames = rig.step(30)
     assert rig.emcy(frames) == [(0x8250, 0x11)]
     assert rig.nmt_state() is NmtState.STOPPED
-    rig.send(0x601, bytes([0x40, 0x29, 0x10, 1, 0, 0, 0, 0]))
-    assert rig.of(0x581, rig.service()) == []  # stopped: SDO not answered
+    rig.send(SDO_RX_1, bytes([0x40, 0x29, 0x10, 1, 0, 0, 0, 0]))
+    assert rig.of(cob_id(FunctionCode.SDO_TX, 1), rig.service()) == []  # stopped: SDO not answered
 
 
 def test_pre_operational_on_error_applies_only_in_operational(rig: DriveRig) -> None:
@@ -274,7 +288,7 @@ def test_pre_operational_on_error_applies_only_in_operational(rig: DriveRig) -> 
     rig.write_ok(0x1029, 1, PRE_OPERATIONAL_ON_ERROR, 1)
     rig.master_heartbeat_ms = 100
     rig.step(150)
-    rig.nmt(0x02)  # stopped
+    rig.nmt(NmtCommand.STOP)
     rig.master_heartbeat_ms = 0
     rig.step(400)
     assert rig.nmt_state() is NmtState.STOPPED

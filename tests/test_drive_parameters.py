@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from drive_rig import DriveRig
 
-from dbc.cia301 import NmtCommand, SdoAbortCode
+from dbc.cia301 import FunctionCode, NmtCommand, SdoAbortCode, cob_id
 from drive_emulator.config import DriveConfig, lift_drive_config, main_drive_config
 from drive_emulator.errors import DriveConfigError
 
@@ -66,7 +66,8 @@ def test_stored_values_survive_reset_node(rig: DriveRig) -> None:
     rig.nmt(NmtCommand.RESET_NODE)
     assert rig.read(0x6085) == 123_456
     assert rig.read(0x1017) == 50
-    heartbeats = [m.timestamp for m in rig.step(100, sync=False) if m.arbitration_id == 0x701]
+    heartbeats = [m.timestamp for m in rig.step(100, sync=False)
+                  if m.arbitration_id == cob_id(FunctionCode.HEARTBEAT, 1)]
     assert len(heartbeats) == 2  # every 50 ms: the stored period is in force
 
 
@@ -98,7 +99,8 @@ def test_stored_values_survive_a_restart_from_the_same_file(channel: str, rig: D
         assert again.read(0x1017) == 50
         assert again.drive.quick_stop_rad_s2() == pytest.approx(123_456 / again.drive.inc_per_rad)
         again.nmt(NmtCommand.START)
-        assert [len(data) for data in again.of(0x181, again.step(2))] == [8, 8]
+        tpdo1 = again.of(cob_id(FunctionCode.TPDO1, 1), again.step(2))
+        assert [len(data) for data in tpdo1] == [8, 8]
     finally:
         again.close()
 

@@ -8,12 +8,14 @@ from collections.abc import Iterator
 import pytest
 from drive_rig import DriveRig
 
-from dbc.cia301 import SdoAbortCode, SdoClientCommand
+from dbc.cia301 import FunctionCode, SdoAbortCode, SdoClientCommand, cob_id
 from dbc.eds import product
 from drive_emulator.config import MAIN_PRODUCT_CODE
 from drive_emulator.errors import DriveConfigError
 from drive_emulator.sdo import SdoServer
 from drive_emulator.sdo_block import BlockDownload, crc16
+
+SDO_TX_1 = cob_id(FunctionCode.SDO_TX, 1)
 
 
 @pytest.fixture
@@ -140,15 +142,15 @@ def test_toggle_bit_error_aborts_the_upload(rig: DriveRig) -> None:
 
 def test_segmented_transfer_left_hanging_times_out(rig: DriveRig) -> None:
     rig.sdo(_request(0x40, 0x1008, 0))
-    assert rig.of(0x581, rig.step(999, sync=False)) == []
+    assert rig.of(SDO_TX_1, rig.step(999, sync=False)) == []
     frames = rig.step(2, sync=False)
-    assert rig.of(0x581, frames) == [_abort(0x1008, 0, 0x05040000)]
+    assert rig.of(SDO_TX_1, frames) == [_abort(0x1008, 0, 0x05040000)]
     assert rig.sdo(bytes([0x60]) + bytes(7)) == _abort(0x1008, 0, 0x05040001)
 
 
 def test_client_abort_ends_the_transfer_without_an_answer(rig: DriveRig) -> None:
     rig.sdo(_request(0x40, 0x1008, 0))
-    rig.send(0x601, _abort(0x1008, 0, 0x05040000))
+    rig.send(cob_id(FunctionCode.SDO_RX, 1), _abort(0x1008, 0, 0x05040000))
     assert rig.service() == []
     assert not rig.drive.sdo.busy
 
@@ -173,7 +175,7 @@ def test_history_keeps_the_newest_eight(rig: DriveRig) -> None:
 
 def test_write_only_counter_reset_clears_the_diagnostics(rig: DriveRig) -> None:
     rig.send(0x123, b"\x01")  # another node's traffic: the acceptance filter refuses it
-    rig.send(0x200 + rig.node, bytes(6))  # its own RPDO1, but pre-operational: ignored
+    rig.send(cob_id(FunctionCode.RPDO1, rig.node), bytes(6))  # pre-operational: ignored
     rig.service()
     assert rig.read(0x2101) == 1
     rig.write_ok(0x2103, 0, 1, 1)
@@ -302,9 +304,9 @@ def test_client_abort_inside_a_sub_block_ends_the_block_download(rig: DriveRig) 
 
 def test_block_download_left_hanging_times_out(rig: DriveRig) -> None:
     rig.sdo(_initiate_block_download(0x6085, 0, 4))
-    assert rig.of(0x581, rig.step(999, sync=False)) == []
+    assert rig.of(SDO_TX_1, rig.step(999, sync=False)) == []
     frames = rig.step(2, sync=False)
-    assert rig.of(0x581, frames) == [_abort(0x6085, 0, SdoAbortCode.TIMEOUT)]
+    assert rig.of(SDO_TX_1, frames) == [_abort(0x6085, 0, SdoAbortCode.TIMEOUT)]
     assert not rig.drive.sdo.busy
 
 

@@ -14,7 +14,7 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.errors import ConfigError
 from controller_fw.status import Phase
 from dbc import MachineDescription, contract_for, load_machine
-from dbc.cia301 import FunctionCode, NmtCommand, NmtState, cob_id
+from dbc.cia301 import COB_ID_INVALID, FunctionCode, NmtCommand, NmtState, cob_id
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.eds import PRODUCTS, render_dcf
 from dbc.machine import SdoWrite
@@ -107,7 +107,7 @@ def test_without_the_master_s_pdo_writes_bring_up_stops_with_a_named_error() -> 
 def test_a_vendor_like_factory_mapping_is_overwritten_and_the_cycle_passes() -> None:
     vendor = ((0x1A00, 0, 2), (0x1A00, 1, 0x6041_0010), (0x1A00, 2, 0x2100_0008),
               (0x1800, 2, 255), (0x1800, 5, 50), (0x1600, 0, 2), (0x1600, 2, 0x6060_0008),
-              (0x1401, 1, 0x8000_0301))
+              (0x1401, 1, COB_ID_INVALID | cob_id(FunctionCode.RPDO2, 1)))
     drives = tuple(replace(config, power_on_values=vendor)
                    for config in drive_configs(MACHINE, workpiece(1)))
     with bench(drives=drives) as world:

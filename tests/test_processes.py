@@ -47,6 +47,9 @@ START_TIMEOUT_S = 60.0
 LOCK_TIMEOUT_S = 600.0  # real-time sessions on one machine take turns (tools.procs.MachineLock)
 COMMUNICATION_LOSS = (EMCY_SYNC_LOST, EMCY_HEARTBEAT)
 ATTEMPTS = 3
+MAX_MISSED_RATE = 0.01
+"""In spec; above it, a session the host held up (a stall of STARVED_STALL_MS or more) runs
+again, one that was not held up fails."""
 
 
 def _channel() -> str:
@@ -115,7 +118,8 @@ def test_a_machine_cycle_runs_in_real_time_across_two_processes_within_spec(
     def attempt(out: Path) -> dict[str, Any] | None:
         summary = run_session(_options(out, **bus), timeout_s=SESSION_TIMEOUT_S)
         _assert_torn_down(summary, unixcan_dir)
-        return None if summary["faults"] and _starved(summary) else summary
+        failed = summary["faults"] or summary["missed_deadline_rate"] >= MAX_MISSED_RATE
+        return None if failed and _starved(summary) else summary
 
     summary, out = _retrying(tmp_path, attempt)
     assert summary["faults"] == []
@@ -124,7 +128,7 @@ def test_a_machine_cycle_runs_in_real_time_across_two_processes_within_spec(
     assert summary["cut_speed_mean_mm_s"] == pytest.approx(100.0, rel=0.01)
     assert summary["return_speed_mean_mm_s"] == pytest.approx(200.0, rel=0.01)
     assert summary["main_moves"]["up"]["end_mm"] == pytest.approx(STROKE_MM, abs=2.0)
-    assert summary["missed_deadline_rate"] < 0.01
+    assert summary["missed_deadline_rate"] < MAX_MISSED_RATE
     assert summary["emulator"]["drives"][0]["peak_cutting_force_n"] > 50e3  # metal was cut
     frames = list(can.LogReader(out / "can.log"))
     assert len(frames) == summary["log"]["frames"]

@@ -260,7 +260,7 @@ def test_the_service_loop_keeps_running_when_the_bus_falls_silent(virtual_channe
     config = EmulatorConfig(service_period_ns=200_000)
     try:
         with drive_emulator.attach(bus, config) as drives:
-            _wait_for(observer, 0x702)
+            _wait_for(observer, cob_id(FunctionCode.HEARTBEAT, 2))
             before = drives.stats.services
             clock = WallClock()
             give_up_ns = clock.now_ns() + round(TIMEOUT_S * 1e9)

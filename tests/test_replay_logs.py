@@ -17,9 +17,11 @@ TIMESTAMP_TOLERANCE_S = 1e-6  # candump keeps µs
 
 
 class Tee(can.Listener):
-    """Wraps one of the bench's log writers: keeps what it forwards, can fail at frame N."""
+    """Wraps one of the bench's log writers: keeps what it forwards, can fail at frame N (a new
+    ``error`` each time, so that no exception and its frames outlive the test)."""
 
-    def __init__(self, writer: can.Listener, fail_at: int | None, error: BaseException) -> None:
+    def __init__(self, writer: can.Listener, fail_at: int | None,
+                 error: type[BaseException]) -> None:
         self.writer = writer
         self.fail_at = fail_at
         self.error = error
@@ -28,7 +30,7 @@ class Tee(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         if self.fail_at is not None and len(self.frames) == self.fail_at:
-            raise self.error
+            raise self.error("injected")
         self.writer.on_message_received(msg)
         self.frames.append(plain_copy(msg))  # lockstep frames are shared and may be reused
 
@@ -38,13 +40,13 @@ class Tee(can.Listener):
 
 
 def install_tees(monkeypatch: pytest.MonkeyPatch, fail_at: int | None = None,
-                 error: BaseException | None = None) -> list[Tee]:
+                 error: type[BaseException] = KeyboardInterrupt) -> list[Tee]:
     """Wrap every ``can.Logger`` the bench opens in a :class:`Tee`; the list fills as it does."""
     made: list[Tee] = []
     real_logger = can.Logger
 
     def logger(path: Any, **kwargs: Any) -> can.Listener:
-        tee = Tee(real_logger(path, **kwargs), fail_at, error or KeyboardInterrupt())
+        tee = Tee(real_logger(path, **kwargs), fail_at, error)
         made.append(tee)
         return tee
 
@@ -80,15 +82,15 @@ def test_a_bench_log_reads_back_frame_for_frame(tmp_path: Path,
         _assert_same(_read_back(out / f"can{suffix}"), sent)
 
 
-@pytest.mark.parametrize("error", [KeyboardInterrupt(), RuntimeError("injected")],
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError],
                          ids=["ctrl-c", "exception"])
 def test_an_interrupted_run_leaves_complete_logs(tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch,
-                                                 error: BaseException) -> None:
+                                                 error: type[BaseException]) -> None:
     out = tmp_path / "run"
     fail_at = 2500  # the first second of the stroke
     tees = install_tees(monkeypatch, fail_at, error)
-    with pytest.raises(type(error)):
+    with pytest.raises(error):
         run_bench(BenchOptions(out_dir=out, stroke_mm=300, log_formats=FORMATS))
     assert len(tees) == 2 and all(tee.stopped for tee in tees)
     # the first writer failed before frame N reached either log: both hold frames 0..N-1
@@ -97,7 +99,7 @@ def test_an_interrupted_run_leaves_complete_logs(tmp_path: Path,
         _assert_same(_read_back(out / f"can{suffix}"), tees[0].frames)
     text = (out / "can.log").read_text()
     assert text.endswith("\n") and text.count("\n") == fail_at
-    if isinstance(error, KeyboardInterrupt):
+    if error is KeyboardInterrupt:
         # Interrupted: the figures of what ran are written, marked so.
         assert json.loads((out / "summary.json").read_text())["interrupted"] is True
     else:
