@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from operator import itemgetter
+from typing import Any
 
 from controller_fw.sdo_client import SdoClient
 from dbc import Contract
@@ -56,7 +58,12 @@ class _Rpdo:
     codec: FrameCodec
     fields: tuple[str, ...]
     synchronous: bool
-    last_values: list[int] | None = field(default=None, repr=False)
+    last_values: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        # the command values in mapping order (a tuple, or one value for a one-object PDO)
+        self.values: Callable[[dict[str, int]], Any] = itemgetter(*self.fields)
+        self.single = len(self.fields) == 1
 
 
 class RemoteDrive:
@@ -171,7 +178,8 @@ class RemoteDrive:
         """Send every synchronous RPDO, and each event RPDO whose values changed."""
         commands = self.commands
         for rpdo in self.rpdos:
-            values = [commands[name] for name in rpdo.fields]
+            values = rpdo.values(commands)
             if rpdo.synchronous or values != rpdo.last_values:
                 rpdo.last_values = values
-                send(rpdo.codec.frame_id, rpdo.codec.encode(values))
+                send(rpdo.codec.frame_id, rpdo.codec.encode((values,) if rpdo.single
+                                                            else values))

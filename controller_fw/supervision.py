@@ -55,7 +55,7 @@ class Supervisor:
     def drive_state(self, drive: RemoteDrive, now_ns: int) -> str | None:
         """Heartbeat, TPDO loss or length, drive fault or a drive that left operation
         enabled."""
-        if drive.pdo_errors_in_row >= self.config.pdo_length_errors:
+        if drive.pdo_length_errors and drive.pdo_errors_in_row >= self.config.pdo_length_errors:
             return f"{drive.pdo_error} ({drive.pdo_errors_in_row} in a row)"
         if drive.last_heartbeat_ns is not None:
             silent_ms = (now_ns - drive.last_heartbeat_ns) / 1e6

@@ -44,6 +44,7 @@ LOOP_COLUMNS = (
 AXIS_COLUMNS = ("ref_position_mm", "position_mm", "velocity_mm_s", "motor_torque_nm")
 """Per-axis columns, each as ``<axis>_<column>``."""
 CYCLE_INDEX = "cycle_index"
+_NO_PLANT = (0.0, 0.0, 0.0)
 
 
 def axis_columns(name: str) -> tuple[str, ...]:
@@ -76,7 +77,9 @@ class Trace:
         self.cut_step, self.return_step = self.machine.stroke_steps()
         self._cutting = next((i for i, a in enumerate(self.machine.axes) if a.cutting), None)
         self._ram: tuple[float, ...] = (0.0,) * 5
-        self._plants: list[float] = [0.0] * (3 * len(self.machine.axes))
+        self._plants: list[tuple[float, float, float]] = []
+        self._axis_names = [axis.name for axis in self.machine.axes]
+        self._no_loop = (0.0,) * (len(LOOP_COLUMNS) - 2)
 
     def column(self, name: str) -> Array:
         """One column, trimmed to the rows recorded.
@@ -92,43 +95,43 @@ class Trace:
 
     def sample_plant(self, drives: list[ServoDrive]) -> None:
         """Keep the plants' state at SYNC, when the firmware's feedback is sampled."""
-        plants = self._plants
+        plants = []
+        cutting = self._cutting
         for i, drive in enumerate(drives):
             model = drive.model
-            plants[3 * i: 3 * i + 3] = (model.position_m * 1e3, model.velocity_m_s * 1e3,
-                                        model.motor_torque_nm)
-        if self._cutting is not None and self._cutting < len(drives):
-            model = drives[self._cutting].model
-            self._ram = (model.position_m * 1e3, model.velocity_m_s * 1e3,
-                         model.peak_cutting_force_n, model.motor_torque_nm,
-                         model.motor_speed_rad_s)
+            position_mm, velocity_mm_s = model.position_m * 1e3, model.velocity_m_s * 1e3
+            torque_nm = model.motor_torque_nm
+            plants.append((position_mm, velocity_mm_s, torque_nm))
+            if i == cutting:
+                self._ram = (position_mm, velocity_mm_s, model.peak_cutting_force_n, torque_nm,
+                             model.motor_speed_rad_s)
+        self._plants = plants
 
     def record(self, t_s: float, firmware: Firmware) -> None:
         """Append one cycle: the firmware's values and the plants' at the cycle's SYNC."""
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
+        references = seq.references
         loop = firmware.cutting
-        row = self.data[:, self.rows]
         if loop is not None:
-            ref = seq.references[loop.name]
+            ref = references[loop.name]
             internals = loop.controller.internals() if loop.controller is not None else {}
             command = loop.output.torque_permille
-            row[:len(LOOP_COLUMNS)] = (
+            values = [
                 t_s, seq.step.code, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
                 loop.position_mm, loop.output.error_mm, command,
                 loop.drive.scaling.permille_to_nm(command), *self._ram,
                 internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
-                internals.get("ki", 0.0), internals.get("kd", 0.0))
+                internals.get("ki", 0.0), internals.get("kd", 0.0)]
         else:
-            row[0], row[1] = t_s, seq.step.code
-        start = len(LOOP_COLUMNS)
+            values = [t_s, seq.step.code, *self._no_loop]
         plants = self._plants
-        for i, axis in enumerate(self.machine.axes):
-            reference = seq.references[axis.name]
-            row[start + 4 * i: start + 4 * i + 4] = (reference.position_m * 1e3,
-                                                     *plants[3 * i: 3 * i + 3])
-        row[-1] = seq.cycles_completed
+        for i, name in enumerate(self._axis_names):
+            values.append(references[name].position_m * 1e3)
+            values.extend(plants[i] if i < len(plants) else _NO_PLANT)
+        values.append(seq.cycles_completed)
+        self.data[:, self.rows] = values
         self.rows += 1
 
     def save_npz(self, path: str) -> None:
