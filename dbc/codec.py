@@ -384,6 +384,15 @@ class FrameCodec:
         fields: The NamedTuple class of the decoded frame.
         struct_format: The `struct` format of the struct path, or None when the
             frame takes the bit path.
+        encode: `encode(values)`: the data bytes of physical values given in
+            `signal_names` order. Raises CodecError: wrong number of values, a value
+            that is not a number, or a value outside its signal's range.
+        decode: `decode(data)`: the frame's NamedTuple (`fields`) of physical values;
+            bytes beyond the frame length are ignored, as cantools does. Raises
+            CodecError: fewer data bytes than the frame length.
+        decode_into: `decode_into(target, data)`: each value stored as the attribute
+            `field_names[i]` of `target` (an object that keeps the latest values,
+            without a tuple). Raises CodecError as `decode`.
     """
 
     def __init__(self, message: Message) -> None:
@@ -414,37 +423,13 @@ class FrameCodec:
         packer = None if self.struct_format is None else struct.Struct(self.struct_format)
         self._encode, self._decode, self._decode_raw, self._decode_into = _generate(
             _Layout(self.name, self.length, specs, packer), self.fields)
+        # The generated functions themselves, not methods around them: one call less per frame.
+        self.encode: Encoder = self._encode
+        self.decode: Decoder = self._decode
+        self.decode_into: DecoderInto = self._decode_into
 
     def __repr__(self) -> str:
         return f"FrameCodec({self.name!r}, frame_id=0x{self.frame_id:X}, length={self.length})"
-
-    def encode(self, values: Sequence[Number]) -> bytes:
-        """Encodes physical values given in `signal_names` order.
-
-        Raises:
-            CodecError: Wrong number of values, a value that is not a number,
-                or a value outside its signal's range.
-        """
-        return self._encode(values)
-
-    def decode(self, data: bytes | bytearray) -> Any:
-        """Decodes data bytes into the frame's NamedTuple (`fields`) of physical values.
-
-        Bytes beyond the frame length are ignored, as cantools does.
-
-        Raises:
-            CodecError: Fewer data bytes than the frame length.
-        """
-        return self._decode(data)
-
-    def decode_into(self, target: object, data: bytes | bytearray) -> None:
-        """Decodes data bytes and stores each value as the attribute `field_names[i]` of
-        `target` (for an object that keeps the latest values, without a tuple).
-
-        Raises:
-            CodecError: Fewer data bytes than the frame length.
-        """
-        self._decode_into(target, data)
 
     def encode_dict(self, values: Mapping[str, Number]) -> bytes:
         """Encodes a mapping holding exactly this frame's signals.
