@@ -136,6 +136,7 @@ class Bringup:
         self._mode_requests: list[tuple[RemoteDrive, SdoRequest]] = []
         self._reset_sent = False
         self._homing_started: set[int] = set()
+        self._homed: set[int] = set()  # showed homing attained (bit 10 may drop again after)
         self._commands: dict[int, int] = {}
 
     @property
@@ -252,8 +253,10 @@ class Bringup:
             if statusword & SW_OP_MODE_13:
                 self._fail(f"{drive.label}: homing error (method {homing.method})")
                 return
-            attained = statusword & SW_OP_MODE_12 and statusword & SW_TARGET_REACHED
-            homed = homed and bool(attained) and self._elapsed() > 2
+            if statusword & SW_OP_MODE_12 and statusword & SW_TARGET_REACHED and (
+                    self._elapsed() > 2):
+                self._homed.add(drive.node_id)
+            homed = homed and drive.node_id in self._homed
         if homed:
             for drive in self.drives:
                 if drive.axis.homing is not None:
@@ -263,7 +266,11 @@ class Bringup:
             self._enter(Step.SET_MODE)
         elif self._elapsed() > self.homing_timeout_cycles:
             seconds = self.homing_timeout_cycles * self.period_s
-            self._fail(f"homing did not finish within {seconds:g} s")
+            waiting = ", ".join(
+                f"{d.label} (statusword 0x{d.feedback.statusword:04X}, at "
+                f"{d.position_m() * 1e3:.1f} mm)" for d in self.drives
+                if d.axis.homing is not None and d.node_id not in self._homed)
+            self._fail(f"homing did not finish within {seconds:g} s: {waiting}")
 
     def _set_mode(self) -> None:
         for drive in self.drives:

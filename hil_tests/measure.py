@@ -61,6 +61,10 @@ class CycleMeter(can.Listener):
             position = self._feedback.decode(msg.data).position_actual
             self.steps[-1].positions.append((msg.timestamp, position * self._mm_per_inc))
 
+    def runs(self, step: int) -> int:
+        """How many runs of ``step`` have enough feedback to measure."""
+        return len(self._of(step))
+
     def _of(self, step: int) -> list[_Step]:
         return [s for s in self.steps if s.step == step and len(s.positions) > 100]
 
@@ -79,6 +83,10 @@ class CycleMeter(can.Listener):
         """The largest ``error_peak_mm`` or ``force_peak_kn`` over every run of ``step``."""
         values = [getattr(s, what) for s in self._of(step)]
         return max(values) if values else float("nan")
+
+    def sequence(self) -> list[int]:
+        """The steps in the order CTRL_STATUS showed them."""
+        return [s.step for s in self.steps]
 
     def step_counts(self) -> dict[int, int]:
         """How often each step ran."""

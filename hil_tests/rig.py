@@ -41,7 +41,9 @@ from transports.frames import data_frame
 
 TARGETS = ("lockstep", "realtime", "external")
 FRAMES_KEPT = 300
-FIRST_FRAMES_KEPT = 20_000
+FIRST_FRAMES_KEPT = 250_000
+"""Frames kept from the rig's start: a whole bring-up, homing from anywhere included (its
+timeout of 30 s at about 6 frames per ms)."""
 CHECK_EVERY_CYCLES = 10
 
 
@@ -116,6 +118,11 @@ class Rig(can.Listener):
         """One drive as the bus shows it."""
         return self.snapshot().drive(node_id)
 
+    def lost_frames(self) -> int | None:
+        """Frames of the bus this process did not receive (its receive queue overflowed),
+        where the bus counts them; None where it cannot tell or nothing can be lost."""
+        return None
+
     @abstractmethod
     def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
         """Run until ``predicate(rig)`` holds (True) or ``timeout_s`` of machine time passes."""
@@ -187,6 +194,9 @@ class Rig(can.Listener):
         m = snap.machine
         lines.append(f"machine: step {m.step_name} cycles {m.cycle_count} "
                      f"tracking error {m.tracking_error_mm} mm force {m.force_kn} kN")
+        lost = self.lost_frames()
+        if lost:
+            lines.append(f"frames this process lost (receive queue full): {lost}")
         return "\n".join(lines)
 
 
@@ -295,6 +305,11 @@ class ListeningRig(Rig):
         """The decoded state (taken under the listener's lock)."""
         with self._changed:
             return self.model.snapshot()
+
+    def lost_frames(self) -> int | None:
+        """Sequence gaps the bus counted (``unixcan``); None on a bus that does not count."""
+        stats = getattr(self._listen_bus, "stats", None)
+        return int(stats().receive_gaps) if callable(stats) else None
 
     def command(self, what: str) -> None:
         """Send the firmware command ``what`` as a CTRL_COMMAND frame."""

@@ -30,8 +30,9 @@ _RUN: dict[str, CycleMeter | str] = {}
 
 
 def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
-    """Predicate: every cycle's return and last step has been seen on the bus."""
-    return lambda rig: (len(meter.plateau_speeds_mm_s(meter.return_step)) >= CYCLES
+    """Predicate: every cycle's return and last step has been seen on the bus (cheap: it runs
+    every few frames, in the listener's lock)."""
+    return lambda rig: (meter.runs(meter.return_step) >= CYCLES
                         and meter.step_counts().get(meter.cycle_steps[-1], 0) >= CYCLES)
 
 
@@ -53,6 +54,17 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
         meter = CycleMeter(rig.machine)
         rig.add_listener(meter)
         done = rig.run_until(_cycles_done(meter), timeout_s=90.0)
+        lost = rig.lost_frames()
+        if done and lost and attempt < ATTEMPTS:  # the figures would miss those frames
+            warnings.warn(f"attempt {attempt} of {ATTEMPTS}: this process lost {lost} frames "
+                          "of the bus (its receive queue was full); running it again",
+                          stacklevel=1)
+            rig.close()
+            continue
+        if done and lost:
+            _RUN["run"] = (f"{STARVED}this process lost {lost} frames of the bus in every "
+                           f"attempt (its receive queue was full)")
+            break
         if done:
             _RUN["run"] = meter
             break
@@ -110,4 +122,5 @@ def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: Hi
 def test_every_step_ran_once_per_cycle(meter: CycleMeter) -> None:
     counts = meter.step_counts()
     for step in meter.cycle_steps:
-        assert counts.get(step, 0) >= CYCLES, f"step {step} ran {counts.get(step, 0)} times"
+        assert counts.get(step, 0) >= CYCLES, (f"step {step} ran {counts.get(step, 0)} times; "
+                                               f"steps in order: {meter.sequence()}")

@@ -14,6 +14,7 @@ import pytest
 
 from dbc import MachineDescription, contract_for
 from dbc.cia301 import (
+    COB_ID_INVALID,
     FunctionCode,
     NmtCommand,
     NmtState,
@@ -36,7 +37,9 @@ def _running(rig: Rig) -> bool:
 
 @dataclass
 class Boot:
-    """What the bus showed from power-on until the machine cycle started."""
+    """What the bus showed from the firmware's first NMT reset node until the machine cycle
+    started (before it, drives on an external rig still show what the previous session left).
+    """
 
     machine: MachineDescription
     first_frames: list[can.Message]
@@ -47,6 +50,19 @@ class Boot:
         axis = self.machine.axis_of_node(node)
         assert axis is not None and axis.feedback_pdo is not None
         return contract_for(self.machine).pdo(f"TPDO{axis.feedback_pdo.number}", node)
+
+    def since_boot_up(self, node: int) -> list[can.Message]:
+        """The frames after the node's boot-up that followed the reset (a PDO the drive sent
+        before it took the reset is not part of this bring-up)."""
+        boot_up = _index(self, cob_id(FunctionCode.HEARTBEAT, node),
+                         bytes([NmtState.INITIALISING]))
+        return self.first_frames[boot_up + 1:]
+
+    def feedback_words(self, node: int) -> list[int]:
+        """The statuswords of the node's cyclic feedback since its boot-up."""
+        codec = self.feedback(node)
+        return [codec.decode(m.data).statusword for m in self.since_boot_up(node)
+                if m.arbitration_id == codec.frame_id and len(m.data) == codec.length]
 
 
 _BOOT: dict[str, Boot] = {}
@@ -59,8 +75,11 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
         assert rig.run_until(_running, timeout_s=15.0), "the machine cycle never started"
         nodes = [axis.node_id for axis in rig.machine.axes]
-        _BOOT["boot"] = Boot(rig.machine, list(rig.first_frames),
-                             {n: rig.drive(n) for n in nodes})
+        frames = list(rig.first_frames)
+        reset = next((i for i, m in enumerate(frames) if m.arbitration_id == FunctionCode.NMT
+                      and m.data[:1] == bytes([NmtCommand.RESET_NODE])), None)
+        assert reset is not None, "the firmware sent no NMT reset node"
+        _BOOT["boot"] = Boot(rig.machine, frames[reset:], {n: rig.drive(n) for n in nodes})
     return _BOOT["boot"]
 
 
@@ -128,7 +147,7 @@ def test_every_pdo_is_configured_then_read_back(booted: Boot, node: int) -> None
                       and index in (comm, mapping)]
             cob = pdo.frame_cob_id(transmit, node)
             entries = [(mapping, sub, obj.entry) for sub, obj in enumerate(pdo.mapped, 1)]
-            procedure = [(comm, 1, cob | 0x8000_0000), (mapping, 0, 0), *entries,
+            procedure = [(comm, 1, cob | COB_ID_INVALID), (mapping, 0, 0), *entries,
                          (mapping, 0, len(pdo.mapped)), (comm, 1, cob)]
             assert [w for w in writes if w in procedure] == procedure, f"PDO {comm:04X}"
             reads = {(index, sub) for command, index, sub, _ in requests
@@ -141,16 +160,16 @@ def test_nmt_start_makes_the_drive_operational(booted: Boot, node: int) -> None:
     beats = [m.data[0] for m in _frames(booted, cob_id(FunctionCode.HEARTBEAT, node))]
     assert NmtState.OPERATIONAL in beats
     feedback = booted.feedback(node)
-    first_tpdo = next(i for i, m in enumerate(booted.first_frames)
-                      if m.arbitration_id == feedback.frame_id)
+    frames = booted.first_frames
+    boot_up = len(frames) - len(booted.since_boot_up(node))
+    first_tpdo = next(i for i, m in enumerate(frames)
+                      if i >= boot_up and m.arbitration_id == feedback.frame_id)
     assert first_tpdo > start
     assert booted.drives[node].nmt == "operational"
 
 
 def test_cia402_states_are_walked_in_order_to_operation_enabled(booted: Boot, node: int) -> None:
-    feedback = booted.feedback(node)
-    states = [state_from_statusword(feedback.decode(m.data).statusword)
-              for m in _frames(booted, feedback.frame_id) if len(m.data) == feedback.length]
+    states = [state_from_statusword(word) for word in booted.feedback_words(node)]
     walked = [s for i, s in enumerate(states) if i == 0 or states[i - 1] is not s]
     assert walked[:4] == [PowerState.SWITCH_ON_DISABLED, PowerState.READY_TO_SWITCH_ON,
                           PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED]
@@ -160,9 +179,7 @@ def test_cia402_states_are_walked_in_order_to_operation_enabled(booted: Boot, no
 def test_homing_is_attained_before_the_cycle(booted: Boot, node: int) -> None:
     axis = booted.machine.axis_of_node(node)
     assert axis is not None
-    feedback = booted.feedback(node)
-    words = [feedback.decode(m.data).statusword for m in _frames(booted, feedback.frame_id)
-             if len(m.data) == feedback.length]
+    words = booted.feedback_words(node)
     attained = [w for w in words if w & (1 << 12) and w & (1 << 10) and not w & (1 << 13)]
     if axis.homing is not None:
         assert attained, "statusword never showed homing attained (bits 12 and 10)"

@@ -253,3 +253,12 @@ def test_a_dcf_the_master_cannot_read_is_refused_before_anything_is_sent(tmp_pat
     machine = MACHINE.replace_axis("main", dcf=str(tmp_path / "missing.dcf"))
     with pytest.raises(ConfigError, match=rf"^main.dcf: cannot read {tmp_path}/missing.dcf"):
         LockstepBench(BenchOptions(machine=machine, machine_cycle=True))
+
+
+def test_a_homing_that_does_not_finish_names_the_drives_still_homing() -> None:
+    config = replace(FirmwareConfig(), homing_timeout_cycles=200)  # homing takes about 0.7 s
+    with bench(firmware=config) as world:
+        _run_until(world, Phase.RUN, 3000)
+        fault = _fault(world)
+    assert fault.startswith("homing did not finish within 0.2 s: node 1 (main) (statusword 0x")
+    assert " mm)" in fault
