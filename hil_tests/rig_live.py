@@ -31,6 +31,7 @@ class SessionRig(ListeningRig):
     def __init__(self, options: BenchOptions, spec: RigSpec) -> None:
         super().__init__(options)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._summary: dict[str, Any] | None = None
         out_dir = spec.out_dir
         if out_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix=f"hil-{self.target}-")
@@ -45,14 +46,16 @@ class SessionRig(ListeningRig):
         self.session.start()
 
     def close(self) -> dict[str, Any]:
-        """Tear the session down; its summary."""
+        """Tear the session down; its summary (the same one when called again)."""
+        if self._summary is not None:
+            return self._summary
         try:
-            summary = self.session.stop()
+            self._summary = self.session.stop()
         finally:
             self._stop_listening()
             if self._tmp is not None:
                 self._tmp.cleanup()
-        return summary
+        return self._summary
 
 
 class RealtimeRig(SessionRig):

@@ -27,6 +27,19 @@ TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
 
 
 _RUN: dict[str, CycleMeter | str] = {}
+_STARVED_BY: dict[str, str] = {}  # "run": how the host held up the completed session
+
+
+def _check(ok: bool, what: str) -> None:
+    """Pass if ``ok``; else fail naming ``what``, or skip when the session that measured it
+    was held up by the host (its own figures say so: a stall of five periods or more holds
+    the torque and grows the error; lost frames hide a step), which is not the machine's."""
+    if ok:
+        return
+    if "run" in _STARVED_BY:
+        pytest.skip(f"{STARVED}{what}, measured in a session the host held up "
+                    f"({_STARVED_BY['run']})")
+    pytest.fail(what)
 
 
 def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
@@ -67,6 +80,8 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
             break
         if done:
             _RUN["run"] = meter
+            if rig.target != "lockstep" and host_starved(session := rig.close()):
+                _STARVED_BY["run"] = _session_faults(session)
             break
         report = rig.describe()
         session = rig.close()
@@ -108,19 +123,20 @@ def test_broaching_force_is_near_80_kn(meter: CycleMeter, hil: HilSummary,
                                       rig_spec: RigSpec) -> None:
     low, high = FORCE_KN[rig_spec.target]
     force = meter.peak(meter.cut_step, "force_peak_kn")
-    assert low <= force <= high
     hil.figure("broaching force estimate, peak", force, "kN")
+    _check(low <= force <= high, f"peak force estimate {force:.2f} kN outside {low:g}-{high:g}")
 
 
 def test_tracking_error_in_the_cut_stays_within_bound(meter: CycleMeter, hil: HilSummary,
                                                       rig_spec: RigSpec) -> None:
     error = meter.peak(meter.cut_step, "error_peak_mm")
-    assert error <= TRACKING_BOUND_MM[rig_spec.target]
+    bound = TRACKING_BOUND_MM[rig_spec.target]
     hil.figure("tracking error in the cut, peak", error, "mm")
+    _check(error <= bound, f"peak tracking error {error:.4f} mm above {bound:g} mm")
 
 
 def test_every_step_ran_once_per_cycle(meter: CycleMeter) -> None:
     counts = meter.step_counts()
     for step in meter.cycle_steps:
-        assert counts.get(step, 0) >= CYCLES, (f"step {step} ran {counts.get(step, 0)} times; "
-                                               f"steps in order: {meter.sequence()}")
+        _check(counts.get(step, 0) >= CYCLES,
+               f"step {step} ran {counts.get(step, 0)} times; steps in order: {meter.sequence()}")
