@@ -57,7 +57,8 @@ class FirmwareConfig:
         boot_timeout_cycles: cycles to wait for a boot-up message or the first TPDO.
         sdo_timeout_cycles: cycles to wait for one SDO answer.
         enable_timeout_cycles: cycles for the CiA 402 enable sequence.
-        homing_timeout_cycles: cycles for homing the axes.
+        homing_timeout_cycles: cycles for homing the axes (long enough to home from the far
+            end of the stroke at the search speed: 1235 mm at 20 mm/s is 62 s).
         telemetry: publish CTRL_STATUS / CTRL_ASMPID frames.
         drive_efficiency: gear and screw efficiency of the cutting axis for the force
             estimate (0.95·0.9).
@@ -75,7 +76,7 @@ class FirmwareConfig:
     boot_timeout_cycles: int = 2000
     sdo_timeout_cycles: int = 100
     enable_timeout_cycles: int = 500
-    homing_timeout_cycles: int = 30_000
+    homing_timeout_cycles: int = 90_000
     telemetry: bool = True
     drive_efficiency: float = 0.855
     moving_mass_kg: float = 936.6

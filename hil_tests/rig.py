@@ -96,6 +96,14 @@ class Rig(can.Listener):
         self.listeners: list[can.Listener] = []
         self.first_frames: list[can.Message] = []
 
+    def bring_up_s(self) -> float:
+        """The longest the firmware may take from its start to the machine cycle: its own
+        boot, enable and homing timeouts (homing from anywhere in the stroke), s."""
+        config = self.options.firmware_config()
+        cycles = (config.boot_timeout_cycles + config.enable_timeout_cycles
+                  + config.homing_timeout_cycles)
+        return cycles * self.machine.bus.period_s
+
     def add_listener(self, listener: can.Listener) -> None:
         """Also give every frame from now on to ``listener`` (a meter, a logger)."""
         self.listeners.append(listener)

@@ -15,6 +15,7 @@ from tools.bench import BenchOptions
 from tools.realtime_summary import host_starved
 
 CYCLES = 2
+CYCLES_S = 90.0  # the CYCLES machine cycles, 24 s each, with room
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
 STARVED = "host starved: "
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
@@ -66,7 +67,7 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=CYCLES, seed=4))
         meter = CycleMeter(rig.machine)
         rig.add_listener(meter)
-        done = rig.run_until(_cycles_done(meter), timeout_s=90.0)
+        done = rig.run_until(_cycles_done(meter), timeout_s=rig.bring_up_s() + CYCLES_S)
         lost = rig.lost_frames()
         if done and lost and attempt < ATTEMPTS:  # the figures would miss those frames
             warnings.warn(f"attempt {attempt} of {ATTEMPTS}: this process lost {lost} frames "

@@ -73,7 +73,8 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
     """One bring-up per module (the realtime rig takes real time), shared by its tests."""
     if "boot" not in _BOOT:
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
-        assert rig.run_until(_running, timeout_s=15.0), "the machine cycle never started"
+        assert rig.run_until(_running, timeout_s=rig.bring_up_s()), (
+            "the machine cycle never started")
         nodes = [axis.node_id for axis in rig.machine.axes]
         frames = list(rig.first_frames)
         reset = next((i for i, m in enumerate(frames) if m.arbitration_id == FunctionCode.NMT
