@@ -41,9 +41,10 @@ from transports.frames import data_frame
 
 TARGETS = ("lockstep", "realtime", "external")
 FRAMES_KEPT = 300
-FIRST_FRAMES_KEPT = 250_000
-"""Frames kept from the rig's start: a whole bring-up, homing from anywhere included (its
-timeout of 30 s at about 6 frames per ms)."""
+FIRST_FRAMES_KEPT = 600_000
+"""At most this many frames kept from the rig's start until the machine cycle starts: a whole
+bring-up, homing from anywhere in the stroke included (the firmware's timeouts, 92.5 s, at
+about 6 frames per ms)."""
 CHECK_EVERY_CYCLES = 10
 
 
@@ -95,6 +96,8 @@ class Rig(can.Listener):
         self.frames: deque[can.Message] = deque(maxlen=FRAMES_KEPT)
         self.listeners: list[can.Listener] = []
         self.first_frames: list[can.Message] = []
+        self._keeping_first_frames = True
+        self._cycle_steps = frozenset(step.code for step in self.machine.cycle.steps)
 
     def bring_up_s(self) -> float:
         """The longest the firmware may take from its start to the machine cycle: its own
@@ -112,9 +115,11 @@ class Rig(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         """Take one frame into the decoded model and the last-frames buffer."""
         self.frames.append(msg)
-        if len(self.first_frames) < FIRST_FRAMES_KEPT:
-            self.first_frames.append(msg)
         self.model.feed(msg)
+        if self._keeping_first_frames:
+            self.first_frames.append(msg)
+            self._keeping_first_frames = (len(self.first_frames) < FIRST_FRAMES_KEPT
+                                          and self.model.step not in self._cycle_steps)
         for listener in self.listeners:
             listener.on_message_received(msg)
 

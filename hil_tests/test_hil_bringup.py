@@ -6,6 +6,7 @@ Each per-node test runs for every axis of the rig's machine description (``node`
 from __future__ import annotations
 
 import struct
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -65,23 +66,41 @@ class Boot:
                 if m.arbitration_id == codec.frame_id and len(m.data) == codec.length]
 
 
-_BOOT: dict[str, Boot] = {}
+_BOOT: dict[str, Boot | str] = {}
+ATTEMPTS = 3  # a bring-up this process did not see whole (it lost frames) runs again
 
 
 @pytest.fixture
 def booted(open_rig: Callable[..., Rig]) -> Boot:
     """One bring-up per module (the realtime rig takes real time), shared by its tests."""
-    if "boot" not in _BOOT:
+    for attempt in range(1, ATTEMPTS + 1):
+        if "boot" in _BOOT:
+            break
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
         assert rig.run_until(_running, timeout_s=rig.bring_up_s()), (
             "the machine cycle never started")
+        lost = rig.lost_frames()
+        if lost:  # every test here reads the whole bring-up: a gap would fail it wrongly
+            if attempt < ATTEMPTS:
+                warnings.warn(f"attempt {attempt} of {ATTEMPTS}: this process lost {lost} "
+                              "frames of the bring-up (its receive queue was full); "
+                              "running it again", stacklevel=1)
+                rig.close()
+                continue
+            _BOOT["boot"] = (f"this process lost frames of the bring-up in each of "
+                             f"{ATTEMPTS} attempts (its receive queue was full; {lost} "
+                             "in the last)")
+            break
         nodes = [axis.node_id for axis in rig.machine.axes]
         frames = list(rig.first_frames)
         reset = next((i for i, m in enumerate(frames) if m.arbitration_id == FunctionCode.NMT
                       and m.data[:1] == bytes([NmtCommand.RESET_NODE])), None)
         assert reset is not None, "the firmware sent no NMT reset node"
         _BOOT["boot"] = Boot(rig.machine, frames[reset:], {n: rig.drive(n) for n in nodes})
-    return _BOOT["boot"]
+    boot = _BOOT["boot"]
+    if isinstance(boot, str):
+        pytest.skip(f"host starved: {boot}")
+    return boot
 
 
 def _frames(boot: Boot, cob_id: int) -> list[can.Message]:
