@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import struct
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -285,6 +286,21 @@ def test_homing_modes(master: Master) -> None:
     node.state = "SWITCH ON DISABLED"
 
 
+def _wait_for_emcy(node: canopen.BaseNode402, code: int, seen: int,
+                   timeout_s: float) -> canopen.emcy.EmcyError | None:
+    """The first EMCY ``code`` logged after the first ``seen`` entries (canopen's
+    ``emcy.wait`` misses one that arrives right after another)."""
+    consumer = node.emcy
+    deadline = time.monotonic() + timeout_s
+    with consumer.emcy_received:
+        while True:
+            found = next((e for e in consumer.log[seen:] if e.code == code), None)
+            remaining = deadline - time.monotonic()
+            if found is not None or remaining <= 0:
+                return found
+            consumer.emcy_received.wait(remaining)
+
+
 def test_fault_is_signalled_refused_while_present_and_reset(master: Master) -> None:
     node = master.nodes[MAIN]
     _prepare(node)
@@ -295,9 +311,10 @@ def test_fault_is_signalled_refused_while_present_and_reset(master: Master) -> N
     for _ in range(10):
         _statusword(node)
     assert master.heartbeat is not None
+    seen = len(node.emcy.log)
     master.heartbeat.stop()
     master.heartbeat = None
-    emcy = node.emcy.wait(0x8130, timeout=3.0)
+    emcy = _wait_for_emcy(node, 0x8130, seen, timeout_s=3.0)
     assert emcy is not None and emcy.register == 0x11
     for _ in range(30):
         if node.is_faulted():
