@@ -54,11 +54,12 @@ def _force_kn(screen: str) -> float:
 class Terminal:
     """A child process on a pty of fixed size, and what it has written."""
 
-    def __init__(self, argv: list[str], env: dict[str, str]) -> None:
+    def __init__(self, argv: list[str], env: dict[str, str], rows: int = ROWS,
+                 columns: int = COLUMNS) -> None:
         pid, fd = pty.fork()
         if pid == 0:  # the child: size its terminal and become the program
             try:
-                fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", ROWS, COLUMNS, 0, 0))
+                fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", rows, columns, 0, 0))
                 os.execve(sys.executable, [sys.executable, *argv], env)
             finally:
                 os._exit(127)
@@ -213,7 +214,7 @@ def test_dashboard_shows_a_replayed_run_and_quits_on_q(log: Path, env: dict[str,
             assert len(line) <= COLUMNS
         # every frame that reached the dashboard's socket is in the model; what the transport
         # dropped before it (a busy machine, a 10-frame socket queue) is counted and shown
-        shown = int(re.findall(r"total (\d+) ·", done)[0])
+        shown = int(re.findall(r"total (\d+)", done)[0])
         lost = int(re.findall(r"lost (\d+)", done)[0])
         reference_out, _ = reference.communicate(timeout=30)
         reference_got, reference_lost = map(int, reference_out.split())
@@ -239,8 +240,37 @@ def test_the_replay_option_shows_a_log_without_a_bus(log: Path, env: dict[str, s
     try:
         screen = term.wait_for(lambda s: f"total {frames} " in s and "step 5 cut" in s, 60,
                                "the whole log")
-        assert "operation enabled" in screen and str(log) in screen
+        assert "operation enabled" in screen
+        assert f"{log.parent.name}/{log.name} · {frames} frames" in screen  # the path's end
         term.send(b"Q")
+        assert term.wait_exit(10) == 0
+    finally:
+        term.close()
+
+
+def test_at_80x24_a_fast_replay_ends_whole_and_finished(log: Path, env: dict[str, str]) -> None:
+    frames = len(load_log(log))
+    term = Terminal(["-m", "tools.cli", "dashboard", "--replay", str(log), "--fast"], env,
+                    rows=24, columns=80)
+    try:
+        screen = term.wait_for(lambda s: "replay finished" in s, 60, "the end of the replay")
+        # a second later a silent bus would say so: the finished replay keeps its values
+        later = term.wait_for(lambda s: term.output.count("replay finished") > 30, 60,
+                              "thirty screens after the end")
+        print(later)
+        lines = later.splitlines()
+        assert len(lines) <= 24 and max(len(line) for line in lines) <= 80
+        assert "BUS SILENT" not in term.output[term.output.find("replay finished"):]
+        for line in lines:
+            if line.startswith(("│", "╭")):
+                assert "…" not in line, f"cut at 80x24: {line!r}"
+        assert f"total {frames}" in later and f"{frames} frames · replay finished" in later
+        assert re.search(r"\d+ frames/s", later) and not re.search(r"\b0 frames/s", later)
+        assert re.search(r"load [1-9]\d\.\d % worst · \d+\.\d % nominal", later)
+        assert re.search(r"jitter p99 \d+ µs · max \d+ µs", later)
+        assert re.search(r"\d Mbit/s", later)
+        assert "operation enabled" in screen
+        term.send(b"q")
         assert term.wait_exit(10) == 0
     finally:
         term.close()

@@ -19,15 +19,18 @@ UNIT = re.compile(r"\[[^\]]+\]$")
 
 EXPECTED = {  # stem: per axis (title, line labels)
     "position_velocity": [("a) ram position", ["reference (REF)", "ram", "motor encoder"]),
-                          ("b) ram velocity", ["reference (REF)", "ram"])],
-    "force": [("broaching force", ["cutting force", "design force 80 kN"])],
+                          ("b) tracking error", ["reference − motor encoder",
+                                                 "reference − ram"]),
+                          ("c) ram velocity", ["reference (REF)", "ram"])],
+    "force": [("", ["cutting force", "design force 80 kN"])],
     "torque_power": [("a) motor torque", ["motor torque", "torque command"]),
                      ("b) motor power", ["mechanical power T·ω"])],
-    "tracking_error": [("tracking error", ["encoder error x_d − x",
-                                           "ram deviation (screw compression)"])],
-    "asmpid_gains": [("sliding surface s", ["sliding surface s"]), ("K̂P", ["K̂P"]),
-                     ("K̂I", ["K̂I"]), ("K̂D", ["K̂D"])],
+    "tracking_error": [("", ["reference − motor encoder (firmware)",
+                             "reference − ram (includes screw compression)"])],
+    "asmpid_gains": [("a) sliding surface", ["s"]), ("b) proportional gain", ["K̂P"]),
+                     ("c) integral gain", ["K̂I"]), ("d) derivative gain", ["K̂D"])],
 }
+COLUMN_NAME = re.compile(r"^[a-z]+(_[a-z0-9]+)+$")  # position_mm, ref_velocity_mm_s
 
 
 @pytest.fixture(scope="module")
@@ -106,17 +109,89 @@ def test_absent_columns_leave_lines_out_not_the_figure(columns: Columns) -> None
     assert build_figures({}) == {}
 
 
-def test_each_other_axis_gets_its_own_figure(columns: Columns) -> None:
+def _with_lift(columns: Columns) -> Columns:
     with_lift = dict(columns)
     with_lift["lift_position_mm"] = np.linspace(0.0, 700.0, len(columns["t_s"]))
     with_lift["lift_ref_position_mm"] = with_lift["lift_position_mm"] + 0.01
     with_lift["lift_motor_torque_nm"] = np.ones(len(columns["t_s"]))
-    figures = build_figures(with_lift)
+    return with_lift
+
+
+def test_each_other_axis_gets_its_own_figure(columns: Columns) -> None:
+    figures = build_figures(_with_lift(columns))
     lift = figures["lift"]
-    assert [ax.get_ylabel() for ax in lift.axes] == ["position [mm]", "torque [N·m]"]
-    assert [ax.get_title() for ax in lift.axes] == ["lift position", "lift torque"]
-    assert [line.get_label() for line in lift.axes[0].lines] == ["ref_position_mm",
-                                                                 "position_mm"]
+    assert [ax.get_ylabel() for ax in lift.axes] == ["position [mm]", "error [mm]",
+                                                     "torque [N·m]"]
+    assert [ax.get_title() for ax in lift.axes] == ["lift position", "lift tracking error",
+                                                    "lift torque"]
+    assert [line.get_label() for line in lift.axes[0].lines] == ["reference", "measured"]
+    error = lift.axes[1].lines[0].get_ydata()
+    assert np.allclose(error, 0.01)
+
+
+def _legend_texts(fig: Figure) -> list[str]:
+    return [text.get_text() for ax in fig.axes if (legend := ax.get_legend()) is not None
+            for text in legend.get_texts()]
+
+
+def _titles(fig: Figure) -> list[str]:
+    return [fig.get_suptitle(), *(ax.get_title() for ax in fig.axes if ax.get_title())]
+
+
+def test_legends_are_words_not_column_names(columns: Columns) -> None:
+    for stem, fig in build_figures(_with_lift(columns)).items():
+        texts = _legend_texts(fig)
+        assert texts, stem
+        for text in texts:
+            assert not COLUMN_NAME.match(text), f"{stem}: legend {text!r} is a column name"
+            assert "_" not in text, f"{stem}: legend {text!r}"
+
+
+def test_no_figure_repeats_a_title(columns: Columns) -> None:
+    figures = build_figures(_with_lift(columns))
+    for stem, fig in figures.items():
+        titles = [title.lower() for title in _titles(fig)]
+        assert len(titles) == len(set(titles)), f"{stem}: {titles}"
+        if len(fig.axes) == 1:  # one plot: its title once, above the figure
+            assert titles == [fig.get_suptitle().lower()], f"{stem}: {titles}"
+        for ax in fig.axes:  # a plot's title says more than the line it shows
+            legend = ax.get_legend()
+            labels = {t.get_text().lower() for t in legend.get_texts()} if legend else set()
+            assert ax.get_title().lower() not in labels, f"{stem}: {ax.get_title()!r}"
+    suptitles = [fig.get_suptitle() for fig in figures.values()]
+    assert len(suptitles) == len(set(suptitles))
+
+
+def test_the_tracking_error_is_readable_under_the_position(columns: Columns) -> None:
+    position, error, _ = build_figures(columns)["position_velocity"].axes
+    low, high = position.get_ylim()
+    assert high - low > 250.0  # the position axis spans the stroke (300 mm here) ...
+    in_cut = columns["phase"] == columns["cut_step"]
+    peak_mm = float(np.max(np.abs(columns["error_mm"][in_cut])))
+    assert 0.0 < peak_mm < 1.0  # ... where the tracking error is a fraction of a millimetre
+    low, high = error.get_ylim()
+    assert error.get_ylabel() == "error [mm]"
+    assert high - low < 50 * max(float(np.ptp(columns["error_mm"])), peak_mm)  # on its own scale
+    assert error.get_shared_x_axes().joined(error, position)  # the same time axis
+    shown = error.lines[0].get_ydata()
+    assert np.array_equal(shown, columns["error_mm"])
+
+
+def test_bench_plot_writes_the_figures_into_the_run_folder(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert main(["bench", "--stroke-only", "--stroke-mm", "150", "--out", str(out),
+                 "--plot"]) == 0
+    written = sorted(path.name for path in out.glob("*.png"))
+    assert written == sorted(f"{stem}.png" for stem in EXPECTED)
+    assert "figures: position_velocity.png" in capsys.readouterr().out
+
+
+def test_bench_without_plot_writes_no_figure(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["bench", "--stroke-only", "--stroke-mm", "150", "--out", str(out)]) == 0
+    assert not list(out.glob("*.png"))
+    assert (out / "trace.npz").is_file()
 
 
 def test_the_command_names_a_folder_without_a_trace(tmp_path: Path,

@@ -3,7 +3,8 @@
 A receive thread feeds every frame into the :class:`~tools.dashboard_model.BusModel` (about a
 microsecond per frame); the main thread renders a snapshot at ``--refresh-hz``
 (12 by default) with rich, reads the keyboard and quits on ``q`` or Ctrl-C, restoring the
-terminal. ``--replay LOG`` feeds a log (original timing) instead of a bus.
+terminal. ``--replay LOG`` feeds a log (original timing, or all at once with ``--fast``)
+instead of a bus; when the log has ended the view says so and keeps its last values.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class ModelListener(can.Listener):
         self.model = model
         self.last_rx_monotonic_s: float | None = None
         self.error: str | None = None
+        self.finished = False  # a replayed log has ended: no frame will come
 
     def on_message_received(self, msg: can.Message) -> None:
         """Take one frame."""
@@ -69,8 +71,15 @@ class ModelListener(can.Listener):
         last = self.last_rx_monotonic_s
         return None if last is None else time.monotonic() - last
 
+    def on_log_end(self) -> None:
+        """The replayed log has ended: keep showing it as of its last frame."""
+        self.finished = True
+
     def snapshot(self) -> tuple[Snapshot, float | None]:
-        """A snapshot at the frame time of now (extrapolated), and the silence in seconds."""
+        """A snapshot at the frame time of now (extrapolated), and the silence in seconds;
+        after the end of a replay, the snapshot at its last frame and no silence."""
+        if self.finished:
+            return self.model.snapshot(), None
         silence = self.silence_s()
         last = self.model.last_frame_s
         now = None if last is None or silence is None else last + silence
@@ -115,6 +124,7 @@ class LogFeeder(threading.Thread):
                 if self.stopping.is_set():
                     return
                 self.listener.on_message_received(msg)
+            self.listener.on_log_end()
         except ToolError as exc:
             self.listener.on_error(exc)
 
@@ -172,7 +182,7 @@ def show(listener: ModelListener, console: Console, source: str, refresh_hz: flo
                 snapshot, silence = listener.snapshot()
                 width, height = console.size
                 live.update(render(snapshot, width, height, source, silence, listener.error,
-                                   transport_lost(bus)), refresh=True)
+                                   transport_lost(bus), listener.finished), refresh=True)
                 screens += 1
                 next_s += period_s
                 now = time.monotonic()

@@ -1,9 +1,10 @@
 """The dashboard's screen: rich renderables built from a :class:`Snapshot`, sized to the terminal.
 
 At 80×24 a two-axis machine fits: a header line, one panel per drive (two a row), the machine
-and the bus panels, three trend lines and a compact list of the COB-IDs. More rows show more
-COB-IDs (and a third axis's row); 120 columns and more put a full per-ID table beside the
-panels.
+and the bus panels, three trend lines and a compact list of the COB-IDs; every line of a panel
+fits its 36 columns whole, with counters and timings of several digits. More rows show every
+COB-ID, then the full per-ID table, then taller trend charts (and a third axis's row);
+137 columns and more put the per-ID table beside the panels.
 """
 
 from __future__ import annotations
@@ -22,11 +23,16 @@ from tools.dashboard_types import BusView, DriveView, FrameRow, MachineView, Sna
 
 SPARK = "▁▂▃▄▅▆▇█"
 SILENT_AFTER_S = 1.0
-WIDE_TABLE_COLUMNS = 136
 TABLE_WIDTH = 56
+NARROW_COLUMNS = 80
+WIDE_TABLE_COLUMNS = NARROW_COLUMNS + 1 + TABLE_WIDTH  # the panels keep their 80 columns
 PANEL_PADDING = (0, 1)
 PANEL_ROWS_DRIVE = 9
-PANEL_ROWS_MACHINE = 7
+PANEL_ROWS_MACHINE = 9
+TREND_COUNT = 3
+TREND_ROWS_MAX = 6
+FRAME_TABLE_EXTRA_ROWS = 4  # title, header, rule, bottom margin
+SHORT_FLAGS = {"drives enabled": "enabled"}
 
 
 def _num(value: float | None, fmt: str, unit: str = "") -> str:
@@ -68,6 +74,42 @@ def sparkline(points: Sequence[tuple[float, float]], width: int, start_s: float,
     for position, level in zip(bins.tolist(), levels.tolist(), strict=True):
         chars[position] = SPARK[level]
     return "".join(chars)
+
+
+def spark_chart(points: Sequence[tuple[float, float]], width: int, rows: int, start_s: float,
+                end_s: float) -> list[str]:
+    """A sparkline ``rows`` characters tall, top row first: ``8·rows`` levels per time bin.
+
+    One row is :func:`sparkline`; each bin is scaled as there and blank bins stay blank.
+    """
+    if rows <= 1:
+        return [sparkline(points, width, start_s, end_s)]
+    if not points or width <= 0:
+        return [" " * max(width, 0)] * rows
+    data = np.asarray(points, dtype=float)
+    span_s = max(end_s - start_s, 1e-9)
+    index = np.floor((data[:, 0] - start_s) / span_s * width).astype(int)
+    inside = (index >= 0) & (index < width)
+    index, values = index[inside], data[inside, 1]
+    if index.size == 0:
+        return [" " * width] * rows
+    order = np.lexsort((np.abs(values), index))
+    index, values = index[order], values[order]
+    last = np.r_[index[1:] != index[:-1], True]
+    bins, peaks = index[last], values[last]
+    low, high = float(peaks.min()), float(peaks.max())
+    top_level = len(SPARK) * rows - 1
+    levels = np.zeros(bins.size, dtype=int) if high <= low else np.rint(
+        (peaks - low) * (top_level / (high - low))).astype(int)
+    grid = [[" "] * width for _ in range(rows)]
+    for position, level in zip(bins.tolist(), levels.tolist(), strict=True):
+        for row in range(rows):
+            base = len(SPARK) * (rows - 1 - row)
+            if level >= base + len(SPARK):
+                grid[row][position] = SPARK[-1]
+            elif level >= base:
+                grid[row][position] = SPARK[level - base]
+    return ["".join(line) for line in grid]
 
 
 class SideBySide:
@@ -119,15 +161,17 @@ def drive_panel(d: DriveView) -> Panel:
         style = "dim" if emcy.code == 0 else "bold red"
         last = _line(f"EMCY {emcy.code:04X}h {emcy.meaning}", style)
     history = " ".join(f"{e.code:04X}h" for e in d.emcy_history[1:]) or "—"
+    state = _line(d.state or "CiA 402 state —", _state_style(d.state))
+    state.append(f" · I²t {_num(d.i2t_pct, 'd', '%')}", style="")
     lines = [
         _line(f"NMT {d.nmt or '—'} · {mode} · SW {sw}"),
-        _line(d.state or "CiA 402 state —", _state_style(d.state)),
+        state,
         _line(f"pos {_num(d.position_mm, '10.3f', 'mm')}  vel {_num(d.velocity_mm_s, '7.1f')}"
               " mm/s"),
         _line(f"trq {_num(d.torque_nm, '7.2f', 'N·m')}  f.err {_num(d.following_error_mm, '.4f')}"
               " mm"),
-        _line(f"I²t {_num(d.i2t_pct, '3d', '%')}  in {' '.join(d.inputs) or '—'}"
-              + (f"  out {' '.join(d.outputs)}" if d.outputs else "")),
+        _line(f"DI {' '.join(d.inputs) or '—'}"
+              + (f" · DO {' '.join(d.outputs)}" if d.outputs else "")),
         last,
         _line(f"history ({d.emcy_count}) {history}", "dim" if d.emcy_count == 0 else ""),
     ]
@@ -139,17 +183,19 @@ def machine_panel(m: MachineView) -> Panel:
     """Cycle step and count, force estimate, tracking error, ASMPID internals."""
     step = "—" if m.step is None else f"{m.step} {m.step_name}"
     timing = m.controller_timing
-    timing_text = ("ctrl timing —" if timing is None else
-                   f"ctrl p99 {timing[0]}µs max {timing[1]}µs ovr {timing[2]} miss {timing[3]}")
+    flags = " ".join(SHORT_FLAGS.get(flag, flag) for flag in m.flags) or "—"
     lines = [
         _line(f"step {step} · cycles {_num(m.cycle_count, 'd')}",
               "bold red" if m.step_name == "fault" else ""),
-        _line(f"force {_num(m.force_kn, '6.2f', 'kN')} · track {_num(m.tracking_error_mm, '.4f')}"
+        _line(f"force {_num(m.force_kn, '.2f', 'kN')} · track {_num(m.tracking_error_mm, '.4f')}"
               " mm"),
         _line(f"ASMPID KP {_num(m.kp, '.2f')} KI {_num(m.ki, '.1f')} KD {_num(m.kd, '.4f')}"),
-        _line(f"s {_num(m.sliding_surface_mm_s, '.2f', 'mm/s')} · "
-              f"flags {' '.join(m.flags) or '—'}"),
-        _line(timing_text, "dim" if timing is None else ""),
+        _line(f"s {_num(m.sliding_surface_mm_s, '.2f', 'mm/s')}"),
+        _line(f"flags {flags}"),
+        _line("ctrl timing —" if timing is None else
+              f"ctrl p99 {timing[0]} µs · max {timing[1]} µs", "dim" if timing is None else ""),
+        _line("" if timing is None else f"overruns {timing[2]} · TPDO missed {timing[3]}",
+              "bold yellow" if timing is not None and (timing[2] or timing[3]) else ""),
     ]
     return Panel(Group(*lines), title="machine", box=box.ROUNDED, height=PANEL_ROWS_MACHINE,
                  padding=PANEL_PADDING)
@@ -160,24 +206,27 @@ def bus_panel(b: BusView, lost: int | None = None) -> Panel:
     s = b.sync
     load_style = "bold red" if b.load_worst_pct > 60.0 else ""
     lines = [
-        _line(f"load {b.load_worst_pct:5.1f} % worst · {b.load_nominal_pct:5.1f} % nominal",
+        _line(f"load {b.load_worst_pct:.1f} % worst · {b.load_nominal_pct:.1f} % nominal",
               load_style),
-        _line(f"{b.frames_per_s:.0f} frames/s · total {b.frames_total} · "
-              f"{b.bitrate_bit_s / 1e6:g} Mbit/s"),
-        _line(f"SYNC {_num(s.mean_period_us, '.1f')}µs jitter p99 "
-              f"{_num(s.jitter_p99_us, '.0f')} max {_num(s.jitter_max_us, '.0f')}µs"),
-        _line(f"missing {b.missing} · late {b.late} · SYNC gaps {s.gaps}",
-              "bold yellow" if b.missing or b.late or s.gaps else ""),
-        _line(f"err frames {b.error_frames} · malformed {b.malformed}"
-              + ("" if lost is None else f" · lost {lost}"),
-              "bold red" if b.error_frames or b.malformed or lost else ""),
+        _line(f"{b.frames_per_s:.0f} frames/s · total {b.frames_total}"),
+        _line(f"SYNC {_num(s.mean_period_us, '.1f', 'µs')} · SYNC gaps {s.gaps}",
+              "bold yellow" if s.gaps else ""),
+        _line(f"jitter p99 {_num(s.jitter_p99_us, '.0f', 'µs')} · "
+              f"max {_num(s.jitter_max_us, '.0f', 'µs')}"),
+        _line(f"missing {b.missing} · late {b.late}",
+              "bold yellow" if b.missing or b.late else ""),
+        _line(f"err frames {b.error_frames} · malformed {b.malformed}",
+              "bold red" if b.error_frames or b.malformed else ""),
+        _line(f"{b.bitrate_bit_s / 1e6:g} Mbit/s" + ("" if lost is None else f" · lost {lost}"),
+              "bold red" if lost else ""),
     ]
     return Panel(Group(*lines), title="bus", box=box.ROUNDED, height=PANEL_ROWS_MACHINE,
                  padding=PANEL_PADDING)
 
 
-def trend_lines(tr: Trends, width: int) -> list[Text]:
-    """Tracking error, force and speed over the last seconds, one line each."""
+def trend_lines(tr: Trends, width: int, rows: int = 1) -> list[Text]:
+    """Tracking error, force and speed over the last seconds, ``rows`` lines each: the label
+    and the range shown on the first, the chart over all of them."""
     end = tr.end_s or 0.0
     start = end - tr.window_s
     lines = []
@@ -188,10 +237,14 @@ def trend_lines(tr: Trends, width: int) -> list[Text]:
                   else f" — {unit}")
         head = f"{label:<9} "
         spark_width = max(width - len(head) - len(limits), 0)
-        text = Text(head, style="bold", no_wrap=True, overflow="crop")
-        text.append(sparkline(points, spark_width, start, end), style="cyan")
-        text.append(limits)
-        lines.append(text)
+        chart = spark_chart(points, spark_width, rows, start, end)
+        for number, chart_line in enumerate(chart):
+            text = Text(head if number == 0 else " " * len(head), style="bold", no_wrap=True,
+                        overflow="crop")
+            text.append(chart_line, style="cyan")
+            if number == 0:
+                text.append(limits)
+            lines.append(text)
     return lines
 
 
@@ -225,7 +278,7 @@ def frame_list(rows: Sequence[FrameRow], width: int, height: int) -> list[Text]:
     cell = 20
     per_line = max(width // cell, 1)
     capacity = per_line * height
-    shown = seen[:capacity]
+    shown = seen if len(seen) <= capacity else seen[:capacity - 1]  # a cell says what is not
     lines = []
     for start in range(0, len(shown), per_line):
         text = Text(no_wrap=True, overflow="crop")
@@ -234,8 +287,12 @@ def frame_list(rows: Sequence[FrameRow], width: int, height: int) -> list[Text]:
             entry = f"{_id_text(row)} {short_name(row.name):<10} {row.frames_per_s:4.0f}"
             text.append(f"{entry:<{cell - 1}} ", style="bold yellow" if status else "")
         lines.append(text)
-    if len(seen) > capacity and lines:
-        lines[-1] = Text(f"… {len(seen) - capacity + per_line} more IDs", style="dim")
+    if len(shown) < len(seen):
+        more = Text(f"… {len(seen) - len(shown)} more IDs", style="dim")
+        if lines and len(shown) % per_line:
+            lines[-1].append_text(more)
+        else:
+            lines.append(more)
     return lines
 
 
@@ -257,30 +314,53 @@ def frame_table(rows: Sequence[FrameRow], height: int) -> Table:
     return table
 
 
+def _shortened(text: str, width: int) -> str:
+    """``text`` in at most ``width`` characters, its start cut (a path keeps its file name)."""
+    if len(text) <= width:
+        return text
+    return "…" + text[len(text) - width + 1:] if width > 1 else text[:max(width, 0)]
+
+
 def header(snapshot: Snapshot, source: str, silent_s: float | None,
-           error: str | None = None) -> Text:
-    """Title line: source, frames, load, and a plain warning when the bus is silent."""
+           error: str | None = None, finished: bool = False, width: int | None = None) -> Text:
+    """Title line: source, frames, and the state of the feed — live, silent, a receive error
+    or a replay that has finished — said plainly; a long source is cut, never the state."""
     b = snapshot.bus
-    text = Text("broach dashboard ", style="bold", no_wrap=True, overflow="ellipsis")
-    text.append(f"{source} · {b.frames_total} frames ")
     if error is not None:
-        text.append(f"· RECEIVE ERROR: {error}", style="bold red")
+        state, style = f"RECEIVE ERROR: {error}", "bold red"
+    elif finished:
+        state, style = "replay finished", "bold cyan"
     elif b.frames_total == 0:
-        text.append("· BUS SILENT: no frame received yet", style="bold red")
+        state, style = "BUS SILENT: no frame received yet", "bold red"
     elif silent_s is not None and silent_s > SILENT_AFTER_S:
-        text.append(f"· BUS SILENT: no frame for {silent_s:.1f} s", style="bold red")
+        state, style = f"BUS SILENT: no frame for {silent_s:.1f} s", "bold red"
     else:
-        text.append("· live", style="bold green")
-    text.append(" · q quits", style="dim")
+        state, style = "live", "bold green"
+    title, frames, quits = "broach dashboard ", f" · {b.frames_total} frames · ", " · q quits"
+    if width is not None:
+        room = width - len(title) - len(frames) - len(quits) - len(state)
+        source = _shortened(source, max(room, 8))
+    text = Text(title, style="bold", no_wrap=True, overflow="ellipsis")
+    text.append(source + frames)
+    text.append(state, style=style)
+    text.append(quits, style="dim")
     return text
+
+
+def _trend_rows(spare_rows: int) -> int:
+    """Rows per trend chart for the rows left over (at least one each)."""
+    return 1 + min(max(spare_rows, 0) // TREND_COUNT, TREND_ROWS_MAX - 1)
 
 
 def render(snapshot: Snapshot, width: int, height: int, source: str,
            silent_s: float | None = None, error: str | None = None,
-           lost: int | None = None) -> RenderableType:
+           lost: int | None = None, finished: bool = False) -> RenderableType:
     """The whole screen for a terminal of ``width`` × ``height``.
 
-    ``lost`` is the count of frames the transport dropped before this receiver, if known.
+    ``lost`` is the count of frames the transport dropped before this receiver, if known;
+    ``finished`` says that a replayed log has ended (the values shown are its last).
+    Rows beyond the panels go to the COB-IDs first (every ID seen, then the full table when
+    it fits), then to taller trend charts.
     """
     wide = width >= WIDE_TABLE_COLUMNS
     main_width = width - TABLE_WIDTH - 1 if wide else width
@@ -291,12 +371,23 @@ def render(snapshot: Snapshot, width: int, height: int, source: str,
                   for i in range(0, len(snapshot.drives), 2)]  # two drives a row
     middle = SideBySide([(machine_panel(snapshot.machine), half),
                          (bus_panel(snapshot.bus, lost), main_width - half)])
-    used = 1 + PANEL_ROWS_DRIVE * len(drive_rows) + PANEL_ROWS_MACHINE + 3
-    parts: list[RenderableType] = [*drive_rows, middle,
-                                   *trend_lines(snapshot.trends, main_width)]
-    if not wide:
-        parts.extend(frame_list(snapshot.bus.rows, width, height - used))
-        return Group(header(snapshot, source, silent_s, error), *parts)
-    outer = SideBySide([(Group(*parts), main_width),
-                        (frame_table(snapshot.bus.rows, height - 1), TABLE_WIDTH)], gap=1)
-    return Group(header(snapshot, source, silent_s, error), outer)
+    used = 1 + PANEL_ROWS_DRIVE * len(drive_rows) + PANEL_ROWS_MACHINE + TREND_COUNT
+    top = header(snapshot, source, silent_s, error, finished, width)
+    rows = snapshot.bus.rows
+    if wide:
+        parts: list[RenderableType] = [
+            *drive_rows, middle, *trend_lines(snapshot.trends, main_width,
+                                              _trend_rows(height - used))]
+        outer = SideBySide([(Group(*parts), main_width),
+                            (frame_table(rows, height - 1), TABLE_WIDTH)], gap=1)
+        return Group(top, outer)
+    spare = height - used
+    ids: list[RenderableType]
+    table_rows = len(rows) + FRAME_TABLE_EXTRA_ROWS
+    if spare >= table_rows and width >= TABLE_WIDTH:
+        ids, spare = [frame_table(rows, table_rows)], spare - table_rows
+    else:
+        ids = list(frame_list(rows, width, spare))
+        spare -= len(ids)
+    return Group(top, *drive_rows, middle,
+                 *trend_lines(snapshot.trends, main_width, _trend_rows(spare)), *ids)

@@ -2,12 +2,18 @@
 
 Figures (file name: content):
 
-- ``position_velocity.png``: reference vs ram position and velocity (cf. the paper's Fig. 11);
+- ``position_velocity.png``: reference vs ram position, the tracking error on its own scale
+  (a millimetre's hundredths do not show on a 1235 mm axis) and velocity (cf. the paper's
+  Fig. 11);
 - ``force.png``: broaching force over time with the 80 kN design force (cf. Fig. 15);
 - ``torque_power.png``: motor torque (actual and commanded) and mechanical power;
 - ``tracking_error.png``: the firmware's tracking error and the true ram deviation;
 - ``asmpid_gains.png``: sliding surface and adapted KP, KI, KD over the cycle;
-- ``<axis>.png``: for every other axis of the machine (the lift), its ``<axis>_*`` columns.
+- ``<axis>.png``: for every other axis of the machine (the lift), its ``<axis>_*`` columns and
+  its tracking error.
+
+Legends name quantities in words, never column names; a figure's titles are unique (a figure
+of one plot has its title once, above it).
 
 Columns a trace does not have are left out; a figure with none of its columns is not drawn.
 Figures are drawn with matplotlib's Agg canvas (no display, no global backend switch).
@@ -40,6 +46,8 @@ UNIT_SUFFIXES = (("_mm_s", "mm/s"), ("_rad_s", "rad/s"), ("_permille", "‰"), (
                  ("_nm", "N·m"), ("_kn", "kN"), ("_n", "N"), ("_kw", "kW"), ("_s", "s"))
 QUANTITIES = {"mm": "position", "mm/s": "velocity", "N·m": "torque", "rad/s": "speed",
               "‰": "torque", "N": "force", "kN": "force", "kW": "power"}
+AXIS_LABELS = {"ref_position_mm": "reference", "position_mm": "measured",
+               "velocity_mm_s": "measured velocity", "motor_torque_nm": "motor torque"}
 SHADED_PHASES = (("cut", "cut_step", "#fde2c8"), ("return", "return_step", "#d6e6f5"))
 
 
@@ -105,26 +113,40 @@ def _lines(ax: Axes, columns: Columns, lines: list[tuple[str, Array | None]], ti
     return drawn
 
 
-def _figure(title: str, rows: int) -> tuple[Figure, list[Axes]]:
+def _figure(title: str, rows: int,
+            height_ratios: list[float] | None = None) -> tuple[Figure, list[Axes]]:
+    """A figure of ``rows`` plots one above the other, sharing the time axis."""
     width_in, height_in = FIGSIZE_IN
-    fig = Figure(figsize=(width_in, height_in * max(1.0, rows / 2.5)), dpi=DPI,
+    ratios = height_ratios or [1.0] * rows
+    fig = Figure(figsize=(width_in, height_in * max(1.0, sum(ratios) / 2.5)), dpi=DPI,
                  layout="constrained")
     FigureCanvasAgg(fig)
-    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
+    grid = fig.add_gridspec(rows, 1, height_ratios=ratios)
+    axes: list[Axes] = []
+    for row in range(rows):
+        axes.append(fig.add_subplot(grid[row, 0], sharex=axes[0] if axes else None))
     fig.suptitle(title)
     return fig, axes
 
 
+def _difference(a: Array | None, b: Array | None) -> Array | None:
+    return None if a is None or b is None else a - b
+
+
 def position_velocity(c: Columns) -> Figure:
-    """Reference vs ram position and velocity (paper Fig. 11a/b)."""
-    fig, (pos, vel) = _figure("Ram tracking: reference vs ram (cf. paper Fig. 11)", 2)
-    _lines(pos, c, [("reference (REF)", c.get("ref_position_mm")),
-                    ("ram", c.get("ram_position_mm")),
+    """Reference vs ram position, the tracking error beneath it, and velocity (paper Fig. 11)."""
+    fig, (pos, err, vel) = _figure("Ram tracking: reference vs ram (cf. paper Fig. 11)", 3,
+                                   [2.0, 1.0, 1.5])
+    ref = c.get("ref_position_mm")
+    _lines(pos, c, [("reference (REF)", ref), ("ram", c.get("ram_position_mm")),
                     ("motor encoder", c.get("position_mm"))],
            "a) ram position", "position [mm]")
+    _lines(err, c, [("reference − motor encoder", c.get("error_mm")),
+                    ("reference − ram", _difference(ref, c.get("ram_position_mm")))],
+           "b) tracking error", "error [mm]")
     _lines(vel, c, [("reference (REF)", c.get("ref_velocity_mm_s")),
                     ("ram", c.get("ram_velocity_mm_s"))],
-           "b) ram velocity", "velocity [mm/s]")
+           "c) ram velocity", "velocity [mm/s]")
     return fig
 
 
@@ -133,7 +155,7 @@ def force(c: Columns) -> Figure:
     fig, (ax,) = _figure("Broaching force in processing time (cf. paper Fig. 15)", 1)
     force_n = c.get("cutting_force_n")
     _lines(ax, c, [("cutting force", None if force_n is None else force_n / 1e3)],
-           "broaching force", "force [kN]")
+           "", "force [kN]")
     if force_n is not None:
         ax.axhline(DESIGN_FORCE_KN, color="0.3", ls="--", lw=0.8,
                    label=f"design force {DESIGN_FORCE_KN:g} kN")
@@ -155,24 +177,23 @@ def torque_power(c: Columns) -> Figure:
 
 def tracking_error(c: Columns) -> Figure:
     """The firmware's tracking error and the true ram deviation."""
-    fig, (ax,) = _figure("Tracking error", 1)
-    ref, ram = c.get("ref_position_mm"), c.get("ram_position_mm")
-    _lines(ax, c, [("encoder error x_d − x", c.get("error_mm")),
-                   ("ram deviation (screw compression)",
-                    None if ref is None or ram is None else ref - ram)],
-           "tracking error", "error [mm]")
+    fig, (ax,) = _figure("Tracking error of the main axis", 1)
+    _lines(ax, c, [("reference − motor encoder (firmware)", c.get("error_mm")),
+                   ("reference − ram (includes screw compression)",
+                    _difference(c.get("ref_position_mm"), c.get("ram_position_mm")))],
+           "", "error [mm]")
     return fig
 
 
 def asmpid_gains(c: Columns) -> Figure:
     """Sliding surface and adapted gains over the cycle."""
     fig, axes = _figure("ASMPID: sliding surface and adapted gains", 4)
-    for ax, (column, label, unit) in zip(axes, (
-            ("s_mm_s", "sliding surface s", "s [mm/s]"),
-            ("kp", "K̂P", "K̂P [‰/mm]"),
-            ("ki", "K̂I", "K̂I [‰/(mm·s)]"),
-            ("kd", "K̂D", "K̂D [‰·s/mm]")), strict=True):
-        _lines(ax, c, [(label, c.get(column))], label, unit)
+    for ax, (column, title, label, unit) in zip(axes, (
+            ("s_mm_s", "a) sliding surface", "s", "s [mm/s]"),
+            ("kp", "b) proportional gain", "K̂P", "K̂P [‰/mm]"),
+            ("ki", "c) integral gain", "K̂I", "K̂I [‰/(mm·s)]"),
+            ("kd", "d) derivative gain", "K̂D", "K̂D [‰·s/mm]")), strict=True):
+        _lines(ax, c, [(label, c.get(column))], title, unit)
     return fig
 
 
@@ -183,7 +204,8 @@ def axis_names(c: Columns) -> list[str]:
 
 
 def axis_figure(c: Columns, axis: str) -> Figure | None:
-    """Every ``<axis>_*`` column, one plot per unit; None when all are zero."""
+    """Every ``<axis>_*`` column, one plot per unit, the tracking error beneath the position;
+    None when all are zero."""
     groups: dict[str, list[str]] = {}
     for column in AXIS_COLUMNS:
         name = f"{axis}_{column}"
@@ -193,11 +215,21 @@ def axis_figure(c: Columns, axis: str) -> Figure | None:
         return None
     order = list(QUANTITIES)
     units = sorted(groups, key=lambda unit: order.index(unit) if unit in order else len(order))
-    fig, axes = _figure(f"{axis} axis", len(units))
-    for ax, unit in zip(axes, units, strict=True):
+    ref, measured = c.get(f"{axis}_ref_position_mm"), c.get(f"{axis}_position_mm")
+    error = _difference(ref, measured)
+    panels: list[tuple[str, list[tuple[str, Array | None]], str]] = []
+    for unit in units:
         quantity = QUANTITIES.get(unit, "value")
-        _lines(ax, c, [(name.removeprefix(f"{axis}_"), c[name]) for name in groups[unit]],
-               f"{axis} {quantity}", f"{quantity} [{unit}]")
+        lines: list[tuple[str, Array | None]] = [
+            (AXIS_LABELS.get(name.removeprefix(f"{axis}_"), name.removeprefix(f"{axis}_")),
+             c[name]) for name in groups[unit]]
+        panels.append((quantity, lines, f"{quantity} [{unit}]"))
+        if unit == "mm" and error is not None and len(groups[unit]) > 1:
+            panels.append(("tracking error", [("reference − measured", error)], "error [mm]"))
+    ratios = [1.0 if quantity == "tracking error" else 1.6 for quantity, _, _ in panels]
+    fig, axes = _figure(f"{axis.capitalize()} axis", len(panels), ratios)
+    for ax, (quantity, lines, ylabel) in zip(axes, panels, strict=True):
+        _lines(ax, c, lines, f"{axis} {quantity}", ylabel)
     return fig
 
 
@@ -252,8 +284,8 @@ def plot_run(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
         target.mkdir(parents=True, exist_ok=True)
         for stem, fig in build_figures(columns).items():
             if caption:
-                fig.text(0.995, 0.002, caption, ha="right", va="bottom", fontsize="x-small",
-                         color="0.4")
+                fig.text(0.005, 0.002, caption, ha="left", va="bottom", fontsize="x-small",
+                         color="0.4")  # left of the centred time label, clear of it
             path = target / f"{stem}.png"
             fig.savefig(path)
             written.append(path)
