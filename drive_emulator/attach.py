@@ -39,6 +39,8 @@ from dbc.cia301 import SYNC_COB_ID
 from drive_emulator.attach_io import DriveView, ServiceClock, ServiceStats
 from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
+from drive_emulator.fault_plan import FaultPlan
+from drive_emulator.faults import FaultInjector
 from drive_emulator.machine import drive_configs, workpiece
 from transports.clock import (
     CpuLatencyRequest,
@@ -79,6 +81,8 @@ class EmulatorConfig:
         lock_memory: lock the process's memory in RAM (mlockall, process-wide).
         manage_gc: freeze start-up objects and keep automatic collection off while running
             (process-wide: for a process that does nothing else, such as ``broach emulate``).
+        fault_plan: faults to inject into the drives (each gets those for its node), times
+            counted from :meth:`EmulatedDrives.start`; None injects none.
     """
 
     drives: tuple[DriveConfig, ...] = field(default_factory=default_drives)
@@ -88,6 +92,7 @@ class EmulatorConfig:
     cpu_latency_us: int | None = None
     lock_memory: bool = False
     manage_gc: bool = False
+    fault_plan: FaultPlan | None = None
 
     def __post_init__(self) -> None:
         if not self.drives:
@@ -116,6 +121,7 @@ class EmulatedDrives:
         self.config = config or EmulatorConfig()
         self.clock = clock or WallClock()
         self.drives: tuple[ServoDrive, ...] = ()
+        self.injectors: tuple[FaultInjector, ...] = ()
         self.peak_cutting_force_n: list[float] = []
         self.stats = ServiceStats()
         self.grant: RealtimeGrant | None = None
@@ -146,6 +152,9 @@ class EmulatedDrives:
             view.peers = [other for other in self._views if other is not view]
         self.drives = tuple(ServoDrive(view, self._drive_clock, cfg)
                             for view, cfg in zip(self._views, self.config.drives, strict=True))
+        plan = self.config.fault_plan
+        self.injectors = () if plan is None else tuple(
+            FaultInjector.from_plan(drive, plan) for drive in self.drives)
         self.peak_cutting_force_n = [0.0] * len(self.drives)
         self._thread = threading.Thread(target=self._serve, name="drive-emulator", daemon=True)
         self._thread.start()
@@ -316,6 +325,8 @@ class EmulatedDrives:
             **stats.sync_answer.figures("sync_answer"),
             "scheduling": self.grant.as_dict() if self.grant is not None else None,
             "notes": self.notes,
+            "faults_injected": {f"node {injector.drive.node_id}": dict(injector.counts)
+                                for injector in self.injectors},
             "error": repr(self.error) if self.error is not None else None,
         }
 

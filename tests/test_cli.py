@@ -37,10 +37,14 @@ def test_help_lists_the_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bad_options_exit_2_with_a_message_naming_them(
     argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    assert exit_info.value.code == 2
-    assert message in capsys.readouterr().err
+    try:
+        code = main(argv)  # refused by the command
+    except SystemExit as exit_info:  # refused by argparse
+        code = int(exit_info.code or 0)
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert f"broach {argv[0]}: error:" in err if argv else "broach: error:" in err
 
 
 def test_bench_prints_the_table_and_writes_the_folder(tmp_path: Path) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -99,13 +100,50 @@ def test_the_long_layout_has_one_row_per_signal(run_dir: Path) -> None:
     out = io.StringIO()
     frames = decode_log(run_dir / "can.log", out, layout="long")
     rows = list(csv.DictReader(io.StringIO(out.getvalue())))
-    assert list(rows[0]) == ["time_s", "id", "frame", "signal", "value", "unit"]
+    assert list(rows[0]) == ["time_s", "id", "frame", "signal", "value", "unit", "choice"]
     tpdo = [r for r in rows if r["frame"] == "TPDO1_N1"]
     assert {r["signal"] for r in tpdo} == {"Statusword", "PositionActual", "TorqueActual"}
     assert {r["unit"] for r in tpdo if r["signal"] == "TorqueActual"} == {"permille"}
     sync = [r for r in rows if r["frame"] == "SYNC"]
     assert sync and all(r["signal"] == "" and r["unit"] == "raw" for r in sync)
     assert frames == len(load_log(run_dir / "can.log"))
+
+
+def test_the_long_layout_names_the_dbc_s_choices(run_dir: Path) -> None:
+    out = io.StringIO()
+    decode_log(run_dir / "can.log", out, layout="long")
+    rows = list(csv.DictReader(io.StringIO(out.getvalue())))
+    states = {r["choice"] for r in rows if r["frame"] == "HEARTBEAT_N1"}
+    assert {"boot_up", "operational"} <= states
+    nmt = {(r["value"], r["choice"]) for r in rows if r["signal"] == "NmtCommand"}
+    assert ("1", "start") in nmt and ("129", "reset_node") in nmt
+    modes = {r["choice"] for r in rows if r["signal"] == "ModesDisplay"}
+    assert "cst" in modes
+    assert all(r["choice"] == "" for r in rows if r["signal"] == "PositionActual")
+
+
+def test_statusword_and_controlword_are_hexadecimal(run_dir: Path,
+                                                    wide: list[dict[str, str]]) -> None:
+    words = [r["TPDO1_N1.Statusword"] for r in wide if r["frame"] == "TPDO1_N1"]
+    words += [r["RPDO1_N1.Controlword"] for r in wide if r["frame"] == "RPDO1_N1"]
+    assert words and all(re.fullmatch(r"0x[0-9A-F]{4}", word) for word in words)
+    statuswords = {int(r["TPDO1_N1.Statusword"], 16) for r in wide if r["frame"] == "TPDO1_N1"}
+    assert 0x0637 & 0x6F in {word & 0x6F for word in statuswords}  # operation enabled
+    out = io.StringIO()
+    decode_log(run_dir / "can.log", out, layout="long")
+    long_words = [r["value"] for r in csv.DictReader(io.StringIO(out.getvalue()))
+                  if r["signal"] in ("Statusword", "Controlword")]
+    assert long_words and all(word.startswith("0x") for word in long_words)
+
+
+def test_output_dash_is_standard_output(run_dir: Path, tmp_path: Path,
+                                        monkeypatch: pytest.MonkeyPatch,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["decode", str(run_dir / "can.log"), "-o", "-", "--format", "long"]) == 0
+    assert not (tmp_path / "-").exists()
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert rows[0]["frame"] and len({r["frame"] for r in rows}) > 5
 
 
 def test_blf_and_candump_logs_decode_alike(run_dir: Path) -> None:

@@ -332,7 +332,8 @@ def test_the_kernels_a_running_drive_calls_are_compiled_before_real_time() -> No
 def test_bad_real_time_options_exit_2_naming_them(argv: list[str], message: str,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
-    assert message in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert message in err and f"broach {argv[0]}: error:" in err
 
 
 @pytest.mark.parametrize("command", [["control", "-i", "virtual", "-c", "x"],

@@ -76,6 +76,6 @@ def test_tiny_study_writes_table_plots_and_statement(tmp_path: Path) -> None:
 
 def test_study_command_refuses_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["study", "--resume"]) == 2
-    assert "--resume needs --out" in capsys.readouterr().out
+    assert "--resume needs --out" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["study", "--budget", "3"])

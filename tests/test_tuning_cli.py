@@ -31,7 +31,7 @@ def test_tune_command_writes_the_tuned_file_and_resumes(
 def test_tune_command_names_bad_options(extra: list[str], message: str,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["tune", "--workers", "1", *extra]) == 2
-    assert message in capsys.readouterr().out
+    assert message in capsys.readouterr().err
 
 
 def test_tune_command_refuses_a_small_budget(capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,4 +1,19 @@
-"""Argument types shared by the ``broach`` subcommands: each names what was wrong."""
+"""Argument types shared by the ``broach`` subcommands: each names what was wrong.
+
+Exit codes, the same in every command (:func:`tools.cli.main` applies them):
+
+- :data:`EXIT_OK` (0): done, or stopped as asked (``--duration``; Ctrl-C for the commands that
+  run until stopped: ``emulate``, ``dashboard``);
+- :data:`EXIT_FAULT` (1): the run had a fault, or a check failed (``report``);
+- :data:`EXIT_USAGE` (2): a bad option, file or key, or a bus that cannot be opened; the message
+  is ``broach <command>: error: ...`` on standard error (with the usage line for options);
+- :data:`EXIT_INTERRUPTED` (130): interrupted by Ctrl-C or SIGTERM before the end.
+
+Errors the handlers raise instead of returning a code::
+
+    CommandError        exit 2, "broach <command>: error: <message>"
+     +-- UsageError     the same, after the command's usage line
+"""
 
 from __future__ import annotations
 
@@ -10,11 +25,25 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
+from typing import Final
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import load_config
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import variant
+
+EXIT_OK: Final = 0
+EXIT_FAULT: Final = 1
+EXIT_USAGE: Final = 2
+EXIT_INTERRUPTED: Final = 130
+
+
+class CommandError(Exception):
+    """The command cannot run as asked (a file, a key, a bus): it exits 2 naming why."""
+
+
+class UsageError(CommandError):
+    """An option value the command refuses: it exits 2 naming it, after its usage line."""
 
 
 def positive_float(name: str, high: float | None = None) -> Callable[[str], float]:

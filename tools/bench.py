@@ -11,7 +11,9 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,8 @@ from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from drive_emulator.plant import PlantVariation
 from tools.args import StopRequest, interrupts_at_cycle_ends, metres
+from tools.log_io import dated_writer
+from tools.progress import CHECK_EVERY_CYCLES
 from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
@@ -40,6 +44,9 @@ point only while a fault injector may be holding frames back: otherwise nothing 
 in between, and one plant call per period gives the same result."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
+
+Progress = Callable[["LockstepBench"], None]
+"""Called by the loop with the bench now and then; it must not touch the bus."""
 
 __all__ = ["BenchOptions", "BenchResult", "LockstepBench", "PlantVariation", "run_bench"]
 
@@ -59,6 +66,9 @@ class BenchOptions:
         duration_s: stop after this much simulated time (None: the planned cycles and more).
         out_dir: the run folder to write (None: nothing written).
         log_formats: CAN log suffixes.
+        start_time: the date of the logs' time 0, recorded in the summary; a fixed one gives
+            byte-identical logs for the same seed. None: undated logs whose timestamps are the
+            simulated seconds, as the trace's (``broach bench`` gives the wall clock at start).
         controller: the position controller (None: the configuration's).
         cycles: machine cycles (None: the configuration's).
         machine_cycle: the whole machine cycle; False runs the cutting axis alone (no other
@@ -80,6 +90,7 @@ class BenchOptions:
     duration_s: float | None = None
     out_dir: Path | None = None
     log_formats: tuple[str, ...] = (".log",)
+    start_time: datetime | None = None
     controller: str | None = None
     cycles: int | None = None
     machine_cycle: bool = False
@@ -194,27 +205,32 @@ class LockstepBench:
                 writer.on_message_received(msg)
         return now_ns
 
-    def run(self, writers: list[can.Listener], stop: StopRequest | None = None) -> float:
+    def run(self, writers: list[can.Listener], stop: StopRequest | None = None,
+            progress: Progress | None = None) -> float:
         """Run until the cycles are done, a fault, the duration or ``stop`` is requested
         (checked at the end of each cycle, so every log has every frame of the cycles run);
-        return wall seconds."""
+        return wall seconds. ``progress`` is called every ``CHECK_EVERY_CYCLES`` cycles."""
         fw, trace = self.firmware, self.trace
         if not self.drives:
             raise ValueError("a bench run needs its drives (with_drive=True)")
         status = fw.status
         stop = stop or StopRequest()
         started = time.perf_counter()
+        progress_mask = CHECK_EVERY_CYCLES - 1
         while self.cycles < self.max_cycles and not stop.requested:
             now_ns = self.step(writers)
             if status.phase is Phase.RUN or status.phase is Phase.DONE:
                 trace.record(now_ns / 1e9, fw)
+            if progress is not None and not self.cycles & progress_mask:
+                progress(self)
             if status.phase in (Phase.DONE, Phase.FAULT, Phase.ESTOP):
                 break
         return time.perf_counter() - started
 
 
-def run_bench(options: BenchOptions) -> BenchResult:
-    """Run the bench; write its folder when ``options.out_dir`` is set.
+def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchResult:
+    """Run the bench; write its folder when ``options.out_dir`` is set; ``progress`` (e.g.
+    :meth:`tools.progress.BenchProgress.on_cycles`) is called as the loop goes.
 
     Interrupted (Ctrl-C or SIGTERM, taken at the end of a cycle), the logs are closed
     complete, the summary and trace of what ran are written with ``"interrupted": true``,
@@ -224,12 +240,15 @@ def run_bench(options: BenchOptions) -> BenchResult:
     writers: list[can.Listener] = []
     out_dir = options.out_dir
     started = time.perf_counter()
+    start_time = options.start_time
     with interrupts_at_cycle_ends() as stop:
         try:
             if out_dir is not None:
                 out_dir.mkdir(parents=True, exist_ok=True)
-                writers = [can.Logger(out_dir / f"can{suffix}") for suffix in options.log_formats]
-            wall_s = bench.run(writers, stop)
+                writers = [can.Logger(out_dir / f"can{suffix}") if start_time is None
+                           else dated_writer(out_dir / f"can{suffix}", start_time)
+                           for suffix in options.log_formats]
+            wall_s = bench.run(writers, stop, progress)
             interrupted = stop.requested
         except KeyboardInterrupt:  # raised by a listener, or where signals were not deferred
             interrupted = stop.requested = True
@@ -240,6 +259,8 @@ def run_bench(options: BenchOptions) -> BenchResult:
             bench.close()
         summary = _summary(bench, wall_s)
         summary["interrupted"] = interrupted
+        summary["start_time"] = (None if start_time is None
+                                 else start_time.isoformat(timespec="milliseconds"))
         if interrupted:
             summary["faults"] = ["interrupted", *summary["faults"]]
         if out_dir is not None:
@@ -259,7 +280,9 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
         faults += [f"node {drive.node_id} EMCY 0x{code:04X} "
                    f"{ERROR_CODES.get(code, ('',))[0]}".rstrip()
                    for _, code in drive.emcy_log if code]
-    if status.phase is not Phase.DONE and not faults:
+    duration_reached = (bench.options.duration_s is not None
+                        and bench.cycles >= bench.max_cycles)
+    if status.phase is not Phase.DONE and not faults and not duration_reached:
         faults.append(f"not finished within {bench.max_cycles * bench.period_ns / 1e9:g} s")
     summary = stroke_summary(bench.trace)
     summary.update(stroke_end_metrics(bench.trace))
@@ -285,6 +308,8 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
         "machine": bench.machine.name,
         "sync_period_us": bench.machine.bus.sync_period_us,
         "seed": bench.options.seed,
+        "stopped_at_s": simulated_s if duration_reached and status.phase is not Phase.DONE
+        else None,
         "faults": faults,
     })
     return summary

@@ -14,15 +14,20 @@ from rich.table import Table
 from controller_fw.errors import FirmwareError
 from dbc import load_machine
 from tools.args import (
+    CommandError,
+    UsageError,
     add_config_option,
     add_machine_options,
     config_from_args,
+    machine_from_args,
     positive_float,
     seed,
     sigterm_as_interrupt,
 )
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
-from tools.realtime_bench import add_realtime_arguments, run_from_args
+from tools.log_io import BusOpenError, open_bus, start_time_arg, wall_start_time
+from tools.progress import bench_progress
+from tools.realtime_bench import add_realtime_arguments, choose_bus, run_from_args
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
@@ -42,12 +47,20 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                         "(default: the planned cycles plus boot)")
     parser.add_argument("--log-format", choices=("log", "blf", "both"), default="log",
                         help="CAN log format: candump .log, Vector .blf, or both")
+    parser.add_argument("--start-time", type=start_time_arg, default=None, metavar="ISO8601",
+                        help="date of the logs' time 0, e.g. 2026-01-01T08:00:00Z (default: "
+                        "the wall clock at start); the same seed and start time give "
+                        "byte-identical logs")
 
 
 def options_from_args(args: argparse.Namespace) -> BenchOptions:
-    """The run these command-line options describe (bad values exit with code 2)."""
+    """The run these command-line options describe.
+
+    Raises:
+        UsageError: an option, file or key is bad (the message names it).
+    """
     if args.cycles < 1:
-        raise SystemExit(_usage_error(f"--cycles must be >= 1, got {args.cycles}"))
+        raise UsageError(f"--cycles must be >= 1, got {args.cycles}")
     out_dir = args.out or Path("runs") / f"{args.command}-{datetime.now():%Y%m%d-%H%M%S}"
     formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
     try:
@@ -58,16 +71,12 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
             duration_s=args.duration, out_dir=out_dir, log_formats=formats,
             controller=getattr(args, "controller", None), cycles=args.cycles,
             machine_cycle=not args.stroke_only,
+            start_time=args.start_time or wall_start_time(),
         )
         options.machine_description()  # a variant the machine cannot run is a usage error
     except (ValueError, FirmwareError) as exc:  # DescriptionError or ConfigError, named
-        raise SystemExit(_usage_error(str(exc))) from exc
+        raise UsageError(str(exc)) from exc
     return options
-
-
-def _usage_error(message: str) -> int:
-    print(f"broach: error: {message}", file=sys.stderr)
-    return 2
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -82,6 +91,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     bench.add_argument("--controller", choices=CONTROLLERS, default=None,
                        help="the cutting axis's position controller (default: the "
                        "configuration's, asmpid)")
+    bench.add_argument("--plot", action="store_true",
+                       help="at the end of a lockstep run, write the figures of `broach plot` "
+                       "into the run folder")
     add_realtime_arguments(bench)
     bench.set_defaults(handler=run)
 
@@ -107,7 +119,8 @@ def _rows(s: dict[str, Any]) -> list[tuple[str, str]]:
             ]
     rows += [
         ("cycles completed", f"{s['cycles_completed']}"),
-        ("cycle time (planned)", f"{s['cycle_time_s']:.3f} s ({s['planned_cycle_time_s']:.3f} s)"),
+        ("cycle time (planned)", f"{s['cycle_time_s']:.3f} s ({s['planned_cycle_time_s']:.3f} s)"
+         if s["cycles_completed"] else f"not complete ({s['planned_cycle_time_s']:.3f} s)"),
         ("energy per cycle (motoring)", f"{s['energy_per_cycle_kj']:.1f} kJ"),
         ("lockstep speed", f"{s['realtime_factor']:.1f} × real time "
                            f"({s['us_per_cycle']:.1f} µs per cycle)"),
@@ -117,13 +130,27 @@ def _rows(s: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
-    """Run the bench and print its table; 1 if the run had a fault."""
+    """Run the bench and print its table; 1 if the run had a fault, 0 if it ended or was
+    stopped by ``--duration``."""
     if args.realtime:
+        if args.cycles < 0:
+            raise UsageError(f"--cycles must be >= 0, got {args.cycles}")
+        try:
+            machine_from_args(args)
+            config_from_args(args)
+        except (ValueError, FirmwareError) as exc:  # DescriptionError or ConfigError, named
+            raise UsageError(str(exc)) from exc
+        args.interface, args.channel = choose_bus(args.interface, args.channel)
+        try:  # the session's processes open it too: refuse here, named, before starting them
+            open_bus(args).shutdown()
+        except BusOpenError as exc:
+            raise CommandError(str(exc)) from exc
+        console.print(f"to watch it: broach dashboard -i {args.interface} -c {args.channel}")
         return run_from_args(args, console)
     options = options_from_args(args)
     try:
-        with sigterm_as_interrupt():
-            result = run_bench(options)
+        with sigterm_as_interrupt(), bench_progress(console) as progress:
+            result = run_bench(options, None if progress is None else progress.on_cycles)
     except KeyboardInterrupt:
         console.print(f"interrupted; what ran is in {options.out_dir}")
         return 130
@@ -134,7 +161,23 @@ def run(args: argparse.Namespace, console: Console) -> int:
     table.add_column("figure")
     table.add_column("value", justify="right")
     for name, value in _rows(s):
-        table.add_row(name, value)
+        table.add_row(name, "— (not reached)" if value.startswith("nan") else value)
     console.print(table)
+    if s.get("stopped_at_s") is not None:
+        console.print(f"stopped at {s['stopped_at_s']:g} s (--duration)")
     console.print(f"run folder: {options.out_dir}")
+    if getattr(args, "plot", False) and options.out_dir is not None:
+        _plot(options.out_dir, console)
     return 1 if s["faults"] else 0
+
+
+def _plot(run_dir: Path, console: Console) -> None:
+    """The figures of ``broach plot`` into the run folder; a failure is said, not raised."""
+    from tools.plot import PlotError, plot_run  # matplotlib only for the runs that plot
+
+    try:
+        paths = plot_run(run_dir)
+    except PlotError as exc:
+        print(f"broach bench: error: --plot: {exc}", file=sys.stderr)
+        return
+    console.print(f"figures: {', '.join(path.name for path in paths) or 'none (empty trace)'}")

@@ -11,6 +11,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from tools.args import UsageError
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
 from tools.bench_cmd import add_run_options, options_from_args
 
@@ -56,9 +57,8 @@ def run(args: argparse.Namespace, console: Console) -> int:
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown or not controllers:
-        console.print(f"[red]broach compare: unknown controller(s) {', '.join(unknown)}; "
-                      f"choose from {', '.join(CONTROLLERS)}[/red]")
-        return 2
+        raise UsageError(f"--controllers: unknown controller(s) {', '.join(unknown) or '(none)'}"
+                         f"; choose from {', '.join(CONTROLLERS)}")
     options = options_from_args(args)
     results = compare(options, controllers)
     table = Table(title=f"Controllers on the same machine cycle, seed {options.seed}")

@@ -27,6 +27,9 @@ from controller_fw.status import Phase
 from dbc import MachineDescription
 from dbc.machine_file import with_rpdo_deadline
 from tools.args import (
+    EXIT_INTERRUPTED,
+    CommandError,
+    UsageError,
     add_config_option,
     add_machine_options,
     config_from_args,
@@ -39,7 +42,6 @@ from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
 from tools.procs import die_with_parent
 
 DEFAULT_PRIORITY: Final = 80
-EXIT_INTERRUPTED: Final = 130
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -109,23 +111,26 @@ def realtime_options(args: argparse.Namespace) -> RealtimeOptions:
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
-    """Run the firmware; 0 when done, 1 on a fault, 2 on bad options, 130 when interrupted."""
+    """Run the firmware; 0 when done (or stopped by ``--duration``), 1 on a fault, 130 when
+    interrupted.
+
+    Raises:
+        UsageError: a bad option, file or key.
+        CommandError: the bus cannot be opened.
+    """
     if args.parent_pid is not None:
         die_with_parent(args.parent_pid)
     if args.cycles is not None and args.cycles < 0:
-        console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
-        return 2
+        raise UsageError(f"--cycles must be >= 0, got {args.cycles}")
     try:
         machine, config = machine_and_config(args)
         options = realtime_options(args)
     except (FirmwareError, ValueError) as exc:  # a bad file, key or option value
-        console.print(f"[red]{exc}")
-        return 2
+        raise UsageError(str(exc)) from exc
     try:
         bus = open_bus(args)
     except BusOpenError as exc:
-        console.print(f"[red]{exc}")
-        return 1
+        raise CommandError(str(exc)) from exc
     where = describe_bus(args)
     try:
         runner = RealtimeRunner(bus, machine, config, options, write_pdos=not args.verify_pdos)
@@ -154,6 +159,8 @@ def run(args: argparse.Namespace, console: Console) -> int:
     if args.summary is not None:
         args.summary.write_text(json.dumps(summary, indent=2) + "\n")
     _print(console, runner.firmware, report)
+    if report.stopped_by == "duration reached" and args.duration is not None:
+        console.print(f"stopped at {args.duration:g} s (--duration)")
     return exit_code(runner.firmware, report)
 
 

@@ -6,12 +6,16 @@ Two layouts (``--format``):
   one column ``FRAME.Signal`` for every signal of the DBC in DBC order; a row fills the columns of
   its own frame and leaves the others empty. With ``--si`` every signal that has an SI scaling
   gets a second column ``FRAME.Signal[unit]`` (m, m/s, N*m, N).
-- ``long``: one row per decoded signal: ``time_s, id, frame, signal, value, unit``; with ``--si``
-  the SI value follows as a row of its own (signal ``Signal[unit]``).
+- ``long``: one row per decoded signal: ``time_s, id, frame, signal, value, unit, choice``
+  (``choice``: the DBC's name of the value, e.g. ``operational`` or ``csp``, where it has one);
+  with ``--si`` the SI value follows as a row of its own (signal ``Signal[unit]``).
 
-``id`` is hexadecimal, ``data`` the raw bytes in hex. Frames the DBC does not know have an empty
-``frame``; error frames are ``error frame``; a frame shorter than its DBC length is not decoded and
-says so in ``note``. Values are the DBC's physical values (drive units: inc, inc/s, per-mille).
+``id`` is hexadecimal, ``data`` the raw bytes in hex; bit fields (statusword, controlword,
+digital inputs and outputs, error register: unit ``bitfield`` in the DBC) are hexadecimal too,
+``0x0637``. ``-o -`` (or no ``-o``) writes to standard output. Frames the DBC does not know
+have an empty ``frame``; error frames are ``error frame``; a frame shorter than its DBC length is
+not decoded and says so in ``note``. Values are the DBC's physical values (drive units: inc,
+inc/s, per-mille).
 
 The SI scaling of the drive signals is each axis's factor group in the machine description
 (``--machine``; a ``--dbc`` file alone has none).
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -124,6 +129,43 @@ def _text(value: Number) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
+BITFIELD_UNIT: Final = "bitfield"
+
+
+@dataclass(frozen=True)
+class SignalText:
+    """How one signal is written: its unit, hex digits for a bit field, its choice names."""
+
+    unit: str
+    hex_digits: int | None
+    choices: dict[int, str]
+
+    def value(self, value: Number) -> str:
+        """The value as CSV text: ``0x`` and fixed-width hex for a bit field."""
+        if self.hex_digits is not None and isinstance(value, int):
+            return f"0x{value:0{self.hex_digits}X}"
+        return _text(value)
+
+    def choice(self, value: Number) -> str:
+        """The DBC's name of the value, ``""`` if it has none."""
+        return self.choices.get(value, "") if isinstance(value, int) else ""
+
+
+def signal_texts(contract: Contract) -> dict[tuple[str, str], SignalText]:
+    """How every signal of the contract is written, by (frame, signal)."""
+    texts: dict[tuple[str, str], SignalText] = {}
+    for codec in contract.codecs:
+        message = contract.db.get_message_by_name(codec.name)
+        by_name = {signal.name: signal for signal in message.signals}
+        for name in codec.signal_names:
+            signal = by_name[name]
+            unit = signal.unit or ""
+            texts[(codec.name, name)] = SignalText(
+                unit, -(-signal.length // 4) if unit == BITFIELD_UNIT else None,
+                {int(raw): str(label) for raw, label in (signal.choices or {}).items()})
+    return texts
+
+
 def wide_columns(contract: Contract, si: bool) -> list[str]:
     """The header of the wide layout."""
     columns = ["time_s", "id", "frame", "dlc", "data", "note"]
@@ -140,6 +182,7 @@ def write_csv(frames: Iterable[DecodedFrame], out: IO[str], contract: Contract,
               layout: str = "wide", si: bool = False) -> int:
     """Write decoded frames as CSV in the ``wide`` or ``long`` layout; return the frame count."""
     writer = csv.writer(out, lineterminator="\n")
+    texts = signal_texts(contract)
     count = 0
     if layout == "wide":
         columns = wide_columns(contract, si)
@@ -149,34 +192,31 @@ def write_csv(frames: Iterable[DecodedFrame], out: IO[str], contract: Contract,
             row = [repr(frame.time_s), f"{frame.frame_id:03X}", frame.frame, str(frame.dlc),
                    frame.data.hex().upper(), frame.note] + [""] * (len(columns) - 6)
             for name, value in frame.signals:
-                row[position[f"{frame.frame}.{name}"]] = _text(value)
+                row[position[f"{frame.frame}.{name}"]] = texts[(frame.frame, name)].value(value)
                 factor = si_factor(contract, frame.frame, name) if si else None
                 if factor is not None:
                     row[position[f"{frame.frame}.{name}[{factor[1]}]"]] = repr(value * factor[0])
             writer.writerow(row)
             count += 1
         return count
-    units = {(codec.name, name): unit for codec in contract.codecs
-             for name, unit in zip(codec.signal_names, _units(contract, codec.name), strict=True)}
-    writer.writerow(["time_s", "id", "frame", "signal", "value", "unit"])
+    writer.writerow(LONG_COLUMNS)
     for frame in frames:
         head = [repr(frame.time_s), f"{frame.frame_id:03X}", frame.frame]
         if not frame.signals:
-            writer.writerow([*head, "", frame.data.hex().upper(), frame.note or "raw"])
+            writer.writerow([*head, "", frame.data.hex().upper(), frame.note or "raw", ""])
         for name, value in frame.signals:
-            writer.writerow([*head, name, _text(value), units[(frame.frame, name)]])
+            text = texts[(frame.frame, name)]
+            writer.writerow([*head, name, text.value(value), text.unit, text.choice(value)])
             factor = si_factor(contract, frame.frame, name) if si else None
             if factor is not None:
                 writer.writerow([*head, f"{name}[{factor[1]}]", repr(value * factor[0]),
-                                 factor[1]])
+                                 factor[1], ""])
         count += 1
     return count
 
 
-def _units(contract: Contract, frame: str) -> list[str]:
-    message = contract.db.get_message_by_name(frame)
-    by_name = {signal.name: signal.unit or "" for signal in message.signals}
-    return [by_name[name] for name in contract.codec(frame).signal_names]
+STDOUT_NAME: Final = "-"
+LONG_COLUMNS: Final = ("time_s", "id", "frame", "signal", "value", "unit", "choice")
 
 
 def contract_of(dbc: Path | None, machine: Path | None) -> Contract:
@@ -214,7 +254,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     parser.add_argument("log", type=Path, help="the CAN log to decode")
     parser.add_argument("-o", "--output", type=Path, default=None,
-                        help="CSV file to write (default: standard output)")
+                        help="CSV file to write; - or none: standard output")
     parser.add_argument("--format", choices=("wide", "long"), default="wide",
                         help="wide: one row per frame (default); long: one row per signal")
     parser.add_argument("--si", action="store_true",
@@ -226,22 +266,28 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
-    """Decode the log; 2 if the log or the DBC cannot be read."""
+    """Decode the log; 2 if the log or the DBC cannot be read or the CSV cannot be written."""
+    to_stdout = args.output is None or str(args.output) == STDOUT_NAME
     try:
         contract = contract_of(args.dbc, args.machine)
         frames = decode_frames(read_log(args.log), contract)
-        if args.output is None:
+        if to_stdout:
             count = write_csv(frames, sys.stdout, contract, args.format, args.si)
+            sys.stdout.flush()
         else:
             with args.output.open("w", newline="") as out:
                 count = write_csv(frames, out, contract, args.format, args.si)
     except (ToolError, ContractError) as exc:
         print(f"broach decode: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of standard output (head, less) has had enough
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:
-        print(f"broach decode: error: cannot write {args.output}: {exc.strerror or exc}",
+        where = "standard output" if to_stdout else str(args.output)
+        print(f"broach decode: error: cannot write {where}: {exc.strerror or exc}",
               file=sys.stderr)
         return 2
-    if args.output is not None:
+    if not to_stdout:
         console.print(f"{count} frames decoded into {args.output}")
     return 0

@@ -4,7 +4,8 @@ One drive per axis of the machine description (the paper's: node 1 main, with a 
 cut, and node 2 lift), booting as a real drive ships (factory PDO mappings, no SYNC watchdog),
 answers any CANopen master on the bus (``broach control``, a real controller, canopen's
 tools); SIGINT or SIGTERM stops them cleanly. ``--summary`` writes the drives' states, EMCYs
-and service figures as JSON.
+and service figures as JSON. ``--fault-plan FILE`` injects the faults of a TOML plan
+(:mod:`drive_emulator.fault_plan`) into the drives they name, timed from the start.
 """
 
 from __future__ import annotations
@@ -26,7 +27,16 @@ from rich.table import Table
 
 from dbc import DescriptionError
 from drive_emulator.attach import EmulatorConfig, attach, default_drives
-from tools.args import add_machine_options, machine_from_args, positive_float, seed
+from drive_emulator.errors import FaultConfigError
+from drive_emulator.fault_plan import FaultPlan
+from tools.args import (
+    CommandError,
+    UsageError,
+    add_machine_options,
+    machine_from_args,
+    positive_float,
+    seed,
+)
 from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
 from tools.procs import die_with_parent
 from transports.clock import RealtimeGrant
@@ -80,34 +90,40 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         help="where the drives keep the parameters a master stores (0x1010), "
                         "one node-<id>.json each; they survive a restart (default: "
                         f"{default_parameter_dir()})")
+    parser.add_argument("--fault-plan", type=Path, default=None, metavar="FILE",
+                        help="inject the faults of this TOML plan into the drives "
+                        "(drive_emulator.fault_plan; times from when the drives start)")
     add_realtime_options(parser, DEFAULT_PRIORITY)
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
-    """Emulate until stopped; 1 if the bus cannot be opened or the emulator failed."""
+    """Emulate until stopped (0, also when stopped by Ctrl-C or SIGTERM); 1 if the emulator
+    failed.
+
+    Raises:
+        UsageError: a bad option, description or fault plan.
+        CommandError: the bus cannot be opened.
+    """
     if args.parent_pid is not None:
         die_with_parent(args.parent_pid)
     if not 10 <= args.service_period_us <= 1000:
-        console.print(f"[red]--service-period-us must be 10..1000, got {args.service_period_us}")
-        return 2
+        raise UsageError(f"--service-period-us must be 10..1000, got {args.service_period_us}")
     try:
         drives = default_drives(args.seed, args.material_factor, machine_from_args(args))
-    except (DescriptionError, ValueError) as exc:
-        console.print(f"[red]{exc}")
-        return 2
+        fault_plan = None if args.fault_plan is None else FaultPlan.load(args.fault_plan)
+    except (DescriptionError, FaultConfigError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
     parameter_dir = args.parameter_dir or default_parameter_dir()
     try:
         parameter_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError as exc:
-        console.print(f"[red]--parameter-dir {parameter_dir}: {exc.strerror or exc}")
-        return 2
+        raise UsageError(f"--parameter-dir {parameter_dir}: {exc.strerror or exc}") from exc
     drives = tuple(replace(cfg, parameter_file=parameter_dir / f"node-{cfg.node_id}.json")
                    for cfg in drives)
     if args.sync_loss_factor is not None:
         if args.sync_loss_factor < 1.5:
-            console.print(f"[red]--sync-loss-factor must be >= 1.5, got {args.sync_loss_factor}")
-            return 2
+            raise UsageError(f"--sync-loss-factor must be >= 1.5, got {args.sync_loss_factor}")
         drives = tuple(replace(cfg, sync_loss_factor=args.sync_loss_factor) for cfg in drives)
     config = EmulatorConfig(
         drives=drives,
@@ -115,12 +131,12 @@ def run(args: argparse.Namespace, console: Console) -> int:
         priority=None if args.no_rt else args.priority,
         cpus=tuple(args.cpu) if args.cpu else None, manage_gc=True,
         cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
+        fault_plan=fault_plan,
     )
     try:
         bus = open_bus(args)
     except BusOpenError as exc:
-        console.print(f"[red]{exc}")
-        return 1
+        raise CommandError(str(exc)) from exc
     where = describe_bus(args)
     # The main thread blocks in sigwait: it never wakes to take the GIL from the service
     # thread (on a loaded machine a waking SCHED_OTHER thread can hold that one up for ms).
@@ -130,11 +146,17 @@ def run(args: argparse.Namespace, console: Console) -> int:
         main_thread = threading.main_thread().ident
         assert main_thread is not None
         emulator.on_failure = partial(signal.pthread_kill, main_thread, signal.SIGTERM)
-        emulator.start()
+        try:
+            emulator.start()
+        except FaultConfigError as exc:  # a fault the machine's drives cannot take
+            raise UsageError(f"--fault-plan {args.fault_plan}: {exc}") from exc
         try:
             nodes = ", ".join(f"node {cfg.node_id}" for cfg in config.drives)
             console.print(f"emulating {nodes} on {where} (pid {os.getpid()}); stored "
                           f"parameters in {parameter_dir}; Ctrl-C or SIGTERM stops")
+            if fault_plan is not None:
+                console.print(f"injecting {len(fault_plan.faults)} fault(s) of "
+                              f"{args.fault_plan}")
             if args.ready_file is not None:
                 args.ready_file.write_text(f"{os.getpid()}\n")
             signal.sigwait(STOP_SIGNALS)

@@ -5,17 +5,27 @@ Logs are read with :func:`can.LogReader` (``.asc``, ``.blf``, ``.csv``, ``.db``,
 options (:func:`can.cli.add_bus_arguments`): ``--interface``, ``--channel``, ``--bitrate``,
 ``--bus-kwargs``; what is not given comes from ``CAN_INTERFACE``, ``CAN_CHANNEL``,
 ``CAN_BITRATE`` or python-can's configuration file, as for every python-can program.
+
+Logs of a run in virtual time (the lockstep bench) are written with :func:`dated_writer`: the
+frames keep their times relative to the start of the run, and the log carries the date of
+that start (candump: absolute timestamps; Vector ASC: the ``date`` and trigger-block header;
+BLF: the start and stop time of the file header), so Vector tools do not show 1970. The same
+run with the same start time gives the same bytes.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
+from can.io.asc import ASCWriter
+from can.io.blf import BLFWriter
+from can.io.canutils import CanutilsLogWriter
 
 DEFAULT_BITRATE_BIT_S = 1_000_000  # the contract's bitrate (DBC comment, DESIGN §4)
 
@@ -148,3 +158,87 @@ def plain_copy(msg: can.Message) -> can.Message:
         error_state_indicator=msg.error_state_indicator,
         check=False,
     )
+
+
+def start_time_arg(text: str) -> datetime:
+    """An ISO 8601 time (``2026-01-01T08:00:00+01:00``; without an offset: UTC), to whole ms.
+
+    Raises:
+        argparse.ArgumentTypeError: not an ISO 8601 time.
+    """
+    try:
+        when = datetime.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not an ISO 8601 time: {text!r} (e.g. 2026-01-01T08:00:00Z)") from None
+    return whole_ms(when if when.tzinfo is not None else when.replace(tzinfo=UTC))
+
+
+def whole_ms(when: datetime) -> datetime:
+    """``when`` cut to whole milliseconds (the resolution of a BLF or ASC header's date)."""
+    return when.replace(microsecond=when.microsecond // 1000 * 1000)
+
+
+def wall_start_time() -> datetime:
+    """Now, in the local time zone, to whole milliseconds: the start of a run not given one."""
+    return whole_ms(datetime.now().astimezone())
+
+
+class _DatedCandump(CanutilsLogWriter):
+    """candump ``-l`` format with absolute timestamps: the run's start plus each frame's time."""
+
+    def __init__(self, path: Path, start_s: float) -> None:
+        super().__init__(path)
+        self.start_s = start_s
+
+    def on_message_received(self, msg: can.Message) -> None:
+        relative_s = msg.timestamp
+        msg.timestamp = self.start_s + relative_s  # restored: other listeners get it unchanged
+        try:
+            super().on_message_received(msg)
+        finally:
+            msg.timestamp = relative_s
+
+
+class _DatedAsc(ASCWriter):
+    """Vector ASC whose ``date`` and trigger-block header say the run's start (milliseconds
+    in three digits, as CANoe reads them: ``08:15:30.050``, not ``08:15:30.50``)."""
+
+    def __init__(self, path: Path, start: datetime) -> None:
+        self.start = start  # read by the header written in ASCWriter.__init__
+        super().__init__(path)
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        start = self.start
+        return start.strftime(f"%a %b %d %H:%M:%S.{start.microsecond // 1000:03d} %Y")
+
+
+class _DatedBlf(BLFWriter):
+    """Vector BLF: object times relative to the run's start, the header dated with it."""
+
+    def __init__(self, path: Path, start_s: float) -> None:
+        super().__init__(path)
+        self.start_s = start_s
+        self.start_timestamp = 0.0  # objects count from the run's start, time 0
+
+    def stop(self) -> None:
+        if self.start_timestamp is not None:
+            self.start_timestamp += self.start_s
+            self.stop_timestamp = self.start_s + (self.stop_timestamp or 0.0)
+        super().stop()
+
+
+def dated_writer(path: Path, start: datetime) -> can.Listener:
+    """A writer of a log whose frames' timestamps count seconds from ``start`` (an aware
+    datetime): ``.log`` (candump), ``.asc`` or ``.blf`` dated with it; any other suffix as
+    :class:`can.Logger` writes it (undated)."""
+    suffix = Path(path).suffix.lower()
+    start_s = start.timestamp()
+    if suffix == ".log":
+        return _DatedCandump(path, start_s)
+    if suffix == ".asc":
+        return _DatedAsc(path, start)
+    if suffix == ".blf":
+        return _DatedBlf(path, start_s)
+    logger: can.Listener = can.Logger(path)
+    return logger

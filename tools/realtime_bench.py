@@ -410,6 +410,8 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print_summary(console, summary, out_dir)
+    if summary.get("stopped_by") == "duration reached" and args.duration is not None:
+        console.print(f"stopped at {args.duration:g} s (--duration)")
     if interrupted:
         return 130
     return 1 if summary["faults"] else 0

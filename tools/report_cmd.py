@@ -9,7 +9,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import positive_float
+from tools.args import CommandError, positive_float
 from tools.tuning.report import (
     RAM_YIELD_MPA,
     SAFETY_FACTOR,
@@ -53,6 +53,9 @@ def print_report(console: Console, report: PrototypeReport) -> None:
     console.print(table)
     for item in report.items:
         console.print(f"[dim]{item.name}: {item.basis}[/dim]")
+    if report.incomplete:
+        console.print(f"[yellow]{report.incomplete}; the per-cycle items are not "
+                      "applicable[/yellow]")
     console.print(f"overall: {'pass' if report.passed else 'FAIL'}")
 
 
@@ -62,8 +65,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         report = report_of_run_dir(args.run_dir, yield_mpa=args.yield_mpa,
                                    safety_factor=args.safety_factor)
     except (FileNotFoundError, ValueError, KeyError) as exc:
-        console.print(f"[red]broach report: {exc}[/red]")
-        return 2
+        raise CommandError(str(exc)) from exc
     (args.run_dir / "prototype-report.md").write_text(markdown(report), encoding="utf-8")
     (args.run_dir / "prototype-report.json").write_text(
         json.dumps(to_json(report), indent=2) + "\n", encoding="utf-8")

@@ -8,7 +8,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import STROKE_MAX_MM, positive_float, sigterm_as_interrupt
+from tools.args import (
+    STROKE_MAX_MM,
+    CommandError,
+    UsageError,
+    positive_float,
+    sigterm_as_interrupt,
+)
 from tools.tune_cmd import (
     INTERRUPTED,
     add_sweep_options,
@@ -71,14 +77,12 @@ def run(args: argparse.Namespace, console: Console) -> int:
                                  rate_range=args.rate_range)
         engine = engine_from_args(args)
     except (ResumeError, EngineError, ValueError) as exc:
-        console.print(f"[red]broach study: {exc}[/red]")
-        return 2
+        raise UsageError(str(exc)) from exc
     try:
         with sigterm_as_interrupt():
             result = run_study(settings, out_dir, engine, resume=args.resume, console=console)
     except (ResumeError, SpaceError) as exc:
-        console.print(f"[red]broach study: {exc}[/red]")
-        return 2
+        raise CommandError(str(exc)) from exc
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted: finished runs are kept in {out_dir}; continue "
                       f"with the same options plus --resume --out {out_dir}[/yellow]")

@@ -11,7 +11,15 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import STROKE_MAX_MM, positive_float, seed, sigterm_as_interrupt
+from tools.args import (
+    EXIT_INTERRUPTED,
+    STROKE_MAX_MM,
+    CommandError,
+    UsageError,
+    positive_float,
+    seed,
+    sigterm_as_interrupt,
+)
 from tools.bench import CONTROLLERS
 from tools.tuning.engines import ENGINE_NAMES, Engine, EngineError, make_engine
 from tools.tuning.scenarios import tuning_scenarios
@@ -19,7 +27,7 @@ from tools.tuning.session import ResumeError, SweepFiles, tune_in_folder
 from tools.tuning.space import GAIN_FACTOR, RATE_FACTOR, SpaceError
 from tools.tuning.tuner import POLISH_METHODS, TuneResult, TuneSettings
 
-INTERRUPTED = 130
+INTERRUPTED = EXIT_INTERRUPTED
 DEFAULT_TUNING_STROKE_MM = 400.0
 
 
@@ -130,15 +138,13 @@ def run(args: argparse.Namespace, console: Console) -> int:
         scenarios = tuning_scenarios(args.scenarios, args.seed, args.stroke_mm)
         engine = engine_from_args(args)
     except (ResumeError, EngineError, ValueError) as exc:
-        console.print(f"[red]broach tune: {exc}[/red]")
-        return 2
+        raise UsageError(str(exc)) from exc
     try:
         with sigterm_as_interrupt():
             result, files = tune_in_folder(settings, scenarios, out_dir, engine,
                                            resume=args.resume, console=console)
     except (ResumeError, SpaceError) as exc:
-        console.print(f"[red]broach tune: {exc}[/red]")
-        return 2
+        raise CommandError(str(exc)) from exc
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted: finished runs are kept in {out_dir}; continue "
                       f"with the same options plus --resume --out {out_dir}[/yellow]")

@@ -78,6 +78,9 @@ class PrototypeReport:
 
     source: str
     items: tuple[Item, ...]
+    incomplete: str = ""
+    """Why the run has no complete machine cycle (``""``: it has one); the per-cycle items
+    are then not applicable."""
 
     @property
     def passed(self) -> bool:
@@ -133,6 +136,7 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
                      safety_factor: float = SAFETY_FACTOR) -> PrototypeReport:
     """Check a run against the machine's ratings (see the module docstring)."""
     dt = _period_s(columns)
+    incomplete = incomplete_cycle(summary)
     cycles = max(int(summary.get("cycles_completed", 1) or 1), 1)
     torque, speed = columns["motor_torque_nm"], columns["motor_speed_rad_s"]
     power_w = torque * speed
@@ -147,8 +151,11 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
     allowable = yield_mpa / safety_factor
     main_kj = float(np.sum(np.clip(power_w, 0, None))) * dt / 1e3 / cycles
     lift_kj = float(np.sum(np.clip(lift_power_w, 0, None))) * dt / 1e3 / cycles
-    cycle_s = float(summary.get("cycle_time_s", math.nan))
+    cycle_s = math.nan if incomplete else float(summary.get("cycle_time_s", math.nan))
     mean_kw = (main_kj + lift_kj) / cycle_s if cycle_s > 0 else math.nan
+    energy_basis = (f"motoring shaft energy, main {main_kj:.2f} kJ + lift {lift_kj:.2f} kJ; "
+                    f"mean {mean_kw:.2f} kW over a {cycle_s:.2f} s cycle against 14 + 4 kW (P)"
+                    if not incomplete else f"not applicable: {incomplete}")
 
     def rms(values: Array) -> float:
         return float(np.sqrt(np.mean(values**2))) if values.size else math.nan
@@ -163,10 +170,9 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
                f"allowable {yield_mpa:g} MPa yield / {safety_factor:g} (E)"),
         _check("screw force, peak", force_peak / 1e3, "kN", SCREW_PERMISSIBLE_N / 1e3,
                "m·(a + g) + F_c + F_g on the ram; HBN10025 permissible 179 kN (P/V)"),
-        _check("energy per cycle", main_kj + lift_kj, "kJ",
+        _check("energy per cycle", None if incomplete else main_kj + lift_kj, "kJ",
                (MAIN_POWER_KW + LIFT_POWER_KW) * cycle_s if cycle_s > 0 else None,
-               f"motoring shaft energy, main {main_kj:.2f} kJ + lift {lift_kj:.2f} kJ; mean "
-               f"{mean_kw:.2f} kW over a {cycle_s:.2f} s cycle against 14 + 4 kW (P)"),
+               energy_basis),
         _check("peak power, main", peak(power_w) / 1e3, "kW", MAIN_POWER_KW,
                "max |T·ω| of the main motor; 14 kW servo (P)"),
         _check("peak power, lift", peak(lift_power_w) / 1e3 if has_lift else None, "kW",
@@ -178,7 +184,17 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
                LIFT_CONTINUOUS_NM,
                f"over the recorded run; continuous (stall) rating 22 N·m (V){lift_note}"),
     )
-    return PrototypeReport(source, items)
+    return PrototypeReport(source, items, incomplete)
+
+
+def incomplete_cycle(summary: Mapping[str, Any]) -> str:
+    """Why a run has no complete machine cycle to judge per cycle (``""`` if it has one)."""
+    if summary.get("cycles_completed", 1):
+        return ""
+    stopped_at_s = summary.get("stopped_at_s")
+    if stopped_at_s is not None:
+        return f"the machine cycle was not complete: the run stopped at {stopped_at_s:g} s"
+    return "the machine cycle was not complete: no cycle finished in the run"
 
 
 def report_of_result(result: BenchResult, source: str = "") -> PrototypeReport:
@@ -211,6 +227,9 @@ def markdown(report: PrototypeReport) -> str:
              "| item | value | limit | unit | result | basis |", "|---|---:|---:|---|---|---|"]
     lines += [f"| {i.name} | {_number(i.value)} | {_number(i.limit)} | {i.unit} | "
               f"{_verdict(i)} | {_escape(i.basis)} |" for i in report.items]
+    if report.incomplete:
+        lines += ["", f"{report.incomplete[0].upper()}{report.incomplete[1:]}; the per-cycle "
+                  "items are not applicable."]
     lines += ["", f"Overall: {'pass' if report.passed else 'FAIL'}."]
     return "\n".join(lines) + "\n"
 
@@ -218,4 +237,5 @@ def markdown(report: PrototypeReport) -> str:
 def to_json(report: PrototypeReport) -> dict[str, Any]:
     """The report as plain values."""
     return {"source": report.source, "passed": report.passed,
+            "incomplete": report.incomplete or None,
             "items": [asdict(item) for item in report.items]}
