@@ -81,6 +81,8 @@ class SessionOptions:
             stopped).
         external_drives: the drives are on the bus already (real ones, or an emulator
             started elsewhere): no emulator is started.
+        with_firmware: start the firmware; False leaves the drives to a master in this
+            process (a HIL scenario that walks their state machine itself).
         seed, material_factor: the workpiece of the emulated cutting axis.
         duration_s: the firmware quick-stops and ends after this long.
         dashboard: also start ``broach dashboard`` on the bus, in this terminal.
@@ -103,6 +105,7 @@ class SessionOptions:
     machine: MachineDescription = field(default_factory=load_machine)
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
     external_drives: bool = False
+    with_firmware: bool = True
     seed: int = 1
     material_factor: float = 1.0
     duration_s: float | None = None
@@ -153,7 +156,8 @@ class RealtimeSession:
 
     # ---------------------------------------------------------------------------- start
     def start(self) -> RealtimeSession:
-        """Start the recorder, the emulator (and wait until it is up), then the firmware."""
+        """Start the recorder, the emulator (and wait until it is up), then the firmware
+        (if it runs)."""
         opts = self.options
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if opts.lock_timeout_s is not None:
@@ -182,8 +186,9 @@ class RealtimeSession:
             self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
                              output=self._path("emulator.out"))
             self._wait_ready()
-        self.group.spawn("firmware", self._cli("control", *parent, *self._control_args()),
-                         output=self._path("firmware.out"))
+        if opts.with_firmware:
+            self.group.spawn("firmware", self._cli("control", *parent, *self._control_args()),
+                             output=self._path("firmware.out"))
         if opts.dashboard:
             self._start_dashboard()
         return self
