@@ -57,7 +57,7 @@ def wall_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[datetime, Run, d
     before = wall_start_time()
     out = tmp_path_factory.mktemp("wall")
     assert main(["bench", "--seed", "1", "--stroke-only", "--stroke-mm", STROKE_MM,
-                 "--log-format", "both", "--out", str(out)]) == 0
+                 "--log-format", "all", "--out", str(out)]) == 0
     after = datetime.now().astimezone()
     return before, Run(out, json.loads((out / "summary.json").read_text())), after
 
@@ -103,12 +103,17 @@ def test_broach_bench_without_a_start_time_dates_its_logs_now(
         assert first_s == pytest.approx(start.timestamp(), abs=1e-6), suffix
         assert _relative(run.out / f"can{suffix}") == _relative(
             fixed_runs[0].out / f"can{suffix}"), suffix
+    assert (run.out / "can.asc").read_text().startswith(_asc_date(start))
+    assert _relative(run.out / "can.asc") == _relative(fixed_runs[0].out / "can.asc")
+
+
+def _asc_date(start: datetime) -> str:
+    return f"date {start:%a %b %d %H:%M:%S}.{start.microsecond // 1000:03d} {start:%Y}\n"
 
 
 def test_an_asc_log_is_dated_with_the_start(other_start: Run) -> None:
     start = datetime.fromisoformat(str(other_start.summary["start_time"]))
-    assert (other_start.out / "can.asc").read_text().startswith(
-        f"date {start:%a %b %d %H:%M:%S}.{start.microsecond // 1000:03d} {start:%Y}\n")
+    assert (other_start.out / "can.asc").read_text().startswith(_asc_date(start))
 
 
 @pytest.mark.parametrize("suffix", SUFFIXES)

@@ -32,6 +32,10 @@ from controller_fw.config_file import load_config
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import variant
 
+LOG_FORMATS: Final = {"log": (".log",), "blf": (".blf",), "asc": (".asc",),
+                      "both": (".log", ".blf"), "all": (".log", ".blf", ".asc")}
+"""``--log-format`` choices: the CAN log files they write (candump, Vector BLF, Vector ASC)."""
+
 EXIT_OK: Final = 0
 EXIT_FAULT: Final = 1
 EXIT_USAGE: Final = 2

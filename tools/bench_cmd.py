@@ -14,6 +14,7 @@ from rich.table import Table
 from controller_fw.errors import FirmwareError
 from dbc import load_machine
 from tools.args import (
+    LOG_FORMATS,
     CommandError,
     UsageError,
     add_config_option,
@@ -45,8 +46,9 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=positive_float("duration", 36000.0), default=None,
                         metavar="S", help="stop after this much simulated time, s "
                         "(default: the planned cycles plus boot)")
-    parser.add_argument("--log-format", choices=("log", "blf", "both"), default="log",
-                        help="CAN log format: candump .log, Vector .blf, or both")
+    parser.add_argument("--log-format", choices=tuple(LOG_FORMATS), default="log",
+                        help="CAN log format: candump .log, Vector .blf or .asc, both .log "
+                        "and .blf, or all three")
     parser.add_argument("--start-time", type=start_time_arg, default=None, metavar="ISO8601",
                         help="date of the logs' time 0, e.g. 2026-01-01T08:00:00Z (default: "
                         "the wall clock at start); the same seed and start time give "
@@ -62,7 +64,7 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
     if args.cycles < 1:
         raise UsageError(f"--cycles must be >= 1, got {args.cycles}")
     out_dir = args.out or Path("runs") / f"{args.command}-{datetime.now():%Y%m%d-%H%M%S}"
-    formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
+    formats = LOG_FORMATS[args.log_format]
     try:
         options = BenchOptions(
             seed=args.seed, machine=load_machine(args.machine), firmware=config_from_args(args),

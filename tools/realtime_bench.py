@@ -40,7 +40,7 @@ from controller_fw.config_file import dump_config
 from controller_fw.errors import FirmwareError
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
-from tools.args import config_from_args, machine_from_args, rpdo_deadline_ms
+from tools.args import LOG_FORMATS, config_from_args, machine_from_args, rpdo_deadline_ms
 from tools.procs import (
     MachineLock,
     ProcessGroup,
@@ -86,7 +86,7 @@ class SessionOptions:
         seed, material_factor: the workpiece of the emulated cutting axis.
         duration_s: the firmware quick-stops and ends after this long.
         dashboard: also start ``broach dashboard`` on the bus, in this terminal.
-        log_formats: CAN log suffixes (``.log``, ``.blf``).
+        log_formats: CAN log suffixes (``.log``, ``.blf``, ``.asc``).
         sync_loss_factor: the drives' SYNC-loss detection in cycle periods (None: theirs, 3).
         max_overruns: consecutive missed deadlines that fault the firmware (None: its 10).
         rpdo_deadline_ms: the drives' RPDO deadline the firmware configures (None: its 10).
@@ -380,7 +380,7 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
     if args.cycles < 0:
         console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
         return 2
-    formats = {"log": (".log",), "blf": (".blf",), "both": (".log", ".blf")}[args.log_format]
+    formats = LOG_FORMATS[args.log_format]
     out_dir = args.out or Path("runs") / f"bench-rt-{datetime.now():%Y%m%d-%H%M%S}"
     interface, channel = choose_bus(args.interface, args.channel)
     try:
