@@ -27,10 +27,11 @@ from typing import Any
 
 import can
 
+from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import load_config
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
-from dbc import contract_for, load_machine
+from dbc import MachineDescription, contract_for, load_machine
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.drive import ServoDrive
 from drive_emulator.faults import Fault, FaultInjector
@@ -46,6 +47,17 @@ FIRST_FRAMES_KEPT = 600_000
 bring-up, homing from anywhere in the stroke included (the firmware's timeouts, 92.5 s, at
 about 6 frames per ms)."""
 CHECK_EVERY_CYCLES = 10
+
+
+def bring_up_s(config: FirmwareConfig | None = None,
+               machine: MachineDescription | None = None) -> float:
+    """The firmware's boot, enable and homing timeouts together, s (default: the default
+    configuration on the paper's machine)."""
+    config = config or FirmwareConfig()
+    machine = machine or load_machine()
+    cycles = (config.boot_timeout_cycles + config.enable_timeout_cycles
+              + config.homing_timeout_cycles)
+    return cycles * machine.bus.period_s
 
 
 class RigUnsupported(Exception):  # noqa: N818 - a reason to skip, not an error
@@ -102,10 +114,7 @@ class Rig(can.Listener):
     def bring_up_s(self) -> float:
         """The longest the firmware may take from its start to the machine cycle: its own
         boot, enable and homing timeouts (homing from anywhere in the stroke), s."""
-        config = self.options.firmware_config()
-        cycles = (config.boot_timeout_cycles + config.enable_timeout_cycles
-                  + config.homing_timeout_cycles)
-        return cycles * self.machine.bus.period_s
+        return bring_up_s(self.options.firmware_config(), self.machine)
 
     def add_listener(self, listener: can.Listener) -> None:
         """Also give every frame from now on to ``listener`` (a meter, a logger)."""

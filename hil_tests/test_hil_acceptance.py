@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from hil_tests.measure import CycleMeter
-from hil_tests.rig import Rig, RigSpec
+from hil_tests.rig import Rig, RigSpec, bring_up_s
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
 from tools.realtime_summary import host_starved
@@ -26,6 +26,10 @@ STARVED = "host starved: "
 FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (70.0, 95.0), "external": (70.0, 95.0)}
 TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
 
+
+# every attempt may take the firmware's bring-up timeouts (homing from anywhere)
+# and the cycles: the module's fixture may take ATTEMPTS of them
+pytestmark = pytest.mark.timeout(ATTEMPTS * (bring_up_s() + CYCLES_S) + 60)
 
 _RUN: dict[str, CycleMeter | str] = {}
 _STARVED_BY: dict[str, str] = {}  # "run": how the host held up the completed session

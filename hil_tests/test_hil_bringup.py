@@ -26,7 +26,7 @@ from dbc.cia301 import (
 )
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
-from hil_tests.rig import Rig
+from hil_tests.rig import Rig, bring_up_s
 from tools.bench import BenchOptions
 from tools.dashboard_types import DriveView
 
@@ -68,6 +68,7 @@ class Boot:
 
 _BOOT: dict[str, Boot | str] = {}
 ATTEMPTS = 3  # a bring-up this process did not see whole (it lost frames) runs again
+pytestmark = pytest.mark.timeout(ATTEMPTS * bring_up_s() + 60)  # each may home from anywhere
 
 
 @pytest.fixture
