@@ -166,8 +166,8 @@ class Firmware:
         bus, by_id, now = self.bus, self._by_id, self.now_ns
         command_id = self._command_codec.frame_id
         while (msg := bus.recv(0.0)) is not None:
-            if msg.is_error_frame:
-                continue
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+                continue  # the drives send classical 11-bit data frames only
             drive = by_id.get(msg.arbitration_id)
             if drive is not None:
                 drive.on_frame(msg.arbitration_id, bytes(msg.data), now)

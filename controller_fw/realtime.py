@@ -321,8 +321,10 @@ class RealtimeRunner:
 
     # --------------------------------------------------------------------------- frames
     def _take(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            return  # no drive's frame: the firmware takes classical 11-bit data frames only
         node = self._tpdo_nodes.get(msg.arbitration_id)
-        if node is not None and not msg.is_error_frame:
+        if node is not None:
             self._heard.add(node)
             if not self._after_cutoff:
                 self._on_time.add(node)

@@ -259,7 +259,8 @@ class ServoDrive:
             self._plant_ns += substeps * self._substep_ns
         recv = self.bus.recv
         while (msg := recv(0.0)) is not None:
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or self.bus_off:
+            if (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd
+                    or self.bus_off):  # a classical CAN node answers 11-bit data frames only
                 self.frames_ignored += 1
                 continue
             handler = self._dispatch.get(msg.arbitration_id)

@@ -100,8 +100,8 @@ class SdoServer:
     def handle(self, data: bytes, now_ns: int = 0) -> list[bytes]:
         """Answer one request frame with the frames due (none, one or a sub-block)."""
         self._last_ns = now_ns
-        if len(data) != 8:
-            index, subindex = self._key if len(data) < 4 else _HEADER.unpack_from(data)[1:]
+        if len(data) != 8:  # the index and sub-index it carries, 0 in the bytes it lacks
+            _, index, subindex = _HEADER.unpack_from(data[:4].ljust(4, b"\0"))
             return [self._abort(index, subindex, SdoAbortCode.LENGTH)]
         command = data[0]
         ccs = command >> 5

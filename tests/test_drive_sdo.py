@@ -130,8 +130,19 @@ def test_abort_codes(rig: DriveRig, request_bytes: bytes, expected: bytes) -> No
     assert rig.sdo(request_bytes) == expected
 
 
-def test_short_frame_is_answered_with_a_length_abort(rig: DriveRig) -> None:
-    assert rig.sdo(bytes([0x40, 0x00, 0x10])) == _abort(0, 0, 0x06070010)
+@pytest.mark.parametrize(
+    ("request_bytes", "index", "subindex"),
+    [
+        (bytes([0x40, 0x18, 0x10, 0x01, 0, 0, 0]), 0x1018, 1),  # DLC 7
+        (bytes([0x40, 0x00, 0x10]), 0x1000, 0),  # no sub-index byte: 0
+        (bytes([0x40, 0x18]), 0x0018, 0),  # half an index: the missing byte is 0
+        (bytes([0x40]), 0, 0),
+        (b"", 0, 0),
+    ],
+)
+def test_short_frame_is_answered_with_a_length_abort_naming_its_index(
+        rig: DriveRig, request_bytes: bytes, index: int, subindex: int) -> None:
+    assert rig.sdo(request_bytes) == _abort(index, subindex, 0x06070010)
 
 
 def test_toggle_bit_error_aborts_the_upload(rig: DriveRig) -> None:

@@ -16,6 +16,9 @@ Each datagram carries one CAN or CAN FD frame: a 30-byte little-endian header, t
 
 ``dlc`` and the data length travel separately so that remote frames (a dlc, no data) and
 deliberately inconsistent frames used for fault injection survive the trip unchanged.
+A receiver takes exactly what :func:`encode` can produce: a datagram with any other field
+(a timestamp that is NaN, infinite or outside 0..``MAX_TIMESTAMP_S``, a dlc or id out of
+range, BRS/ESI without FD, a remote frame with data) is malformed and dropped.
 
 Channel directory layout: ``<directory>/<channel>/`` holds one socket per bus instance, named
 ``<pid>-<sender id as 16 hex digits>.sock``, and ``.generation``, an 8-byte little-endian
@@ -49,6 +52,7 @@ FLAG_ESI: Final = 0x20
 _KNOWN_FLAGS: Final = 0x3F
 
 SEQUENCE_MODULUS: Final = 1 << 32
+MAX_TIMESTAMP_S: Final = 1e10  # year 2286: later than any sender's time.time()
 MAX_CLASSIC_DATA_BYTES: Final = 8
 MAX_CLASSIC_DLC: Final = 15
 MAX_FD_DATA_BYTES: Final = 64
@@ -141,8 +145,10 @@ def decode(datagram: bytes, channel: str) -> tuple[int, int, can.Message] | None
         channel: Channel name to put into the message.
 
     Returns:
-        ``(sender_id, sequence, message)``, or None if the datagram is malformed (wrong size,
-        magic, version, unknown flags, impossible id or length).
+        ``(sender_id, sequence, message)``, or None if the datagram is malformed: wrong size,
+        magic or version, unknown flags, a timestamp that is not a number in
+        0..``MAX_TIMESTAMP_S``, or an id, dlc, data length or flag combination that
+        :func:`encode` refuses.
     """
     if len(datagram) < HEADER_BYTES:
         return None
@@ -150,13 +156,26 @@ def decode(datagram: bytes, channel: str) -> tuple[int, int, can.Message] | None
         _HEADER.unpack_from(datagram)
     )
     is_fd = bool(flags & FLAG_FD)
+    if is_fd:  # an FD frame is never remote; BRS and ESI exist only in FD frames
+        impossible = (
+            dlc > MAX_FD_DATA_BYTES or data_bytes > MAX_FD_DATA_BYTES or flags & FLAG_REMOTE
+        )
+    else:
+        impossible = (
+            dlc > MAX_CLASSIC_DLC
+            or data_bytes > MAX_CLASSIC_DATA_BYTES
+            or flags & (FLAG_BRS | FLAG_ESI)
+            or (flags & FLAG_REMOTE and data_bytes)
+        )
+    max_id = MAX_EXTENDED_ID if flags & (FLAG_EXTENDED | FLAG_ERROR) else MAX_STANDARD_ID
     if (
-        magic != MAGIC
+        impossible
+        or magic != MAGIC
         or version != VERSION
         or flags & ~_KNOWN_FLAGS
         or len(datagram) != HEADER_BYTES + data_bytes
-        or data_bytes > (MAX_FD_DATA_BYTES if is_fd else MAX_CLASSIC_DATA_BYTES)
-        or arbitration_id > MAX_EXTENDED_ID
+        or arbitration_id > max_id
+        or not 0.0 <= timestamp_s <= MAX_TIMESTAMP_S  # also refuses NaN
     ):
         return None
     msg = can.Message(
