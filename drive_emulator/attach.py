@@ -56,6 +56,7 @@ MAX_DRAIN_FRAMES: Final = 256
 STOP_TIMEOUT_S: Final = 5.0
 LONG_GAP_NS: Final = 1_000_000
 MAX_SYNC_AGE_NS: Final = 5_000_000
+MAX_SYNC_AGE_S: Final = MAX_SYNC_AGE_NS / 1e9
 SYNC_GUARD_NS: Final = 300_000
 MIN_SYNC_PERIOD_NS, MAX_SYNC_PERIOD_NS = 500_000, 2_000_000
 
@@ -153,8 +154,18 @@ class EmulatedDrives:
         self.drives = tuple(ServoDrive(view, self._drive_clock, cfg)
                             for view, cfg in zip(self._views, self.config.drives, strict=True))
         plan = self.config.fault_plan
-        self.injectors = () if plan is None else tuple(
-            FaultInjector.from_plan(drive, plan) for drive in self.drives)
+        injectors: list[FaultInjector] = []
+        try:
+            if plan is not None:
+                for drive in self.drives:
+                    injectors.append(FaultInjector.from_plan(drive, plan))
+        except BaseException:  # a plan a drive cannot take: nothing is left open
+            for injector in injectors:
+                injector.detach()
+            for view in self._views:
+                view.shutdown()
+            raise
+        self.injectors = tuple(injectors)
         self.peak_cutting_force_n = [0.0] * len(self.drives)
         self._thread = threading.Thread(target=self._serve, name="drive-emulator", daemon=True)
         self._thread.start()
@@ -168,6 +179,9 @@ class EmulatedDrives:
             thread.join(timeout_s)
             if thread.is_alive():
                 LOG.error("drive emulator thread did not stop within %g s", timeout_s)
+        for injector in self.injectors:
+            if injector.drive.injector is injector:  # not detached yet
+                injector.detach()
         for view in self._views:
             view.shutdown()
 
@@ -234,10 +248,12 @@ class EmulatedDrives:
                 if len(batch) >= MAX_DRAIN_FRAMES:
                     break
                 msg = bus.recv(0.0)
-            last_sync = max((i for i, frame in enumerate(batch)
-                             if frame.arbitration_id == SYNC_COB_ID), default=-1)
+            syncs = [i for i, frame in enumerate(batch) if frame.arbitration_id == SYNC_COB_ID
+                     and not (frame.is_extended_id or frame.is_remote_frame
+                              or frame.is_error_frame or frame.is_fd)]
+            last_sync = syncs[-1] if syncs else -1
             for index, frame in enumerate(batch):
-                if frame.arbitration_id == SYNC_COB_ID and index != last_sync:
+                if index != last_sync and index in syncs:
                     stats.stale_syncs += 1  # answering it now would only send stale samples
                     continue
                 for view in views:
@@ -273,13 +289,14 @@ class EmulatedDrives:
         """Service the drives as of the SYNC's time on the bus, as real drives sample at SYNC.
 
         The frame's timestamp (the sender's or the kernel's, in epoch seconds) says how long
-        ago the SYNC was on the bus; an implausible age (another timebase) is replaced by the
-        time since the frame was read.
+        ago the SYNC was on the bus; an implausible age (another timebase, or a timestamp that
+        is not a number at all: NaN, infinite) is replaced by the time since the frame was read.
         """
         clock = self.clock
         now_ns = clock.now_ns()  # read together with the epoch time: one moment, two timebases
-        age_ns = round((clock.epoch_s() - sync_timestamp_s) * 1e9)
-        age_ns = age_ns if 0 <= age_ns <= MAX_SYNC_AGE_NS else now_ns - received_ns
+        age_s = clock.epoch_s() - sync_timestamp_s
+        # compared before rounding: round() raises on NaN and infinity
+        age_ns = round(age_s * 1e9) if 0.0 <= age_s <= MAX_SYNC_AGE_S else now_ns - received_ns
         self.stats.sync_receive.add(age_ns // 1000)
         sync_ns = now_ns - age_ns
         if self._last_sync_ns is not None:
