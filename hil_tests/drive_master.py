@@ -30,6 +30,7 @@ from drive_emulator.drive import ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from hil_tests.rig import RigSpec
 from tools.bench import BenchOptions
+from tools.host_state import session_queue_depth
 from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
 from transports.lockstep import LockstepBus, free_channel
 
@@ -188,7 +189,8 @@ class LiveMaster(DriveMaster):
                  session: RealtimeSession | None = None,
                  tmp: tempfile.TemporaryDirectory[str] | None = None) -> None:
         super().__init__(machine)
-        self.bus = can.Bus(interface=interface, channel=channel)
+        with session_queue_depth(interface, "hil master"):
+            self.bus = can.Bus(interface=interface, channel=channel)
         self.session = session
         self._tmp = tmp
         self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None

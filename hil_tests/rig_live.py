@@ -20,6 +20,7 @@ import can
 
 from hil_tests.rig import ListeningRig, RigSpec
 from tools.bench import BenchOptions
+from tools.host_state import session_queue_depth
 from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
 
 
@@ -42,7 +43,8 @@ class SessionRig(ListeningRig):
             firmware=options.firmware_config(), external_drives=self.external_drives,
             seed=options.seed, material_factor=options.material_factor,
         ))
-        self._listen(can.Bus(interface=interface, channel=channel))
+        with session_queue_depth(interface, "hil rig"):  # a listener that keeps up
+            self._listen(can.Bus(interface=interface, channel=channel))
         self.session.start()
 
     def close(self) -> dict[str, Any]:

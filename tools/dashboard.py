@@ -32,11 +32,15 @@ from tools.args import positive_float
 from tools.dashboard_model import BusModel
 from tools.dashboard_types import Snapshot
 from tools.dashboard_view import render
+from tools.host_state import session_queue_depth
 from tools.log_io import (
     BusOpenError,
+    LogError,
     ToolError,
     add_bus_options,
     bitrate_bit_s,
+    bus_config,
+    check_log_path,
     describe_bus,
     open_bus,
     read_log,
@@ -114,6 +118,8 @@ class LogFeeder(threading.Thread):
         super().__init__(name="dashboard-replay", daemon=True)
         self.log, self.listener, self.realtime = log, listener, realtime
         self.stopping = threading.Event()
+        self.log_error: ToolError | None = None
+        """Why the log could not be read to its end (None: it could)."""
 
     def run(self) -> None:
         """Feed until the log ends or the dashboard stops."""
@@ -126,6 +132,7 @@ class LogFeeder(threading.Thread):
                 self.listener.on_message_received(msg)
             self.listener.on_log_end()
         except ToolError as exc:
+            self.log_error = exc
             self.listener.on_error(exc)
 
 
@@ -230,13 +237,16 @@ def run(args: argparse.Namespace, console: Console) -> int:
     worker: Receiver | LogFeeder
     bus: can.BusABC | None = None
     if args.replay is not None:
-        if not args.replay.is_file():
-            print(f"broach dashboard: error: no such log file: {args.replay}", file=sys.stderr)
+        try:
+            check_log_path(args.replay)
+        except LogError as exc:
+            print(f"broach dashboard: error: {exc}", file=sys.stderr)
             return 2
         worker, source = LogFeeder(args.replay, listener, not args.fast), str(args.replay)
     else:
         try:
-            bus = open_bus(args)
+            with session_queue_depth(bus_config(args).get("interface"), "broach dashboard"):
+                bus = open_bus(args)
         except BusOpenError as exc:
             print(f"broach dashboard: error: {exc}", file=sys.stderr)
             return 2
@@ -257,4 +267,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
     dropped = f", {lost} lost by the transport" if lost else ""
     console.print(f"broach dashboard: {model.frames_total} frames from {source}{dropped}, "
                   f"{screens_per_s:.1f} screens/s")
+    if isinstance(worker, LogFeeder) and worker.log_error is not None:
+        print(f"broach dashboard: error: {worker.log_error}", file=sys.stderr)
+        return 2
     return 0

@@ -4,34 +4,25 @@
   it), so the whole session can be signalled at once and nothing survives the teardown;
 - :func:`die_with_parent` makes a child end when the process that started it disappears
   (Linux ``PR_SET_PDEATHSIG``, plus a check that the parent is still the one expected);
-- :func:`raise_unix_dgram_qlen` deepens the per-socket queue of Unix datagram sockets where
-  permitted (root on Linux), so a ``unixcan`` receiver may stall longer without losing frames;
 - :func:`remove_unixcan_channel` removes a channel's socket files of dead processes and the
-  channel directory once it is empty;
-- :class:`MachineLock` lets one real-time session at a time run on the machine: two would
-  compete for the same CPUs at real-time priority and spoil each other's timing.
+  channel directory once it is empty.
+
+What a session changes on the host and keeps per user (the lock, the queue depth) is in
+:mod:`tools.host_state`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
-import fcntl
 import os
 import signal
 import subprocess
 import sys
-import tempfile
-import threading
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Final
 
-QLEN_PATH: Final = Path("/proc/sys/net/unix/max_dgram_qlen")
-LOCK_PATH: Final = Path(tempfile.gettempdir()) / "broach-realtime.lock"
-LOCK_POLL_S: Final = 0.1
 VCAN0_PATH: Final = Path("/sys/class/net/vcan0")
 PR_SET_PDEATHSIG: Final = 1
 
@@ -51,48 +42,7 @@ def die_with_parent(parent_pid: int) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-@dataclass
-class QlenChange:
-    """What :func:`raise_unix_dgram_qlen` did; :meth:`restore` undoes it."""
-
-    before: int | None
-    after: int | None
-    note: str
-
-    def restore(self) -> None:
-        """Put the old value back, unless someone else changed it since."""
-        if self.before is None or self.after is None or self.before == self.after:
-            return
-        with contextlib.suppress(OSError, ValueError):
-            if int(QLEN_PATH.read_text()) == self.after:
-                QLEN_PATH.write_text(f"{self.before}\n")
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-ready values."""
-        return {"before": self.before, "during_session": self.after, "note": self.note}
-
-
-def raise_unix_dgram_qlen(min_qlen: int) -> QlenChange:
-    """Set ``net.unix.max_dgram_qlen`` to at least ``min_qlen`` when permitted.
-
-    The value applies to sockets created afterwards; existing sockets keep theirs.
-    """
-    try:
-        before = int(QLEN_PATH.read_text())
-    except (OSError, ValueError):
-        return QlenChange(None, None, f"{QLEN_PATH} not readable: queue depth unknown")
-    if before >= min_qlen:
-        return QlenChange(before, before, f"net.unix.max_dgram_qlen already {before}")
-    try:
-        QLEN_PATH.write_text(f"{min_qlen}\n")
-    except OSError as exc:
-        return QlenChange(before, before, f"net.unix.max_dgram_qlen stays {before} (cannot "
-                          f"raise it to {min_qlen}: {exc.strerror}); a receiver that stalls "
-                          f"for more than about {before} frames loses frames")
-    return QlenChange(before, min_qlen, f"net.unix.max_dgram_qlen raised from {before} to "
-                      f"{min_qlen} for the session")
-
-
+# ------------------------------------------------------------------ per-user runtime directory
 def remove_unixcan_channel(directory: Path, channel: str) -> list[str]:
     """Remove socket files of dead processes on a channel, then the directory if empty.
 
@@ -113,42 +63,6 @@ def remove_unixcan_channel(directory: Path, channel: str) -> list[str]:
             os.unlink(channel_dir / GENERATION_FILE)
             channel_dir.rmdir()
     return removed
-
-
-class MachineLock:
-    """An exclusive ``flock`` on a lock file; the kernel releases it if the holder dies."""
-
-    def __init__(self, path: Path = LOCK_PATH) -> None:
-        self.path = path
-        self._fd: int | None = None
-
-    def acquire(self, timeout_s: float, stop: threading.Event | None = None) -> float:
-        """Take the lock, waiting up to ``timeout_s``; return how long it waited, s.
-
-        Raises:
-            TimeoutError: Another session held it all that time (or ``stop`` was set).
-        """
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
-        waiter = stop or threading.Event()
-        started_s = time.monotonic()
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                waited_s = time.monotonic() - started_s
-                if waited_s >= timeout_s or waiter.wait(LOCK_POLL_S):
-                    os.close(fd)
-                    raise TimeoutError(f"another real-time session held {self.path} for "
-                                       f"{waited_s:.0f} s") from None
-                continue
-            self._fd = fd
-            return time.monotonic() - started_s
-
-    def release(self) -> None:
-        """Let the next session run; safe to call twice."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
 
 
 def group_members(pgid: int) -> list[int]:

@@ -32,12 +32,14 @@ import can
 from rich.console import Console
 
 from dbc import frame_bits_nominal
+from tools.host_state import session_queue_depth
 from tools.log_io import (
     DEFAULT_BITRATE_BIT_S,
     BusOpenError,
     LogError,
     add_bus_options,
     bitrate_bit_s,
+    bus_config,
     describe_bus,
     load_log,
     open_bus,
@@ -190,7 +192,8 @@ def run(args: argparse.Namespace, console: Console) -> int:
         print(f"broach replay: error: {exc}", file=sys.stderr)
         return 2
     try:
-        bus = open_bus(args)
+        with session_queue_depth(bus_config(args).get("interface"), "broach replay"):
+            bus = open_bus(args)
     except BusOpenError as exc:
         print(f"broach replay: error: {exc}", file=sys.stderr)
         return 2

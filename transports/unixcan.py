@@ -31,6 +31,15 @@ Semantics worth knowing:
   it. A process is dead when no process has its pid, or it is a zombie.
 - Error frames, remote frames and CAN FD frames travel like data frames; malformed datagrams are
   counted in ``stats.malformed_received`` and dropped.
+
+Who can send: whoever can write a socket file on the channel, i.e. who can enter its directory.
+Channel directories are made 0700 and sockets and ``.generation`` 0600, whatever the umask, so a
+channel is this user's alone; a directory that is not this user's, or that its group or
+everyone may write, is refused (`UnixCanDirectoryError`), since whoever may write it could
+send on its channels or take their names. ``shared_group=True`` (or ``UNIXCAN_SHARED_GROUP=1``)
+shares the channels with the directory's group instead: 0770 and 0660, the group set to the
+parent directory's, a group-writable directory (or one of a group member or root) accepted;
+a world-writable one never is.
 """
 
 from __future__ import annotations
@@ -43,6 +52,7 @@ import logging
 import os
 import select
 import socket
+import stat
 import threading
 import time
 import weakref
@@ -66,8 +76,10 @@ from transports.unixcan_wire import (
 
 __all__ = [
     "ENV_DIRECTORY",
+    "ENV_SHARED_GROUP",
     "UnixCanBus",
     "UnixCanChannelError",
+    "UnixCanDirectoryError",
     "UnixCanError",
     "UnixCanFrameError",
     "UnixCanStats",
@@ -82,6 +94,156 @@ _AUDIT_PERIOD_NS: Final = 250_000_000
 _QUEUE_FULL: Final = frozenset({errno.EAGAIN, errno.EWOULDBLOCK, errno.ENOBUFS})
 _PEER_GONE: Final = frozenset({errno.ECONNREFUSED, errno.ENOENT})
 _FD_SETSIZE: Final = 1024
+ENV_SHARED_GROUP: Final = "UNIXCAN_SHARED_GROUP"
+_YES: Final = frozenset({"1", "true", "yes", "on"})
+_NO: Final = frozenset({"", "0", "false", "no", "off"})
+
+
+class UnixCanDirectoryError(UnixCanError, can.CanInitializationError):
+    """A channel directory is not safe to use (owner, mode, kind) or a sharing setting is bad;
+    the text names the path or setting and what to do."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Access:
+    """Who may use the channels: this user only, or also the directory's group."""
+
+    shared: bool
+
+    @property
+    def dir_mode(self) -> int:
+        return 0o770 if self.shared else 0o700
+
+    @property
+    def file_mode(self) -> int:
+        return 0o660 if self.shared else 0o600
+
+
+def _shared_group(value: object) -> bool:
+    """The ``shared_group`` argument, else ``$UNIXCAN_SHARED_GROUP``, as a yes/no."""
+    source = "shared_group"
+    if value is None:
+        value, source = os.environ.get(ENV_SHARED_GROUP, ""), ENV_SHARED_GROUP
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in _YES or text in _NO:
+        return text in _YES
+    raise UnixCanDirectoryError(
+        f"unixcan {source}={value!r} is not a yes/no value: 1 shares the channels with the "
+        f"directory's group, 0 (the default) keeps them yours alone"
+    )
+
+
+def _directory_problem(info: os.stat_result, access: _Access) -> str | None:
+    """Why a directory with ``info`` must not hold this user's channels, or None."""
+    if stat.S_ISLNK(info.st_mode):
+        return "is a symbolic link"
+    if not stat.S_ISDIR(info.st_mode):
+        return "is not a directory"
+    me = os.geteuid()
+    mode = stat.S_IMODE(info.st_mode)
+    if access.shared:
+        trusted = info.st_uid in {me, 0} or info.st_gid in {os.getegid(), *os.getgroups()}
+        if not trusted:
+            return (f"is owned by uid {info.st_uid} and group {info.st_gid}, neither you "
+                    f"(uid {me}) nor a group of yours")
+    elif info.st_uid != me:
+        return (f"is owned by uid {info.st_uid}, not by you (uid {me}): its owner could "
+                f"send on every channel in it; use a directory of your own")
+    if mode & stat.S_IWOTH:
+        return (f"is writable by everyone (mode {mode:04o}): anyone could send on its channels "
+                f"or take their names; chmod 700 it, or use a directory of your own")
+    if mode & stat.S_IWGRP and not access.shared:
+        return (f"is writable by its group (mode {mode:04o}): the group could send on its "
+                f"channels; chmod 700 it, or set {ENV_SHARED_GROUP}=1 to share the channels "
+                f"with that group on purpose")
+    return None
+
+
+def _make_directories(path: Path, access: _Access) -> None:
+    """Create ``path`` and its missing parents with exactly ``access.dir_mode``."""
+    missing: list[Path] = []
+    probe = path
+    while not os.path.lexists(probe) and probe != probe.parent:
+        missing.append(probe)
+        probe = probe.parent
+    for directory in reversed(missing):
+        try:
+            os.mkdir(directory, access.dir_mode)
+        except FileExistsError:
+            continue  # made by another process meanwhile: checked like any other
+        os.chmod(directory, access.dir_mode)  # the umask may have taken bits away
+
+
+def _prepare_base(base: Path, source: str, access: _Access) -> os.stat_result:
+    """Create the parent of the channels if needed and check that it is safe to use."""
+    if not os.path.lexists(base):
+        _make_directories(base, access)
+    info = os.stat(base) if source != "the default directory" else os.lstat(base)
+    problem = _directory_problem(info, access)
+    if problem is not None:
+        raise UnixCanDirectoryError(f"unixcan directory {base} ({source}) {problem}")
+    return info
+
+
+def _prepare_channel_directory(base: Path, base_info: os.stat_result, channel: str,
+                               access: _Access) -> Path:
+    """Create ``base/channel`` with the access mode, or check and adjust an existing one."""
+    path = base / channel
+    try:
+        os.mkdir(path, access.dir_mode)
+    except FileExistsError:
+        pass
+    else:
+        os.chmod(path, access.dir_mode)
+        if access.shared and base_info.st_gid != os.lstat(path).st_gid:
+            with contextlib.suppress(PermissionError):  # not a member: the owner's group stays
+                os.chown(path, -1, base_info.st_gid)
+    info = os.lstat(path)
+    problem = _directory_problem(info, access)
+    if problem is not None:
+        raise UnixCanDirectoryError(f"unixcan channel directory {path} {problem}")
+    if info.st_uid == os.geteuid() and stat.S_IMODE(info.st_mode) != access.dir_mode:
+        os.chmod(path, access.dir_mode)  # e.g. 0755 from an older version: nobody could write
+    return path
+
+
+def _prepare_generation_file(channel_dir: Path, access: _Access) -> None:
+    """Create ``.generation`` with the access mode (or fix an own one's), refusing links."""
+    path = channel_dir / wire.GENERATION_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
+                     access.file_mode)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise UnixCanDirectoryError(f"unixcan file {path} is a symbolic link") from exc
+        raise
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise UnixCanDirectoryError(f"unixcan file {path} is not a regular file")
+        if info.st_uid == os.geteuid():
+            if stat.S_IMODE(info.st_mode) != access.file_mode:
+                os.fchmod(fd, access.file_mode)
+            _share_with_directory_group(path, fd, channel_dir, access)
+        elif not access.shared:
+            raise UnixCanDirectoryError(f"unixcan file {path} is owned by uid {info.st_uid}, "
+                                        f"not by you (uid {os.geteuid()})")
+    finally:
+        os.close(fd)
+
+
+def _share_with_directory_group(path: Path, fd: int | None, channel_dir: Path,
+                                access: _Access) -> None:
+    if not access.shared:
+        return
+    gid = os.stat(channel_dir).st_gid
+    with contextlib.suppress(PermissionError):
+        if fd is not None:
+            os.fchown(fd, -1, gid)
+        else:
+            os.chown(path, -1, gid)
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +295,7 @@ class UnixCanBus(can.BusABC):
         can_filters: CanFilters | None = None,
         receive_own_messages: bool = False,
         directory: str | os.PathLike[str] | None = None,
+        shared_group: bool | str | None = None,
         **kwargs: Any,
     ) -> None:
         """Open the bus.
@@ -142,13 +305,24 @@ class UnixCanBus(can.BusABC):
             can_filters: Software filters, as for every python-can bus.
             receive_own_messages: Also deliver this instance's own frames to it.
             directory: Parent directory of the channels; default `default_directory()`.
+            shared_group: Share the channels with the directory's group (0770/0660) instead of
+                keeping them this user's (0700/0600); None: ``$UNIXCAN_SHARED_GROUP`` (``1``
+                or ``0``, default ``0``).
             **kwargs: Other python-can settings (bitrate, fd, ...), accepted and ignored.
 
         Raises:
             UnixCanChannelError: If the channel name is unusable.
+            UnixCanDirectoryError: If the directory is not this user's or may be written by
+                others (see the module's trust model), or ``shared_group`` is not yes/no.
             UnixCanError: If the directory or the socket cannot be set up.
         """
-        base = Path(directory) if directory is not None else default_directory()
+        access = _Access(_shared_group(shared_group))
+        if directory is not None:
+            base, source = Path(directory), "the directory argument"
+        elif os.environ.get(ENV_DIRECTORY):
+            base, source = default_directory(), f"from {ENV_DIRECTORY}"
+        else:
+            base, source = default_directory(), "the default directory"
         self.channel = wire.validate_channel(channel, base)
         self.channel_info = f"unixcan channel {self.channel!r} in {base}"
         self._can_protocol = CanProtocol.CAN_FD
@@ -162,11 +336,15 @@ class UnixCanBus(can.BusABC):
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self._generation: wire.ChannelGeneration | None = None
         try:
-            self._dir = wire.prepare_channel_directory(base, self.channel)
+            base_info = _prepare_base(base, source, access)
+            self._dir = _prepare_channel_directory(base, base_info, self.channel, access)
+            _prepare_generation_file(self._dir, access)
             self._sock.setblocking(False)
             _set_buffer(self._sock, socket.SO_RCVBUF)
             _set_buffer(self._sock, socket.SO_SNDBUF)
             self._bind()
+            os.chmod(self._path, access.file_mode)  # connecting needs write permission on it
+            _share_with_directory_group(Path(os.fsdecode(self._path)), None, self._dir, access)
             self._generation = wire.ChannelGeneration(self._dir / wire.GENERATION_FILE)
             self._generation.bump()
         except OSError as exc:
