@@ -4,8 +4,9 @@ The machine itself (axes, node-IDs, identities, modes, limits, homing, PDOs, SYN
 heartbeats, the cycle) is the machine description (:mod:`dbc.machine`); this is what the
 firmware adds: its timeouts, its supervision thresholds, its position controller, its force
 estimate and how many cycles to run. Every setting is a field of a frozen dataclass with a
-documented default; values are checked when the dataclass is built, and the error names the
-field. ``controller_fw.config_file`` loads the same structure from TOML.
+documented default; values are checked when the dataclass is built (every number finite and
+within its range, :class:`~controller_fw.control.base.Range`), and the error names the field.
+``controller_fw.config_file`` loads the same structure from TOML.
 """
 
 from __future__ import annotations
@@ -14,7 +15,23 @@ from dataclasses import dataclass, field
 
 from controller_fw.control import ControllerConfig
 from controller_fw.control.asmpid import AsmpidParams
+from controller_fw.control.base import Range, check_ranges
 from controller_fw.errors import ConfigError
+
+SUPERVISION_RANGES = {
+    "torque_saturation_s": Range(0.0, 3600.0, low_open=True),
+    "standstill_speed_m_s": Range(0.0, 1.0, low_open=True),
+}
+"""The range of each number of :class:`SupervisionConfig` (its counts are > 0)."""
+
+FIRMWARE_RANGES = {
+    "drive_efficiency": Range(0.0, 1.0, low_open=True),
+    "moving_mass_kg": Range(0.0, 1e6),
+    "friction_torque_nm": Range(0.0, 1e4),
+    "force_filter_s": Range(0.0, 10.0, low_open=True),
+}
+"""The range of each number of :class:`FirmwareConfig` (an efficiency is at most 1; a
+mass up to 1000 t, a friction torque up to 10 kN·m, a filter up to 10 s)."""
 
 
 @dataclass(frozen=True)
@@ -44,9 +61,10 @@ class SupervisionConfig:
 
     def __post_init__(self) -> None:
         for name in ("feedback_loss_cycles", "following_error_cycles", "overspeed_cycles",
-                     "pdo_length_errors", "torque_saturation_s", "standstill_speed_m_s"):
+                     "pdo_length_errors"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"supervision.{name} must be > 0, got {getattr(self, name)}")
+        check_ranges(self, SUPERVISION_RANGES, "supervision.")
 
 
 @dataclass(frozen=True)
@@ -93,11 +111,7 @@ class FirmwareConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.cycles < 0:
             raise ConfigError(f"cycles must be >= 0, got {self.cycles}")
-        for name in ("drive_efficiency", "force_filter_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.moving_mass_kg >= 0 or not self.friction_torque_nm >= 0:
-            raise ConfigError("moving_mass_kg and friction_torque_nm must be >= 0")
+        check_ranges(self, FIRMWARE_RANGES)
 
     @property
     def asmpid(self) -> AsmpidParams:

@@ -4,18 +4,23 @@
 ``docs/configuration.md`` and ``examples/firmware.toml``; ``--check`` only reports whether they
 are up to date. The reference is :class:`dbc.toml_docs.Reference` over
 :class:`~controller_fw.config.FirmwareConfig`, with :data:`NOTES` for classes whose docstring
-has no ``Attributes:`` section and :data:`RANGES` (the checks in each ``__post_init__``, in
-words).
+has no ``Attributes:`` section and :data:`RANGES` (the range tables each ``__post_init__`` checks,
+in words).
 """
 
 from __future__ import annotations
 
 import argparse
 import textwrap
+from collections.abc import Mapping
 from pathlib import Path
 
-from controller_fw.config import FirmwareConfig
+from controller_fw.config import FIRMWARE_RANGES, SUPERVISION_RANGES, FirmwareConfig
 from controller_fw.config_file import TABLES, dump_config
+from controller_fw.control.asmpid import ASMPID_RANGES
+from controller_fw.control.base import Range
+from controller_fw.control.cascade import CASCADE_RANGES
+from controller_fw.control.pid import PID_RANGES
 from dbc.toml_docs import Reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,44 +53,38 @@ NOTES: dict[str, dict[str, str]] = {
 }
 """Field descriptions of classes whose docstring has no ``Attributes:`` section."""
 
-_POSITIVE, _NON_NEGATIVE, _PHI = "> 0", ">= 0", '> 0 or "none"'
+_POSITIVE, _NON_NEGATIVE = "> 0", ">= 0"
+
+
+def _words(ranges: Mapping[str, Range]) -> dict[str, str]:
+    return {name: allowed.text() for name, allowed in ranges.items()}
+
+
 RANGES: dict[str, dict[str, str]] = {
     "FirmwareConfig": {
         "boot_timeout_cycles": _POSITIVE, "sdo_timeout_cycles": _POSITIVE,
         "enable_timeout_cycles": _POSITIVE, "homing_timeout_cycles": _POSITIVE,
-        "drive_efficiency": _POSITIVE, "force_filter_s": _POSITIVE,
-        "moving_mass_kg": _NON_NEGATIVE, "friction_torque_nm": _NON_NEGATIVE,
-        "cycles": _NON_NEGATIVE,
+        "cycles": _NON_NEGATIVE, **_words(FIRMWARE_RANGES),
     },
     "SupervisionConfig": {
         "feedback_loss_cycles": _POSITIVE, "pdo_length_errors": _POSITIVE,
         "following_error_cycles": _POSITIVE, "overspeed_cycles": _POSITIVE,
-        "torque_saturation_s": _POSITIVE,
-        "standstill_speed_m_s": _POSITIVE,
+        **_words(SUPERVISION_RANGES),
     },
     "ControllerConfig": {"type": '"asmpid", "pid" or "cascade"'},
     "AsmpidParams": {
-        "lambda_1_s": _POSITIVE, "b_gain": _POSITIVE, "torque_limit_permille": _POSITIVE,
-        **dict.fromkeys(("kp0", "ki0", "kd0", "eta_permille", "gamma_p", "gamma_i", "gamma_d",
-                         "adaptation_dead_zone_mm_s", "sigma_1_s"), _NON_NEGATIVE),
-        "boundary_layer_mm_s": _PHI, "derivative_filter_hz": _PHI,
-        "kp_bounds": "low <= kp0 <= high", "ki_bounds": "low <= ki0 <= high",
-        "kd_bounds": "low <= kd0 <= high",
+        **_words(ASMPID_RANGES),
+        "kp_bounds": "low <= kp0 <= high (±inf: unbounded)",
+        "ki_bounds": "low <= ki0 <= high (±inf: unbounded)",
+        "kd_bounds": "low <= kd0 <= high (±inf: unbounded)",
     },
-    "PidParams": {
-        **dict.fromkeys(("kp_permille_per_mm", "ki_permille_per_mm_per_s",
-                         "kd_permille_s_per_mm"), ">= 0, finite"),
-        "derivative_on": '"error" or "measurement"', "derivative_filter_hz": _PHI,
-        "torque_limit_permille": _POSITIVE,
-    },
+    "PidParams": {**_words(PID_RANGES), "derivative_on": '"error" or "measurement"'},
     "CascadeParams": {
-        **dict.fromkeys(("kv_1_s", "velocity_feedforward_gain", "kvi_permille_per_mm",
-                         "inertia_permille_per_mm_s2"), ">= 0, finite"),
-        "kvp_permille_s_per_mm": "> 0, finite", "torque_limit_permille": "> 0, finite",
-        "velocity_filter_hz": _PHI, "static_load_permille": "within ±torque_limit_permille",
+        **_words(CASCADE_RANGES), "static_load_permille": "within ±torque_limit_permille",
     },
 }
-"""The range of each checked field, by class name, as its ``__post_init__`` checks it."""
+"""The range of each checked field, by class name: the tables each ``__post_init__`` checks
+(:class:`~controller_fw.control.base.Range`), in words."""
 
 UNITS: dict[str, dict[str, str]] = {
     "AsmpidParams": {"kp0": "‰/(mm/s)", "ki0": "‰/mm", "kd0": "‰/(mm/s²)"},

@@ -10,13 +10,13 @@ The machine itself (axes, bus, cycle) is not here: it is the machine description
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.errors import ConfigError
+from dbc.toml_file import parse_toml, read_toml
 from dbc.toml_tables import (
     NONE_TOKEN,
     Describe,
@@ -55,28 +55,26 @@ MACHINE_KEYS = {
 
 
 def load_config(path: Path) -> FirmwareConfig:
-    """Read and check a TOML configuration file.
+    """Read and check a TOML configuration file (:func:`dbc.toml_file.read_toml`: a regular
+    UTF-8 file, a byte order mark accepted).
 
     Raises:
         ConfigError: the file cannot be read, is not TOML, or a key is unknown, of the
-            wrong type or out of range.
+            wrong type or out of range; the message names the file.
     """
+    table = read_toml(path, ConfigError)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read {path}: {exc}") from exc
-    try:
-        return loads_config(text)
+        return _from_table(table)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
 
 
 def loads_config(text: str) -> FirmwareConfig:
     """Parse and check a configuration given as TOML text."""
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}") from exc
+    return _from_table(parse_toml(text, ConfigError))
+
+
+def _from_table(table: Mapping[str, Any]) -> FirmwareConfig:
     for key, where in MACHINE_KEYS.items():
         if key in table:
             raise ConfigError(f"'{key}' is not a firmware setting: the machine description "

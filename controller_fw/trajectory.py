@@ -6,7 +6,9 @@ inside the 1 kHz loop a plan is only sampled. Units are SI: m, m/s, m/s², m/s³
 
 from __future__ import annotations
 
+import atexit
 import itertools
+import weakref
 from bisect import bisect_right
 from dataclasses import dataclass
 
@@ -72,17 +74,42 @@ class Move(Segment):
         inp.max_velocity = [limits.velocity_m_s]
         inp.max_acceleration = [limits.acceleration_m_s2]
         inp.max_jerk = [limits.jerk_m_s3]
-        self._trajectory = Trajectory(1)
-        result = Ruckig(1).calculate(inp, self._trajectory)
+        trajectory = Trajectory(1)
+        result = Ruckig(1).calculate(inp, trajectory)
         if result != Result.Working:
             raise ConfigError(f"move {phase!r} from {start_m} m to {end_m} m cannot be planned")
+        self._trajectory: Trajectory | None = trajectory
         self.limits = limits
-        super().__init__(phase, start_m, end_m, float(self._trajectory.duration))
+        super().__init__(phase, start_m, end_m, float(trajectory.duration))
+        _LIVE_MOVES.add(self)
 
     def sample(self, t_s: float) -> tuple[float, float, float]:
-        """Position, velocity and acceleration at ``t_s`` into the move."""
-        position, velocity, acceleration = self._trajectory.at_time(t_s)
+        """Position, velocity and acceleration at ``t_s`` into the move (at rest at its end
+        once released)."""
+        trajectory = self._trajectory
+        if trajectory is None:
+            return self.end_m, 0.0, 0.0
+        position, velocity, acceleration = trajectory.at_time(t_s)
         return position[0], velocity[0], acceleration[0]
+
+    def release(self) -> None:
+        """Drop the ruckig trajectory (:func:`release_trajectories`)."""
+        self._trajectory = None
+
+
+_LIVE_MOVES: weakref.WeakSet[Move] = weakref.WeakSet()
+
+
+@atexit.register
+def release_trajectories() -> None:
+    """Drop every move's ruckig trajectory at interpreter exit.
+
+    A move still referenced then (by a daemon thread's frame, which is never freed) would keep
+    its trajectory past the extension's teardown, which reports it as a leaked instance on
+    standard error after everything else a run printed.
+    """
+    for move in list(_LIVE_MOVES):
+        move.release()
 
 
 class MotionPlan:

@@ -13,7 +13,6 @@ another RPDO deadline.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from dbc.machine import (
     ProfileSpec,
     StepSpec,
 )
+from dbc.toml_file import parse_toml, read_toml
 from dbc.toml_tables import TomlTables
 
 __all__ = [
@@ -67,22 +67,19 @@ def _default_machine() -> MachineDescription:
 
 
 def _load(path: Path) -> MachineDescription:
+    table = read_toml(path, DescriptionError, "the machine description")
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DescriptionError(f"cannot read the machine description {path}: {exc}") from exc
-    try:
-        return loads_machine(text, source=path.resolve())
+        return _from_table(table, source=path.resolve())
     except DescriptionError as exc:
         raise DescriptionError(f"{path}: {exc}") from exc
 
 
 def loads_machine(text: str, source: Path | None = None) -> MachineDescription:
     """Parse and check a machine description given as TOML text."""
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise DescriptionError(f"not valid TOML: {exc}") from exc
+    return _from_table(parse_toml(text, DescriptionError), source)
+
+
+def _from_table(table: dict[str, Any], source: Path | None) -> MachineDescription:
     machine = TABLES.build(MachineDescription, table)
     return dataclasses.replace(machine, source=source)
 

@@ -24,12 +24,12 @@ TOML form::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from enum import StrEnum
 from pathlib import Path
 
+from dbc.toml_file import read_toml
 from drive_emulator.errors import FaultConfigError
 
 
@@ -55,6 +55,21 @@ FRAME_KINDS = frozenset({FaultKind.DROP, FaultKind.DELAY, FaultKind.DUPLICATE,
 DIRECTIONS = ("rx", "tx", "both")
 CORRUPTIONS = ("random", "bitflip", "truncate", "extend")
 
+MAX_TIME_S = 1e6
+"""Longest ``start_s`` and ``duration_s`` (11.6 days: longer than any run)."""
+MAX_POSITION_MM = 1e5
+"""Largest ``|at_position_mm|`` (100 m: beyond any axis's travel)."""
+MAX_MAGNITUDES = {"delay_ms": 60_000.0, "noise_inc": 2.0**31, "i2t_load": 100.0,
+                  "extra_force_n": 1e8}
+"""Upper bound of each magnitude: a minute's delay, the INT32 position's span, 100 times the
+rated I²t load, 100 MN."""
+MAX_GLITCH_INC = 2**31 - 1
+"""Largest ``|glitch_inc|`` (the position 0x6064 is an INT32)."""
+REQUIRED_MAGNITUDES = {FaultKind.DELAY: "delay_ms", FaultKind.ENCODER_NOISE: "noise_inc",
+                       FaultKind.ENCODER_GLITCH: "glitch_inc", FaultKind.OVERHEAT: "i2t_load",
+                       FaultKind.TOOL_JAM: "extra_force_n"}
+"""The magnitude each kind needs (> 0; != 0 for ``glitch_inc``)."""
+
 
 @dataclass(frozen=True)
 class Fault:
@@ -76,6 +91,10 @@ class Fault:
         glitch_inc: ``encoder_glitch``: step added to the position while active, increments.
         i2t_load: ``overheat``: the motor's I²t load is set to this (1.0 = rated, hot).
         extra_force_n: ``tool_jam``: resistance of the jammed tool to upward motion, N.
+
+    Every number is finite and bounded (:data:`MAX_TIME_S`, :data:`MAX_POSITION_MM`,
+    :data:`MAX_MAGNITUDES`, :data:`MAX_GLITCH_INC`); the magnitude a kind needs
+    (:data:`REQUIRED_MAGNITUDES`) is > 0, the others >= 0.
     """
 
     kind: FaultKind
@@ -102,11 +121,13 @@ class Fault:
             ) from None
         object.__setattr__(self, "kind", kind)
         object.__setattr__(self, "cob_ids", tuple(self.cob_ids))
-        _number("start_s", self.start_s, minimum=0.0)
+        _number("start_s", self.start_s, minimum=0.0, maximum=MAX_TIME_S)
         if self.at_position_mm is not None:
-            _number("at_position_mm", self.at_position_mm)
+            _number("at_position_mm", self.at_position_mm, minimum=-MAX_POSITION_MM,
+                    maximum=MAX_POSITION_MM)
         if self.duration_s is not None:
-            _number("duration_s", self.duration_s, minimum=0.0, open_minimum=True)
+            _number("duration_s", self.duration_s, minimum=0.0, open_minimum=True,
+                    maximum=MAX_TIME_S)
         if self.node_id is not None and not (isinstance(self.node_id, int)
                                              and 1 <= self.node_id <= 127):
             raise FaultConfigError(f"node_id: must be 1..127, got {self.node_id!r}")
@@ -120,15 +141,18 @@ class Fault:
         if self.corruption not in CORRUPTIONS:
             raise FaultConfigError(f"corruption: must be one of {CORRUPTIONS}, got "
                                    f"{self.corruption!r}")
-        required = {
-            FaultKind.DELAY: ("delay_ms", self.delay_ms),
-            FaultKind.ENCODER_NOISE: ("noise_inc", self.noise_inc),
-            FaultKind.ENCODER_GLITCH: ("glitch_inc", abs(self.glitch_inc)),
-            FaultKind.OVERHEAT: ("i2t_load", self.i2t_load),
-            FaultKind.TOOL_JAM: ("extra_force_n", self.extra_force_n),
-        }.get(kind)
-        if required is not None:
-            _number(required[0], required[1], minimum=0.0, open_minimum=True)
+        required = REQUIRED_MAGNITUDES.get(kind)
+        for name, maximum in MAX_MAGNITUDES.items():
+            _number(name, getattr(self, name), minimum=0.0, open_minimum=name == required,
+                    maximum=maximum)
+        glitch = self.glitch_inc
+        if isinstance(glitch, bool) or not isinstance(glitch, int):
+            raise FaultConfigError(f"glitch_inc: must be a whole number of increments, "
+                                   f"got {glitch!r}")
+        need = "!= 0 and " if required == "glitch_inc" else ""
+        if abs(glitch) > MAX_GLITCH_INC or (need and glitch == 0):
+            raise FaultConfigError(f"glitch_inc: must be {need}within ±{MAX_GLITCH_INC}, "
+                                   f"got {glitch!r}")
 
     @property
     def is_frame_fault(self) -> bool:
@@ -220,13 +244,7 @@ class FaultPlan:
     @classmethod
     def load(cls, path: Path | str) -> FaultPlan:
         """Read a plan from a TOML file; errors name the file."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise FaultConfigError(f"cannot read fault plan {path}: {exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise FaultConfigError(f"{path}: not valid TOML: {exc}") from exc
+        data = read_toml(path, FaultConfigError, "fault plan")
         return cls.from_dict(data, where=str(path))
 
 

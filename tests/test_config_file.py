@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller_fw.config import FirmwareConfig
@@ -31,6 +31,7 @@ from controller_fw.config_file import (
     type_hints,
 )
 from controller_fw.control import AsmpidParams, CascadeParams, ControllerConfig, PidParams
+from controller_fw.control.base import GAIN_MAX
 from controller_fw.errors import ConfigError
 from controller_fw.trajectory import MotionLimits
 
@@ -72,7 +73,8 @@ def test_a_tuned_configuration_round_trips_exactly() -> None:
     assert "kp_bounds = [-inf, inf]" in text  # the paper's unbounded gains
 
 
-@given(st.lists(st.floats(min_value=0.0, max_value=1e300, allow_nan=False), min_size=3,
+@settings(deadline=None)  # wall time per example depends on the host's load
+@given(st.lists(st.floats(min_value=0.0, max_value=GAIN_MAX, allow_nan=False), min_size=3,
                 max_size=3))
 def test_any_gains_round_trip_bit_for_bit(gains: list[float]) -> None:
     kp, ki, kd = gains

@@ -17,6 +17,7 @@ import tempfile
 import termios
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -68,6 +69,7 @@ class Terminal:
         self._tail = ""  # the last few screens, where screen() looks
         self._decoder = codecs.getincrementaldecoder("utf-8")("ignore")
         self.exit_code: int | None = None
+        self.started_s = time.monotonic()
 
     @property
     def output(self) -> str:
@@ -108,6 +110,19 @@ class Terminal:
                 break
         raise AssertionError(f"{what} not seen within {timeout_s} s; last screen:\n"
                              f"{self.screen()}\nexit code {self.exit_code}")
+
+    def held_up_share(self) -> float | None:
+        """The largest share of its life one of the child's threads spent ready to run but
+        waiting for a CPU (the kernel's run-queue wait, ``/proc/<pid>/task/*/schedstat``):
+        what a busy host took from it. None where the kernel does not say."""
+        elapsed_s = time.monotonic() - self.started_s
+        waits_s = []
+        for path in Path(f"/proc/{self.pid}/task").glob("*/schedstat"):
+            try:
+                waits_s.append(int(path.read_text().split()[1]) / 1e9)
+            except (OSError, IndexError, ValueError):  # the thread ended meanwhile
+                continue
+        return max(waits_s) / elapsed_s if waits_s and elapsed_s > 0 else None
 
     def send(self, keys: bytes) -> None:
         """Type keys."""
@@ -171,8 +186,30 @@ def dashboard(env: dict[str, str], channel: str) -> Iterator[Terminal]:
         terminal.close()
 
 
+ATTEMPTS = 3
+HELD_UP_SHARE = 0.2
+"""A run in which one of the dashboard's threads waited this share of its life for a CPU was
+held up by the host: if it then kept up less well than the figures below, it runs again."""
+MIN_SCREENS_PER_S = 8.0
+
+
 def test_dashboard_shows_a_replayed_run_and_quits_on_q(log: Path, env: dict[str, str],
                                                        channel: str) -> None:
+    """The replayed run, live; how well the dashboard keeps up (frames lost beyond a bare
+    receiver's, screens per second) is judged on a run the host did not hold up, by the
+    kernel's own count of the time it kept the dashboard waiting for a CPU."""
+    for attempt in range(1, ATTEMPTS + 1):
+        held_up = _replay_into_dashboard(log, env, f"{channel}-{attempt}")
+        if held_up is None:
+            return
+        warnings.warn(f"attempt {attempt} of {ATTEMPTS}: {held_up}; running it again",
+                      stacklevel=1)
+    pytest.skip(f"the host held the dashboard up in all {ATTEMPTS} attempts")
+
+
+def _replay_into_dashboard(log: Path, env: dict[str, str], channel: str) -> str | None:
+    """One replay into the dashboard, checked; None, or why the host held it up when it kept
+    up less well than a dashboard on a free CPU does."""
     frames = len(load_log(log))
     with dashboard(env, channel) as term:
         term.wait_for(lambda s: "BUS SILENT: no frame received yet" in s, 60, "the empty view")
@@ -213,7 +250,7 @@ def test_dashboard_shows_a_replayed_run_and_quits_on_q(log: Path, env: dict[str,
         for line in done.splitlines():
             assert len(line) <= COLUMNS
         # every frame that reached the dashboard's socket is in the model; what the transport
-        # dropped before it (a busy machine, a 10-frame socket queue) is counted and shown
+        # dropped before it (a busy machine, a short socket queue) is counted and shown
         shown = int(re.findall(r"total (\d+)", done)[0])
         lost = int(re.findall(r"lost (\d+)", done)[0])
         reference_out, _ = reference.communicate(timeout=30)
@@ -221,17 +258,26 @@ def test_dashboard_shows_a_replayed_run_and_quits_on_q(log: Path, env: dict[str,
         print(f"dashboard: {shown} of {frames} frames, {lost} lost by the transport; "
               f"a bare receiver: {reference_got}, {reference_lost} lost")
         assert frames - 3 <= shown + lost <= frames
-        # the dashboard keeps up about as well as a receiver that does nothing else (on a quiet
-        # machine both lose nothing; on a busy one both lose frames from a 10-frame queue)
-        assert lost <= reference_lost + frames // 10, (lost, reference_lost)
+        held_up_share = term.held_up_share()
         term.send(b"q")
         assert term.wait_exit(10) == 0
         tail = ANSI.sub("", term.output[term.output.rfind(LEAVE_ALTERNATE_SCREEN):])
         assert SHOW_CURSOR in term.output[term.output.rfind(HOME):]
         assert f"broach dashboard: {shown} frames from unixcan:{channel}" in tail
         screens_per_s = float(re.findall(r"(\d+\.\d) screens/s", tail)[0])
-        print(f"dashboard: {screens_per_s} screens/s")
-        assert screens_per_s >= 8.0
+        waited = "?" if held_up_share is None else f"{100 * held_up_share:.0f} %"
+        print(f"dashboard: {screens_per_s} screens/s; a thread waited for a CPU {waited}")
+    # the dashboard keeps up about as well as a receiver that does nothing else (on a quiet
+    # machine both lose nothing; on a busy one both lose frames from the socket queue), and
+    # draws its screens at their rate
+    kept_up = lost <= reference_lost + frames // 10 and screens_per_s >= MIN_SCREENS_PER_S
+    if not kept_up and held_up_share is not None and held_up_share >= HELD_UP_SHARE:
+        return (f"a dashboard thread waited {100 * held_up_share:.0f} % of its life for a CPU "
+                f"({lost} frames lost, a bare receiver {reference_lost}; "
+                f"{screens_per_s} screens/s)")
+    assert lost <= reference_lost + frames // 10, (lost, reference_lost)
+    assert screens_per_s >= MIN_SCREENS_PER_S
+    return None
 
 
 def test_the_replay_option_shows_a_log_without_a_bus(log: Path, env: dict[str, str]) -> None:

@@ -11,7 +11,7 @@ from typing import Literal, cast
 import cantools
 import pytest
 from cantools.database.can import Database, Message, Signal
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import DBC_PATH, CodecError, ContractError, FrameCodec, Number, load_contract
@@ -126,6 +126,7 @@ def test_project_dbc_is_the_package_dbc() -> None:
 
 
 @pytest.mark.parametrize("name", MESSAGE_IDS)
+@settings(deadline=None)  # wall time per example depends on the host's load
 @given(data=st.data())
 def test_encode_decode_match_cantools_over_full_range(name: str, data: st.DataObject) -> None:
     message = _message(name)
@@ -143,6 +144,7 @@ def test_encode_decode_match_cantools_over_full_range(name: str, data: st.DataOb
 
 
 @pytest.mark.parametrize("name", MESSAGE_IDS)
+@settings(deadline=None)  # wall time per example depends on the host's load
 @given(data=st.data())
 def test_off_grid_values_round_like_cantools(name: str, data: st.DataObject) -> None:
     message = _message(name)
@@ -167,6 +169,7 @@ def test_off_grid_values_round_like_cantools(name: str, data: st.DataObject) -> 
 
 
 @pytest.mark.parametrize("name", MESSAGE_IDS)
+@settings(deadline=None)  # wall time per example depends on the host's load
 @given(data=st.data())
 def test_random_bytes_decode_like_cantools(name: str, data: st.DataObject) -> None:
     message = _message(name)
@@ -187,6 +190,7 @@ def test_random_bytes_decode_like_cantools(name: str, data: st.DataObject) -> No
 
 
 @pytest.mark.parametrize("name", MESSAGE_IDS)
+@settings(deadline=None)  # wall time per example depends on the host's load
 @given(data=st.data())
 def test_out_of_range_values_raise_naming_frame_and_signal(name: str, data: st.DataObject) -> None:
     message = _message(name)

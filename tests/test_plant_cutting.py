@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drive_emulator.plant import (
@@ -143,8 +143,18 @@ def test_force_only_in_cutting_direction() -> None:
     assert load.force_n(x, 1e-3) == pytest.approx(full)
 
 
+@pytest.fixture(scope="module")
+def compiled_force() -> None:
+    """``cutting_force_n`` compiled before the examples run (numba compiles on first call)."""
+    load = CuttingLoad(seed=2)
+    broach = load.broach
+    cutting_force_n(0.0, CUT_SPEED_M_S, load.tooth_forces_n, broach.first_tooth_position_m,
+                    broach.pitch_m, load.workpiece.length_m, broach.engage_ramp_m)
+
+
+@settings(deadline=None)  # wall time per example depends on the host's load, not the law
 @given(st.floats(-0.5, 1.5), st.floats(-1.0, 1.0))
-def test_force_is_bounded(position_m: float, velocity_m_s: float) -> None:
+def test_force_is_bounded(compiled_force: None, position_m: float, velocity_m_s: float) -> None:
     load = CuttingLoad(seed=2)
     broach = load.broach
     force = cutting_force_n(

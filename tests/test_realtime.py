@@ -7,25 +7,30 @@ import json
 import subprocess
 import sys
 import uuid
+import warnings
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
 
 import drive_emulator
 from controller_fw.config import FirmwareConfig
-from controller_fw.realtime import RealtimeOptions, RealtimeRunner
+from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
 from controller_fw.status import Phase
 from controller_fw.timing import TimingStats
 from dbc import load_contract
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from drive_emulator.attach import EmulatorConfig, default_drives
-from tools.cli import main
+from tools import realtime_bench
+from tools.cli import build_parser, main
+from tools.procs import ProcessGroup
 from tools.realtime_summary import host_stalls, host_starved
 from transports.clock import Histogram, WallClock
 
 PERIOD_NS = 1_000_000
 TIMEOUT_S = 10.0
+ATTEMPTS = 3
 
 
 @pytest.fixture
@@ -126,35 +131,57 @@ def _runner(channel: str, options: RealtimeOptions) -> tuple[RealtimeRunner, can
     return RealtimeRunner(bus, config=FirmwareConfig(), options=options), bus
 
 
+def _held_up(report: RealtimeReport) -> bool:
+    """The run's own counters show the host held the loop up beyond what the wall-clock
+    checks allow: more than one slot in ten skipped (the loop kept from running for more than
+    ``max_sync_late_ns``), or half of the SYNCs more than 0.1 ms off their period."""
+    timing = report.timing
+    return bool(timing["skipped_syncs"] * 10 > timing["deadlines"]
+                or timing["sync_jitter_p50_us"] > 100)
+
+
 @pytest.mark.realtime
 def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
-    virtual_channel: str, observer: can.BusABC
-) -> None:
-    options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
-                              max_duration_ns=300_000_000, stop_linger_ns=0)
-    runner, bus = _runner(virtual_channel, options)
-    try:
-        report = runner.run()
-    finally:
-        runner.view.shutdown()
-        bus.shutdown()
-    frames = _frames(observer)
-    syncs = [msg.timestamp for msg in frames if msg.arbitration_id == SYNC_COB_ID]
-    assert report.stopped_by == "duration reached"
-    assert runner.firmware.status.phase is Phase.ESTOP  # still booting: nothing answered
-    assert len(syncs) == report.timing["cycles"]
+        virtual_channel: str) -> None:
+    """What the loop counts agrees with the bus in every run; the wall-clock figures (rate,
+    period, spacing) are checked on a run the host did not hold up, by the run's own counters;
+    a run that was held up runs again, at most ``ATTEMPTS`` times."""
+    for attempt in range(1, ATTEMPTS + 1):
+        options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
+                                  max_duration_ns=300_000_000, stop_linger_ns=0)
+        runner, bus = _runner(f"{virtual_channel}-{attempt}", options)
+        watcher = can.Bus(interface="virtual", channel=f"{virtual_channel}-{attempt}")
+        try:
+            report = runner.run()
+        finally:
+            runner.view.shutdown()
+            bus.shutdown()
+        frames = _frames(watcher)
+        watcher.shutdown()
+        syncs = [msg.timestamp for msg in frames if msg.arbitration_id == SYNC_COB_ID]
+        assert report.stopped_by == "duration reached"
+        assert runner.firmware.status.phase is Phase.ESTOP  # still booting: nothing answered
+        assert len(syncs) == report.timing["cycles"]
+        assert report.timing["deadlines"] == (report.timing["cycles"]
+                                              + report.timing["skipped_syncs"])
+        timing = [msg for msg in frames
+                  if msg.arbitration_id == load_contract().codec("CTRL_TIMING").frame_id]
+        assert len(timing) == report.timing["cycles"] // 100
+        assert set(report.as_dict()["scheduling"]) >= {"sched_fifo_priority", "notes"}
+        if not _held_up(report):
+            break
+        warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host held the loop up "
+                      f"({report.timing['overruns']} missed deadlines, "
+                      f"{report.timing['skipped_syncs']} skipped SYNCs); running it again",
+                      stacklevel=1)
+    else:
+        pytest.skip(f"the host held the loop up in all {ATTEMPTS} attempts")
     assert 250 <= len(syncs) <= 302
     periods_s = sorted(b - a for a, b in itertools.pairwise(syncs))
     assert periods_s[len(periods_s) // 2] == pytest.approx(1e-3, abs=1e-4)
-    # slots that passed are skipped, never sent in a burst (µs apart): a SYNC up to
-    # max_sync_late_ns late and the next on time are at least 0.5 ms apart, less the
-    # host's timestamping jitter
+    # no SYNC went out late (none was skipped), so none is sent in a burst (µs apart): any two
+    # are at least a period less twice the late limit apart, less the timestamping jitter
     assert periods_s[0] > 0.3e-3
-    timing = [msg for msg in frames
-              if msg.arbitration_id == load_contract().codec("CTRL_TIMING").frame_id]
-    assert len(timing) == report.timing["cycles"] // 100
-    assert report.timing["deadlines"] == report.timing["cycles"] + report.timing["skipped_syncs"]
-    assert set(report.as_dict()["scheduling"]) >= {"sched_fifo_priority", "notes"}
 
 
 @pytest.mark.realtime
@@ -312,42 +339,130 @@ def test_the_kernels_a_running_drive_calls_are_compiled_before_real_time() -> No
     assert result["running"] == result["ahead"]  # ... and running needed nothing more
 
 
+_PLAN_HELD_AT_EXIT = """
+import threading
+from controller_fw.trajectory import StrokeSpec
+ready = threading.Event()
+
+def loop():
+    plan = StrokeSpec().plan()
+    plan.sample(0.5)
+    ready.set()
+    threading.Event().wait()
+
+threading.Thread(target=loop, daemon=True).start()
+ready.wait()
+print("last line")
+"""
+
+
+def test_a_plan_held_by_a_thread_at_exit_prints_nothing_after_the_run() -> None:
+    """A loop thread that still holds its motion plan when the interpreter exits (a daemon
+    thread's frame is never freed) leaves no "leaked instance" lines on standard error."""
+    done = subprocess.run([sys.executable, "-c", _PLAN_HELD_AT_EXIT], capture_output=True,
+                          text=True, timeout=120, check=True)
+    assert done.stdout == "last line\n"
+    assert done.stderr == ""
+
+
 # --------------------------------------------------------------------------- command lines
+def _exit_code(argv: list[str]) -> int:
+    """The exit code of ``broach argv``, whether argparse or the command refused."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["control", "-i", "virtual", "-c", "x", "--cycles", "-1"], "--cycles must be >= 0"),
         (["control", "-i", "virtual", "-c", "x", "--config", "/nonexistent/fw.toml"],
          "/nonexistent/fw.toml"),
-        (["control", "-i", "virtual", "-c", "x", "--spin-us", "-5"], "spin_ns must be >= 0"),
+        (["control", "-i", "virtual", "-c", "x", "--spin-us", "-5"],
+         "argument --spin-us: spin-us must be 0..10000, got -5"),
+        (["control", "-i", "virtual", "-c", "x", "--tpdo-wait-us", "100000000000000000000"],
+         "argument --tpdo-wait-us: tpdo-wait-us must be 0..10000, got 100000000000000000000"),
+        (["control", "-i", "virtual", "-c", "x", "--max-overruns", "0"],
+         "argument --max-overruns: max-overruns must be 1..1000000, got 0"),
         (["control", "-i", "virtual", "-c", "x", "--feedback-loss-cycles", "0"],
-         "supervision.feedback_loss_cycles must be > 0, got 0"),
+         "argument --feedback-loss-cycles: feedback-loss-cycles must be 1..1000000, got 0"),
         (["emulate", "-i", "virtual", "-c", "x", "--service-period-us", "5"],
          "--service-period-us must be 10..1000"),
         (["emulate", "-i", "virtual", "-c", "x", "--sync-loss-factor", "1"],
-         "--sync-loss-factor must be >= 1.5"),
+         "argument --sync-loss-factor: sync-loss-factor must be 1.5..1000, got 1"),
+        (["emulate", "-i", "virtual", "-c", "x", "--sync-loss-factor", "nan"],
+         "sync-loss-factor must be 1.5..1000, got nan"),
         (["bench", "--realtime", "--cycles", "-2"], "--cycles must be >= 0"),
     ],
 )
 def test_bad_real_time_options_exit_2_naming_them(argv: list[str], message: str,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(argv) == 2
+    assert _exit_code(argv) == 2
     err = capsys.readouterr().err
     assert message in err and f"broach {argv[0]}: error:" in err
 
 
-@pytest.mark.parametrize("command", [["control", "-i", "virtual", "-c", "x"],
-                                     ["bench", "--realtime"]])
-@pytest.mark.parametrize(("value", "message"), [
-    ("0", "rpdo-deadline-ms must be 1..65535, got 0"),
-    ("2.5", "rpdo-deadline-ms must be a whole number of ms, got '2.5'"),
+@pytest.fixture
+def no_session(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Starting a real-time session (a child process, the recorder) fails the test."""
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a real-time session was started")
+
+    monkeypatch.setattr(realtime_bench.RealtimeSession, "start", refuse)
+    monkeypatch.setattr(ProcessGroup, "spawn", refuse)
+
+
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--max-overruns", "-3", "max-overruns must be 1..1000000, got -3"),
+    ("--max-overruns", "2.5", "max-overruns must be a whole number, got '2.5'"),
+    ("--feedback-loss-cycles", "0", "feedback-loss-cycles must be 1..1000000, got 0"),
+    ("--feedback-loss-cycles", "10000000", "feedback-loss-cycles must be 1..1000000"),
+    ("--sync-loss-factor", "1", "sync-loss-factor must be 1.5..1000, got 1"),
+    ("--sync-loss-factor", "inf", "sync-loss-factor must be 1.5..1000, got inf"),
+    ("--sync-loss-factor", "nan", "sync-loss-factor must be 1.5..1000, got nan"),
+    ("--rpdo-deadline-ms", "70000", "rpdo-deadline-ms must be 1..65535, got 70000"),
+    ("--seed", "-1", "seed must be in 0..2**63-1, got -1"),
+    ("--material-factor", "nan", "material-factor must be > 0"),
+    ("--duration", "1e20", "duration must be > 0"),
 ])
-def test_a_bad_rpdo_deadline_exits_2_naming_it(command: list[str], value: str, message: str,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exited:
-        main([*command, "--rpdo-deadline-ms", value])
-    assert exited.value.code == 2
-    assert message in capsys.readouterr().err
+def test_bench_realtime_refuses_each_forwarded_option_before_anything_starts(
+        option: str, value: str, message: str, no_session: None,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert _exit_code(["bench", "--realtime", option, value]) == 2
+    err = capsys.readouterr().err
+    assert f"broach bench: error: argument {option}: {message}" in err
+
+
+@pytest.mark.parametrize("extreme", [0, -1], ids=["smallest", "largest"])
+def test_what_bench_realtime_accepts_its_children_accept(extreme: int, tmp_path: Path) -> None:
+    """The forwarded values at the ends of the bench's ranges parse in ``control`` and
+    ``emulate`` too: a session never starts children that refuse their options."""
+    ends = {"--sync-loss-factor": ("1.5", "1000"), "--max-overruns": ("1", "1000000"),
+            "--rpdo-deadline-ms": ("1", "65535"), "--feedback-loss-cycles": ("1", "1000000"),
+            "--seed": ("0", str(2**63 - 1)), "--material-factor": ("1e-9", "3"),
+            "--duration": ("1e-9", "36000")}
+    argv = ["bench", "--realtime", "--out", str(tmp_path)]
+    for option, values in ends.items():
+        argv += [option, values[extreme]]
+    args = build_parser().parse_args(argv)
+    options = realtime_bench.SessionOptions(
+        out_dir=tmp_path, seed=args.seed, material_factor=args.material_factor,
+        duration_s=args.duration, sync_loss_factor=args.sync_loss_factor,
+        max_overruns=args.max_overruns, rpdo_deadline_ms=args.rpdo_deadline_ms,
+        feedback_loss_cycles=args.feedback_loss_cycles)
+    session = realtime_bench.RealtimeSession(options)
+    bus = ["-i", "virtual", "-c", "x"]
+    control = build_parser().parse_args(["control", *bus, *session._control_args()])
+    emulate = build_parser().parse_args(["emulate", *bus, *session._emulate_args()])
+    assert control.max_overruns == args.max_overruns
+    assert control.feedback_loss_cycles == args.feedback_loss_cycles
+    assert control.rpdo_deadline_ms == args.rpdo_deadline_ms
+    assert control.duration == args.duration
+    assert emulate.sync_loss_factor == args.sync_loss_factor
+    assert (emulate.seed, emulate.material_factor) == (args.seed, args.material_factor)
 
 
 # ----------------------------------------------------------- starved host or defect

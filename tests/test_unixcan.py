@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import multiprocessing
 import multiprocessing.queues
 import os
 import re
 import shutil
 import socket
+import struct
 import tempfile
 import time
 import uuid
@@ -193,12 +195,12 @@ def test_every_field_round_trips(open_bus: BusFactory, channel: str) -> None:
     assert receiver.stats.receive_gaps == 0
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(
     msg=messages(),
     sender_id=st.integers(0, 2**64 - 1),
     sequence=st.integers(0, wire.SEQUENCE_MODULUS - 1),
-    timestamp_s=st.floats(allow_nan=False),
+    timestamp_s=st.floats(0.0, wire.MAX_TIMESTAMP_S),
 )
 def test_codec_round_trips(
     msg: can.Message, sender_id: int, sequence: int, timestamp_s: float
@@ -406,6 +408,44 @@ def test_malformed_datagrams_are_counted_and_ignored(
     assert counter_of(receiver.recv(RECV_TIMEOUT_S)) == 9
     stats = receiver.stats
     assert (stats.malformed_received, stats.frames_received) == (len(junk), 1)
+
+
+def _with_header(datagram: bytes, offset: int, fmt: str, value: float) -> bytes:
+    out = bytearray(datagram)
+    struct.pack_into(fmt, out, offset, value)
+    return bytes(out)
+
+
+def test_datagrams_with_impossible_fields_are_counted_as_malformed(
+    open_bus: BusFactory, unixcan_dir: Path, channel: str
+) -> None:
+    """A timestamp that is NaN, infinite, absurd or negative, a dlc or id out of range, BRS
+    without FD, a remote frame with data: refused at decode, counted, never delivered."""
+    receiver = open_bus()
+    good = wire.encode(frame(9), sender_id=1, sequence=0, timestamp_s=1.0)
+    timestamp_at, id_at, dlc_at, flags_at = 16, 24, 28, 3
+    bad = [
+        *(_with_header(good, timestamp_at, "<d", t) for t in (math.nan, math.inf, -math.inf,
+                                                              1e300, -1e300, -1.0)),
+        _with_header(good, dlc_at, "<B", 16),  # classic dlc above 15
+        _with_header(good, id_at, "<I", 0x800),  # 12 bits, not marked extended
+        _with_header(good, flags_at, "<B", wire.FLAG_BRS),  # bit rate switch without FD
+        _with_header(good, flags_at, "<B", wire.FLAG_REMOTE),  # remote, with 6 data bytes
+        _with_header(
+            wire.encode(can.Message(arbitration_id=1, data=bytes(64), is_fd=True), 1, 0, 1.0),
+            dlc_at, "<B", 65),  # FD dlc above 64
+    ]
+    (path,) = socket_files(unixcan_dir / channel)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as raw:
+        for datagram in [*bad, good]:
+            assert wire.decode(datagram, channel) is None or datagram == good
+            raw.sendto(datagram, str(path))
+    received = receiver.recv(RECV_TIMEOUT_S)
+    assert counter_of(received) == 9
+    assert received is not None and received.timestamp == 1.0
+    assert receiver.recv(0.0) is None
+    stats = receiver.stats
+    assert (stats.malformed_received, stats.frames_received) == (len(bad), 1)
 
 
 @pytest.mark.parametrize("name", ["bench/main", "", "..", "x" * 120])

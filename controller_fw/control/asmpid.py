@@ -28,10 +28,35 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
+from controller_fw.control.base import (
+    GAIN_MAX,
+    RATE_MAX,
+    TORQUE_MAX_PERMILLE,
+    ControlOutput,
+    Range,
+    Setpoint,
+    check_ranges,
+    clamp,
+    low_pass,
+)
 from controller_fw.errors import ConfigError
 
 Bounds = tuple[float, float]
+
+ASMPID_RANGES = {
+    "lambda_1_s": Range(0.0, RATE_MAX, low_open=True),
+    **dict.fromkeys(("kp0", "ki0", "kd0", "gamma_p", "gamma_i", "gamma_d"),
+                    Range(0.0, GAIN_MAX)),
+    "eta_permille": Range(0.0, TORQUE_MAX_PERMILLE),
+    "boundary_layer_mm_s": Range(0.0, RATE_MAX, low_open=True, optional=True),
+    "b_gain": Range(0.0, GAIN_MAX, low_open=True),
+    "adaptation_dead_zone_mm_s": Range(0.0, RATE_MAX),
+    "sigma_1_s": Range(0.0, RATE_MAX),
+    "derivative_filter_hz": Range(0.0, RATE_MAX, low_open=True, optional=True),
+    "torque_limit_permille": Range(0.0, TORQUE_MAX_PERMILLE, low_open=True),
+}
+"""The range of each numeric field of :class:`AsmpidParams` (each of the gain bounds: a
+number or ±inf, low <= the initial gain <= high)."""
 
 
 @dataclass(frozen=True)
@@ -64,21 +89,7 @@ class AsmpidParams:
     anti_windup: bool = True
 
     def __post_init__(self) -> None:
-        positive = ("lambda_1_s", "b_gain", "torque_limit_permille")
-        non_negative = (
-            "kp0", "ki0", "kd0", "eta_permille", "gamma_p", "gamma_i", "gamma_d",
-            "adaptation_dead_zone_mm_s", "sigma_1_s",
-        )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"asmpid.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in non_negative:
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"asmpid.{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("boundary_layer_mm_s", "derivative_filter_hz"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ConfigError(f"asmpid.{name} must be > 0 or None, got {value!r}")
+        check_ranges(self, ASMPID_RANGES, "asmpid.")
         for name, initial in (("kp_bounds", self.kp0), ("ki_bounds", self.ki0),
                               ("kd_bounds", self.kd0)):
             low, high = getattr(self, name)

@@ -9,8 +9,11 @@ rated torque, ready for 0x6071.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Final, Protocol
+
+from controller_fw.errors import ConfigError
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,3 +69,72 @@ def low_pass(previous: float, sample: float, cutoff_hz: float, dt_s: float) -> f
     """One step of a first-order low-pass filter with cut-off ``cutoff_hz``."""
     alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
     return previous + alpha * (sample - previous)
+
+
+TORQUE_MAX_PERMILLE: Final = 32767.0
+"""The largest torque command 0x6071 (INTEGER16, ‰ of rated torque) can carry."""
+
+GAIN_MAX: Final = 1e9
+"""Upper bound of a controller gain or adaptation rate (far above any stable loop's)."""
+
+RATE_MAX: Final = 1e6
+"""Upper bound of a rate, speed or corner frequency: 1/s, mm/s, Hz."""
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take: finite, ``low``..``high``.
+
+    Attributes:
+        low: the smallest value, included unless ``low_open``.
+        high: the largest value, included.
+        low_open: ``low`` itself is refused (the setting must be > ``low``).
+        optional: None (``"none"`` in a file) is accepted too.
+    """
+
+    low: float
+    high: float
+    low_open: bool = False
+    optional: bool = False
+
+    def contains(self, value: float | None) -> bool:
+        """``value`` is in the range (NaN and ±inf never are)."""
+        if value is None:
+            return self.optional
+        if not math.isfinite(value) or value > self.high:
+            return False
+        return value > self.low if self.low_open else value >= self.low
+
+    def text(self) -> str:
+        """The range in words, as the reference and the error messages give it."""
+        words = f"{self._low_text()} and <= {_number_text(self.high)}"
+        return words + (', or "none"' if self.optional else "")
+
+    def refusal(self, value: float | None) -> str:
+        """Why ``value`` is not in the range: the bound it breaks, or that it is not finite."""
+        if value is None:
+            return "must be a number, got None"
+        if not math.isfinite(value):
+            return f"must be a finite number, {self.text()}, got {value!r}"
+        if value > self.high:
+            return f"must be <= {_number_text(self.high)}, got {value!r}"
+        return f"must be {self._low_text()}, got {value!r}"
+
+    def _low_text(self) -> str:
+        return f"{'>' if self.low_open else '>='} {_number_text(self.low)}"
+
+
+def _number_text(value: float) -> str:
+    return f"{value:g}".replace("e+0", "e").replace("e+", "e")
+
+
+def check_ranges(params: object, ranges: Mapping[str, Range], prefix: str = "") -> None:
+    """Refuse the first field of ``params`` outside its range, naming ``prefix`` + field.
+
+    Raises:
+        ConfigError: ``<prefix><field> must be <the bound it breaks>, got <value>``.
+    """
+    for name, allowed in ranges.items():
+        value = getattr(params, name)
+        if not allowed.contains(value):
+            raise ConfigError(f"{prefix}{name} {allowed.refusal(value)}")

@@ -26,11 +26,35 @@ m·g·r/η = 936.6·9.81·7.958e-4/0.855 N·m ≈ 114 ‰.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
+from controller_fw.control.base import (
+    GAIN_MAX,
+    RATE_MAX,
+    TORQUE_MAX_PERMILLE,
+    ControlOutput,
+    Range,
+    Setpoint,
+    check_ranges,
+    clamp,
+    low_pass,
+)
 from controller_fw.errors import ConfigError
+
+FEEDFORWARD_GAIN_MAX = 10.0
+"""Upper bound of the velocity feed-forward share g_v (1 is full feed-forward)."""
+
+CASCADE_RANGES = {
+    "kv_1_s": Range(0.0, RATE_MAX),
+    "velocity_feedforward_gain": Range(0.0, FEEDFORWARD_GAIN_MAX),
+    "kvp_permille_s_per_mm": Range(0.0, GAIN_MAX, low_open=True),
+    "kvi_permille_per_mm": Range(0.0, GAIN_MAX),
+    "velocity_filter_hz": Range(0.0, RATE_MAX, low_open=True, optional=True),
+    "inertia_permille_per_mm_s2": Range(0.0, GAIN_MAX),
+    "torque_limit_permille": Range(0.0, TORQUE_MAX_PERMILLE, low_open=True),
+}
+"""The range of each numeric field of :class:`CascadeParams` (``static_load_permille``:
+within ±``torque_limit_permille``)."""
 
 
 @dataclass(frozen=True)
@@ -65,18 +89,7 @@ class CascadeParams:
     anti_windup: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("kv_1_s", "velocity_feedforward_gain", "kvi_permille_per_mm",
-                     "inertia_permille_per_mm_s2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"cascade.{name} must be >= 0 and finite, got {value!r}")
-        for name in ("kvp_permille_s_per_mm", "torque_limit_permille"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"cascade.{name} must be > 0 and finite, got {value!r}")
-        filter_hz = self.velocity_filter_hz
-        if filter_hz is not None and not filter_hz > 0:
-            raise ConfigError(f"cascade.velocity_filter_hz must be > 0 or none, got {filter_hz!r}")
+        check_ranges(self, CASCADE_RANGES, "cascade.")
         if not abs(self.static_load_permille) <= self.torque_limit_permille:
             raise ConfigError(
                 f"cascade.static_load_permille must be within ±torque_limit_permille "

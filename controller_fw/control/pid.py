@@ -25,13 +25,31 @@ resolution of 0x6071, and a filter only costs phase. See docs/configuration.md.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
+from controller_fw.control.base import (
+    GAIN_MAX,
+    RATE_MAX,
+    TORQUE_MAX_PERMILLE,
+    ControlOutput,
+    Range,
+    Setpoint,
+    check_ranges,
+    clamp,
+    low_pass,
+)
 from controller_fw.errors import ConfigError
 
 DERIVATIVE_SOURCES = ("error", "measurement")
+
+PID_RANGES = {
+    "kp_permille_per_mm": Range(0.0, GAIN_MAX),
+    "ki_permille_per_mm_per_s": Range(0.0, GAIN_MAX),
+    "kd_permille_s_per_mm": Range(0.0, GAIN_MAX),
+    "derivative_filter_hz": Range(0.0, RATE_MAX, low_open=True, optional=True),
+    "torque_limit_permille": Range(0.0, TORQUE_MAX_PERMILLE, low_open=True),
+}
+"""The range of each numeric field of :class:`PidParams`."""
 
 
 @dataclass(frozen=True)
@@ -58,21 +76,11 @@ class PidParams:
     anti_windup: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("kp_permille_per_mm", "ki_permille_per_mm_per_s", "kd_permille_s_per_mm"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"pid.{name} must be >= 0 and finite, got {value!r}")
+        check_ranges(self, PID_RANGES, "pid.")
         if self.derivative_on not in DERIVATIVE_SOURCES:
             raise ConfigError(
                 f"pid.derivative_on must be one of {', '.join(DERIVATIVE_SOURCES)}, "
                 f"got {self.derivative_on!r}"
-            )
-        filter_hz = self.derivative_filter_hz
-        if filter_hz is not None and not filter_hz > 0:
-            raise ConfigError(f"pid.derivative_filter_hz must be > 0 or none, got {filter_hz!r}")
-        if not self.torque_limit_permille > 0:
-            raise ConfigError(
-                f"pid.torque_limit_permille must be > 0, got {self.torque_limit_permille!r}"
             )
 
 
