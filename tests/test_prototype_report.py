@@ -14,7 +14,17 @@ from dbc import load_machine
 from tools.bench import BenchOptions, LockstepBench, run_bench
 from tools.cli import main
 from tools.trace import Trace
-from tools.tuning.report import Array, prototype_report, report_of_result, report_of_run_dir
+from tools.tuning.report import (
+    NO_LIFT,
+    Array,
+    Item,
+    PrototypeReport,
+    markdown,
+    prototype_report,
+    report_of_result,
+    report_of_run_dir,
+    to_json,
+)
 
 OPTIONS = BenchOptions(stroke_mm=300.0)
 
@@ -101,3 +111,15 @@ def test_report_command_writes_files_and_exit_codes(tmp_path: Path) -> None:
     assert (tmp_path / "prototype-report.md").read_text().startswith("# Virtual-prototype")
     assert main(["report", str(tmp_path), "--yield-mpa", "100"]) == 1
     assert main(["report", str(tmp_path / "missing")]) == 2
+
+
+def test_a_report_with_a_figure_missing_or_nan_does_not_pass_as_a_library_either() -> None:
+    judged = Item("ram stress at the hot spot", math.nan, "MPa", 117.5, None, "trace")
+    fine = Item("RMS torque, main", 20.0, "N·m", 30.0, True, "trace")
+    not_applicable = Item("peak power, lift", None, "kW", 4.0, None, f"trace; {NO_LIFT}")
+    report = PrototypeReport("run", (fine, judged, not_applicable))
+    assert report.verdict == "no evidence" and not report.passed
+    assert report.no_evidence == ["ram stress at the hot spot (nan)"]
+    assert to_json(report)["passed"] is False
+    assert "Overall: no evidence" in markdown(report)
+    assert PrototypeReport("run", (fine, not_applicable)).passed

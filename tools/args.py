@@ -67,6 +67,44 @@ def positive_float(name: str, high: float | None = None) -> Callable[[str], floa
     return parse
 
 
+def number_in_range(name: str, low: float, high: float) -> Callable[[str], float]:
+    """A parser of a finite number in ``low..high``, named ``name`` in errors."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"{name} must be {low:g}..{high:g}, got {text}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def int_in_range(name: str, low: int, high: int) -> Callable[[str], int]:
+    """A parser of a whole number in ``low..high`` (decimal), named ``name`` in errors."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be a whole number, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name} must be {low}..{high}, got {text}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def positive_int(name: str, high: int) -> Callable[[str], int]:
+    """A parser of a whole number in ``1..high``, named ``name`` in errors."""
+    return int_in_range(name, 1, high)
+
+
 def rpdo_deadline_ms(text: str) -> int:
     """An RPDO deadline (event timer 0x1400:5): whole milliseconds, 1..65535."""
     try:
@@ -77,6 +115,25 @@ def rpdo_deadline_ms(text: str) -> int:
     if not 1 <= value <= 0xFFFF:
         raise argparse.ArgumentTypeError(f"rpdo-deadline-ms must be 1..65535, got {text}")
     return value
+
+
+sync_loss_factor = number_in_range("sync-loss-factor", 1.5, 1000.0)
+"""``--sync-loss-factor``: the drives' SYNC-loss detection in cycle periods."""
+
+max_overruns = positive_int("max-overruns", 1_000_000)
+"""``--max-overruns``: missed deadlines in a row that fault the firmware."""
+
+feedback_loss_cycles = positive_int("feedback-loss-cycles", 1_000_000)
+"""``--feedback-loss-cycles``: cycles without a drive's cyclic TPDO that stop the machine."""
+
+LOOP_WAIT_MAX_US: Final = 10_000
+"""The longest wait in a control cycle: the longest SYNC period (``bus.sync_period_us``)."""
+
+spin_us = int_in_range("spin-us", 0, LOOP_WAIT_MAX_US)
+"""``--spin-us``: busy-wait before each deadline, µs."""
+
+tpdo_wait_us = int_in_range("tpdo-wait-us", 0, LOOP_WAIT_MAX_US)
+"""``--tpdo-wait-us``: the latest cycle() after SYNC when TPDOs are missing, µs."""
 
 
 def seed(text: str) -> int:

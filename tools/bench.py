@@ -8,7 +8,6 @@ gives the same log, byte for byte.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -30,8 +29,8 @@ from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from drive_emulator.plant import PlantVariation
-from tools.args import StopRequest, interrupts_at_cycle_ends, metres
-from tools.log_io import dated_writer
+from tools.args import CommandError, StopRequest, interrupts_at_cycle_ends, metres
+from tools.log_io import OutputError, dated_writer, write_json_atomic
 from tools.progress import CHECK_EVERY_CYCLES
 from tools.summary import stroke_end_metrics, stroke_summary
 from tools.trace import Trace
@@ -48,7 +47,8 @@ CONTROLLERS = CONTROLLER_NAMES
 Progress = Callable[["LockstepBench"], None]
 """Called by the loop with the bench now and then; it must not touch the bus."""
 
-__all__ = ["BenchOptions", "BenchResult", "LockstepBench", "PlantVariation", "run_bench"]
+__all__ = ["BenchOptions", "BenchResult", "LockstepBench", "OutputStopped", "PlantVariation",
+           "run_bench"]
 
 
 @dataclass(frozen=True)
@@ -228,6 +228,44 @@ class LockstepBench:
         return time.perf_counter() - started
 
 
+class OutputStopped(CommandError):  # noqa: N818 - it says why the run stopped
+    """A run stopped because one of its files could not be written (a full disk, a read-only
+    folder): a command exits 2 naming the file. What ran is in the run folder as far as it
+    could be written; ``summary`` is the run's summary (with ``"stopped_by"`` and
+    ``"output_error"``) and ``message`` names the file and what became of the others."""
+
+    def __init__(self, message: str, summary: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.message, self.summary = message, summary
+
+
+class _WriteFailed(Exception):  # noqa: N818 - carries the OSError of the logs to run_bench
+    def __init__(self, paths: list[Path], error: OSError) -> None:
+        names = ", ".join(str(path) for path in paths)
+        super().__init__(f"cannot write {names}: {error.strerror or error}")
+        self.paths, self.error = paths, error
+
+
+class _Log:
+    """One log file of a run and its writer (the writer is called directly per frame: the
+    loop's only I/O, whose OSError :func:`run_bench` names with the run's log paths)."""
+
+    def __init__(self, path: Path, start_time: datetime | None) -> None:
+        self.path = path
+        try:
+            self.writer: can.Listener = (can.Logger(path) if start_time is None
+                                         else dated_writer(path, start_time))
+        except OSError as exc:
+            raise _WriteFailed([path], exc) from exc
+
+    def stop(self) -> None:
+        """Flush and close the log."""
+        try:
+            self.writer.stop()
+        except OSError as exc:
+            raise _WriteFailed([self.path], exc) from exc
+
+
 def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchResult:
     """Run the bench; write its folder when ``options.out_dir`` is set; ``progress`` (e.g.
     :meth:`tools.progress.BenchProgress.on_cycles`) is called as the loop goes.
@@ -235,27 +273,45 @@ def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchR
     Interrupted (Ctrl-C or SIGTERM, taken at the end of a cycle), the logs are closed
     complete, the summary and trace of what ran are written with ``"interrupted": true``,
     and KeyboardInterrupt is raised.
+
+    A file that cannot be written (a full disk, a read-only folder) stops the run at that
+    frame: every log is flushed and closed as far as the disk takes it, the summary says
+    ``"stopped_by": "output error"`` and why, the trace is written if it can be, and
+    :class:`OutputStopped` is raised naming the file.
     """
     bench = LockstepBench(options)
-    writers: list[can.Listener] = []
+    logs: list[_Log] = []
     out_dir = options.out_dir
     started = time.perf_counter()
     start_time = options.start_time
+    failures: list[str] = []
     with interrupts_at_cycle_ends() as stop:
         try:
             if out_dir is not None:
-                out_dir.mkdir(parents=True, exist_ok=True)
-                writers = [can.Logger(out_dir / f"can{suffix}") if start_time is None
-                           else dated_writer(out_dir / f"can{suffix}", start_time)
-                           for suffix in options.log_formats]
-            wall_s = bench.run(writers, stop, progress)
+                try:
+                    out_dir.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise _WriteFailed([out_dir], exc) from exc
+                for suffix in options.log_formats:
+                    logs.append(_Log(out_dir / f"can{suffix}", start_time))
+            try:
+                wall_s = bench.run([log.writer for log in logs], stop, progress)
+            except OSError as exc:  # a log's write: the loop does no other I/O
+                raise _WriteFailed([log.path for log in logs], exc) from exc
             interrupted = stop.requested
         except KeyboardInterrupt:  # raised by a listener, or where signals were not deferred
             interrupted = stop.requested = True
             wall_s = time.perf_counter() - started
+        except _WriteFailed as exc:
+            failures.append(str(exc))
+            interrupted = False
+            wall_s = time.perf_counter() - started
         finally:
-            for writer in writers:
-                writer.stop()
+            for log in logs:
+                try:
+                    log.stop()
+                except _WriteFailed as exc:
+                    failures.append(str(exc))
             bench.close()
         summary = _summary(bench, wall_s)
         summary["interrupted"] = interrupted
@@ -263,12 +319,41 @@ def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchR
                                  else start_time.isoformat(timespec="milliseconds"))
         if interrupted:
             summary["faults"] = ["interrupted", *summary["faults"]]
-        if out_dir is not None:
-            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-            bench.trace.save_npz(str(out_dir / "trace.npz"))
+        if failures:
+            summary["stopped_by"] = "output error"
+            summary["output_error"] = failures[0]
+            summary["faults"] = [f"output error: {failures[0]}", *summary["faults"]]
+        if out_dir is not None and out_dir.is_dir():
+            failures += _write_run_files(out_dir, summary, bench.trace)
     if stop.requested:
         raise KeyboardInterrupt
+    if failures:
+        raise OutputStopped(_stopped_message(out_dir, summary, failures), summary)
     return BenchResult(summary, bench.trace, bench.firmware, bench.drives, out_dir)
+
+
+def _write_run_files(out_dir: Path, summary: dict[str, Any], trace: Trace) -> list[str]:
+    """Write ``summary.json`` (whole or not at all) and ``trace.npz``; what failed, named."""
+    failed = []
+    try:
+        write_json_atomic(out_dir / "summary.json", summary)
+    except OutputError as exc:
+        failed.append(str(exc))
+    trace_path = out_dir / "trace.npz"
+    try:
+        trace.save_npz(str(trace_path))
+    except OSError as exc:
+        trace_path.unlink(missing_ok=True)  # a trace cut short is worse than none
+        failed.append(f"cannot write {trace_path}: {exc.strerror or exc}")
+    return failed
+
+
+def _stopped_message(out_dir: Path | None, summary: dict[str, Any], failures: list[str]) -> str:
+    where = f"{summary['simulated_s']:g} s"
+    said = ("; the summary says why" if out_dir is not None
+            and not any("summary.json" in failure for failure in failures) else "")
+    rest = "".join(f"; {failure}" for failure in failures[1:])
+    return f"{failures[0]}; the run stopped at {where}{rest}{said}"
 
 
 def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:

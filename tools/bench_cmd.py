@@ -26,15 +26,27 @@ from tools.args import (
     sigterm_as_interrupt,
 )
 from tools.bench import CONTROLLERS, BenchOptions, run_bench
-from tools.log_io import BusOpenError, open_bus, start_time_arg, wall_start_time
+from tools.log_io import (
+    BusOpenError,
+    OutputError,
+    open_bus,
+    out_dir_arg,
+    prepare_run_dir,
+    start_time_arg,
+    wall_start_time,
+)
 from tools.progress import bench_progress
 from tools.realtime_bench import add_realtime_arguments, choose_bus, run_from_args
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """Options every lockstep run takes (``bench``, ``compare``)."""
-    parser.add_argument("--out", type=Path, default=None,
-                        help="run folder to write (default: runs/<command>-<date>-<time>)")
+    parser.add_argument("--out", type=out_dir_arg, default=None,
+                        help="run folder to write, new or empty (default: "
+                        "runs/<command>-<date>-<time>); a folder that holds a run is refused")
+    parser.add_argument("--force", action="store_true",
+                        help="write into --out even if it already holds a run (its files are "
+                        "overwritten)")
     parser.add_argument("--seed", type=seed, default=1,
                         help="seed of the workpiece's per-tooth scatter (default 1)")
     parser.add_argument("--cycles", type=int, default=1, metavar="N",
@@ -63,7 +75,7 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
     """
     if args.cycles < 1:
         raise UsageError(f"--cycles must be >= 1, got {args.cycles}")
-    out_dir = args.out or Path("runs") / f"{args.command}-{datetime.now():%Y%m%d-%H%M%S}"
+    out_dir = args.out or new_run_dir(f"{args.command}-{datetime.now():%Y%m%d-%H%M%S}")
     formats = LOG_FORMATS[args.log_format]
     try:
         options = BenchOptions(
@@ -78,7 +90,20 @@ def options_from_args(args: argparse.Namespace) -> BenchOptions:
         options.machine_description()  # a variant the machine cannot run is a usage error
     except (ValueError, FirmwareError) as exc:  # DescriptionError or ConfigError, named
         raise UsageError(str(exc)) from exc
+    try:
+        prepare_run_dir(out_dir, force=getattr(args, "force", False))
+    except OutputError as exc:
+        raise CommandError(f"--out: {exc}") from exc
     return options
+
+
+def new_run_dir(name: str, parent: Path = Path("runs")) -> Path:
+    """``parent/name``, or ``parent/name-2``, ``-3``... if a run already has that name."""
+    path, number = parent / name, 1
+    while path.exists():
+        number += 1
+        path = parent / f"{name}-{number}"
+    return path
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -142,6 +167,11 @@ def run(args: argparse.Namespace, console: Console) -> int:
             config_from_args(args)
         except (ValueError, FirmwareError) as exc:  # DescriptionError or ConfigError, named
             raise UsageError(str(exc)) from exc
+        if args.out is not None:
+            try:
+                prepare_run_dir(args.out, force=args.force, create=False)
+            except OutputError as exc:
+                raise CommandError(f"--out: {exc}") from exc
         args.interface, args.channel = choose_bus(args.interface, args.channel)
         try:  # the session's processes open it too: refuse here, named, before starting them
             open_bus(args).shutdown()

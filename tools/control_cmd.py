@@ -10,7 +10,6 @@ and the loop's timing as JSON; CTRL_TIMING carries the timing on the bus every 1
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 from dataclasses import replace
 from types import FrameType
@@ -33,12 +32,26 @@ from tools.args import (
     add_config_option,
     add_machine_options,
     config_from_args,
+    feedback_loss_cycles,
     machine_from_args,
+    max_overruns,
     positive_float,
     rpdo_deadline_ms,
+    spin_us,
+    tpdo_wait_us,
 )
 from tools.emulate_cmd import add_realtime_options, bus_stats
-from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
+from tools.host_state import session_queue_depth
+from tools.log_io import (
+    BusOpenError,
+    OutputError,
+    add_bus_options,
+    bus_config,
+    check_output_file,
+    describe_bus,
+    open_bus,
+    write_json_atomic,
+)
 from tools.procs import die_with_parent
 
 DEFAULT_PRIORITY: Final = 80
@@ -63,16 +76,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument("--duration", type=positive_float("duration", 86_400.0), default=None,
                         metavar="S", help="quick-stop and end after S seconds")
     loop = parser.add_argument_group("loop timing")
-    loop.add_argument("--spin-us", type=int, default=200,
+    loop.add_argument("--spin-us", type=spin_us, default=200,
                       help="busy-wait before each deadline, µs (default 200)")
-    loop.add_argument("--tpdo-wait-us", type=int, default=600,
+    loop.add_argument("--tpdo-wait-us", type=tpdo_wait_us, default=600,
                       help="latest cycle() after SYNC when TPDOs are missing, µs (default 600)")
-    loop.add_argument("--max-overruns", type=int, default=10,
+    loop.add_argument("--max-overruns", type=max_overruns, default=10,
                       help="consecutive missed deadlines that fault the firmware (default 10)")
     loop.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=None, metavar="MS",
                       help="the drives' RPDO deadline monitoring (0x1400:5 ...) written at "
                       "boot, ms (default: the machine's)")
-    loop.add_argument("--feedback-loss-cycles", type=int, default=None, metavar="N",
+    loop.add_argument("--feedback-loss-cycles", type=feedback_loss_cycles, default=None,
+                      metavar="N",
                       help="cycles in a row without a drive's cyclic TPDO that stop the machine "
                       f"(default: the config's, {SupervisionConfig().feedback_loss_cycles})")
     loop.add_argument("--run-through-faults", action="store_true",
@@ -127,8 +141,14 @@ def run(args: argparse.Namespace, console: Console) -> int:
         options = realtime_options(args)
     except (FirmwareError, ValueError) as exc:  # a bad file, key or option value
         raise UsageError(str(exc)) from exc
+    if args.summary is not None:  # refused now, not after the session
+        try:
+            check_output_file(args.summary)
+        except OutputError as exc:
+            raise UsageError(f"--summary: {exc}") from exc
     try:
-        bus = open_bus(args)
+        with session_queue_depth(bus_config(args).get("interface"), "broach control"):
+            bus = open_bus(args)
     except BusOpenError as exc:
         raise CommandError(str(exc)) from exc
     where = describe_bus(args)
@@ -156,11 +176,17 @@ def run(args: argparse.Namespace, console: Console) -> int:
         bus.shutdown()
     summary = {"bus": where, "bus_stats": stats, "firmware": firmware_summary(runner.firmware),
                "realtime": report.as_dict()}
+    unwritten: OutputError | None = None
     if args.summary is not None:
-        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            write_json_atomic(args.summary, summary)
+        except OutputError as exc:
+            unwritten = exc
     _print(console, runner.firmware, report)
     if report.stopped_by == "duration reached" and args.duration is not None:
         console.print(f"stopped at {args.duration:g} s (--duration)")
+    if unwritten is not None:
+        raise CommandError(f"--summary: {unwritten}")
     return exit_code(runner.firmware, report)
 
 

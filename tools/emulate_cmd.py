@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import signal
 import threading
@@ -36,8 +35,19 @@ from tools.args import (
     machine_from_args,
     positive_float,
     seed,
+    sync_loss_factor,
 )
-from tools.log_io import BusOpenError, add_bus_options, describe_bus, open_bus
+from tools.host_state import session_queue_depth
+from tools.log_io import (
+    BusOpenError,
+    OutputError,
+    add_bus_options,
+    bus_config,
+    check_output_file,
+    describe_bus,
+    open_bus,
+    write_json_atomic,
+)
 from tools.procs import die_with_parent
 from transports.clock import RealtimeGrant
 
@@ -80,7 +90,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         help="seed of the workpiece's per-tooth scatter (default 1)")
     parser.add_argument("--material-factor", type=positive_float("material-factor", 3.0),
                         default=1.0, help="workpiece material factor Kw (default 1.0)")
-    parser.add_argument("--sync-loss-factor", type=positive_float("sync-loss-factor", 1000.0),
+    parser.add_argument("--sync-loss-factor", type=sync_loss_factor,
                         default=None, metavar="F",
                         help="SYNC missing for F cycle periods (0x1006) is SYNC loss "
                         "(default: the drives' own, 3)")
@@ -122,8 +132,6 @@ def run(args: argparse.Namespace, console: Console) -> int:
     drives = tuple(replace(cfg, parameter_file=parameter_dir / f"node-{cfg.node_id}.json")
                    for cfg in drives)
     if args.sync_loss_factor is not None:
-        if args.sync_loss_factor < 1.5:
-            raise UsageError(f"--sync-loss-factor must be >= 1.5, got {args.sync_loss_factor}")
         drives = tuple(replace(cfg, sync_loss_factor=args.sync_loss_factor) for cfg in drives)
     config = EmulatorConfig(
         drives=drives,
@@ -133,8 +141,14 @@ def run(args: argparse.Namespace, console: Console) -> int:
         cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
         fault_plan=fault_plan,
     )
+    if args.summary is not None:  # refused now, not after the session
+        try:
+            check_output_file(args.summary)
+        except OutputError as exc:
+            raise UsageError(f"--summary: {exc}") from exc
     try:
-        bus = open_bus(args)
+        with session_queue_depth(bus_config(args).get("interface"), "broach emulate"):
+            bus = open_bus(args)
     except BusOpenError as exc:
         raise CommandError(str(exc)) from exc
     where = describe_bus(args)
@@ -170,9 +184,15 @@ def run(args: argparse.Namespace, console: Console) -> int:
             pass  # a second stop signal must not kill the process once the mask is lifted
         signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
     summary["bus"] = where
+    unwritten: OutputError | None = None
     if args.summary is not None:
-        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            write_json_atomic(args.summary, summary)
+        except OutputError as exc:
+            unwritten = exc
     _print(console, summary, emulator.grant)
+    if unwritten is not None:
+        raise CommandError(f"--summary: {unwritten}")
     return 1 if summary["error"] else 0
 
 

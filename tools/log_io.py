@@ -11,15 +11,22 @@ frames keep their times relative to the start of the run, and the log carries th
 that start (candump: absolute timestamps; Vector ASC: the ``date`` and trigger-block header;
 BLF: the start and stop time of the file header), so Vector tools do not show 1970. The same
 run with the same start time gives the same bytes.
+
+A run's output is checked before it starts (:func:`prepare_run_dir`, :func:`check_output_file`)
+and its JSON summaries are written whole or not at all (:func:`write_json_atomic`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
+import tempfile
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
@@ -56,9 +63,7 @@ def read_log(path: Path) -> Iterator[can.Message]:
         LogError: The file does not exist, its format is unknown, or it is malformed;
             the message names the file (and the frame, when one is bad).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise LogError(f"no such log file: {path}")
+    path = check_log_path(path)
     try:
         reader = can.LogReader(path)
     except ValueError as exc:
@@ -73,16 +78,65 @@ def read_log(path: Path) -> Iterator[can.Message]:
     return _frames(path, reader)
 
 
+def check_log_path(path: Path) -> Path:
+    """``path`` as a log that can be opened: an existing regular file, not a directory.
+
+    Raises:
+        LogError: It does not exist, is a directory or is not a regular file (the message
+            names it).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, not a log file")
+    if not path.exists():
+        raise LogError(f"no such log file: {path}")
+    if not path.is_file():
+        raise LogError(f"{path}: not a regular file, not a log")
+    return path
+
+
 def _frames(path: Path, reader: Any) -> Iterator[can.Message]:
-    index = 0
+    count = 0
     try:
         with reader:
-            for index, msg in enumerate(reader):  # noqa: B007 - index names the bad frame
+            for msg in reader:
                 yield msg
+                count += 1
+            if (why := _truncation(path, reader)) is not None:
+                raise LogError(f"{path}: malformed after {count} frames: {why}")
+    except LogError:
+        raise
     except (ValueError, OSError, EOFError, KeyError, IndexError) as exc:
-        raise LogError(f"{path}: malformed after {index} frames: {exc}") from exc
+        raise LogError(f"{path}: malformed after {count} frames: {exc}") from exc
     except Exception as exc:  # readers raise struct/zlib/parse errors of their own
-        raise LogError(f"{path}: malformed after {index} frames: {exc!r}") from exc
+        raise LogError(f"{path}: malformed after {count} frames: {exc!r}") from exc
+
+
+def _truncation(path: Path, reader: Any) -> str | None:
+    """Why a log that its reader read to the end is cut short (None: it is whole).
+
+    python-can's readers stop silently at a cut: a BLF at a container cut short (its header
+    gives the file's size), a candump log at a last line without its end of line.
+    """
+    suffix = path.suffix.lower()
+    if suffix == ".blf":
+        declared_bytes = int(getattr(reader, "file_size", 0) or 0)
+        actual_bytes = path.stat().st_size
+        if actual_bytes < declared_bytes:
+            return (f"truncated: {actual_bytes} of the {declared_bytes} bytes its header "
+                    "declares")
+    elif suffix == ".log" and _last_byte(path) not in (None, b"\n"):
+        return "truncated: the last line has no end of line"
+    return None
+
+
+def _last_byte(path: Path) -> bytes | None:
+    """The last byte of a file (None: it is empty)."""
+    with path.open("rb") as raw:
+        if raw.seek(0, os.SEEK_END) == 0:
+            return None
+        raw.seek(-1, os.SEEK_END)
+        return raw.read(1)
 
 
 def load_log(path: Path) -> list[can.Message]:
@@ -242,3 +296,140 @@ def dated_writer(path: Path, start: datetime) -> can.Listener:
         return _DatedBlf(path, start_s)
     logger: can.Listener = can.Logger(path)
     return logger
+
+
+# ------------------------------------------------------------------------------ output files
+class OutputError(ToolError):
+    """An output file or folder cannot be written; the message names the path and why."""
+
+
+def out_dir_arg(text: str) -> Path:
+    """``--out``: a run folder; the empty string is refused (it would mean the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("out must name a run folder, got ''")
+    return Path(text)
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def _probe_writable(folder: Path) -> None:
+    """Create and remove a file in ``folder``: raises OSError when it cannot be written."""
+    fd, name = tempfile.mkstemp(prefix=".write-check-", dir=folder)
+    os.close(fd)
+    os.unlink(name)
+
+
+RUN_FILES = ("can.log", "can.blf", "can.asc", "summary.json", "trace.npz")
+"""Files whose presence makes a folder a run folder."""
+DERIVED_FILES = ("prototype-report.md", "prototype-report.json")
+"""Files made from a run (``broach report``): stale once the run is overwritten."""
+
+
+def prepare_run_dir(path: Path, force: bool = False, create: bool = True) -> Path:
+    """Create the run folder ``path`` (or accept an empty one) and check it can be written.
+
+    A folder that already holds a run (or anything else) is refused unless ``force``: a new
+    run would overwrite it file by file. With ``force`` (and ``create``) the old run's files
+    go first, so that none of them (a log of another format, its report) passes for the new
+    run's. Without ``create`` nothing is created or removed: the folder, or the nearest one
+    above it that exists, is checked (for a session that creates it later).
+
+    Raises:
+        OutputError: it is a file, holds a run (without ``force``), or cannot be created or
+            written (read-only, no permission); the message names it.
+    """
+    path = Path(path)
+    if str(path) == "":
+        raise OutputError("the run folder is ''")
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{path}: exists and is not a folder")
+    if path.is_dir() and not force and any(path.iterdir()):
+        held = [name for name in RUN_FILES if (path / name).exists()]
+        what = f"a run ({', '.join(held)})" if held else "other files"
+        raise OutputError(f"{path}: already holds {what}; choose another --out, or --force "
+                          "to overwrite it")
+    try:
+        if create:
+            path.mkdir(parents=True, exist_ok=True)
+            _probe_writable(path)
+            if force:
+                for name in (*RUN_FILES, *DERIVED_FILES):
+                    (path / name).unlink(missing_ok=True)
+        else:
+            existing = next(folder for folder in (path, *path.parents)
+                            if folder.exists() or folder == Path(folder.anchor or "."))
+            if not existing.is_dir():
+                raise OutputError(f"cannot create {path}: {existing} is not a folder")
+            _probe_writable(existing)
+    except OSError as exc:
+        raise OutputError(f"cannot write into {path}: {_why(exc)}") from exc
+    return path
+
+
+def check_output_file(path: Path) -> Path:
+    """Check that the file ``path`` can be written, before a session that ends by writing it.
+
+    Raises:
+        OutputError: it is a folder or not a regular file, its folder is missing, or it cannot
+            be written; the message names it.
+    """
+    path = Path(path)
+    if str(path) in ("", "."):
+        raise OutputError("the output file is ''")
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder, not a file")
+    if path.exists() and not path.is_file():
+        raise OutputError(f"{path}: not a regular file")
+    folder = path.parent
+    if not folder.is_dir():
+        raise OutputError(f"cannot write {path}: no folder {folder}")
+    try:
+        _probe_writable(folder)
+        if path.exists():
+            with path.open("r+b"):
+                pass
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {_why(exc)}") from exc
+    return path
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write ``data`` as indented JSON to ``path`` whole or not at all.
+
+    The text goes to a temporary file in the same folder, is flushed to disk and replaces
+    ``path`` in one rename: a full disk or a kill leaves the previous file (or none), never a
+    file cut short or 0 bytes.
+
+    Raises:
+        OutputError: it cannot be written (the message names it and why); nothing is left
+            behind.
+    """
+    path = Path(path)
+    text = json.dumps(data, indent=2) + "\n"
+    tmp: str | None = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # as an ordinary file, not mkstemp's 0600
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {_why(exc)}") from exc
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK: Final = _read_umask()  # read once, at import: os.umask cannot be read without setting it

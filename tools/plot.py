@@ -22,11 +22,9 @@ Figures are drawn with matplotlib's Agg canvas (no display, no global backend sw
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +33,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.console import Console
 
-from tools.trace import AXIS_COLUMNS, load_columns
+from tools.summary import SummaryError, load_summary
+from tools.trace import AXIS_COLUMNS, TraceError, load_columns
 
 Array = npt.NDArray[np.float64]
 Columns = Mapping[str, Array]
@@ -66,8 +65,10 @@ def load_trace(run_dir: Path) -> dict[str, Array]:
         raise PlotError(f"{run_dir}: no trace.npz (is it a bench run folder?)")
     try:
         return load_columns(path)
-    except (OSError, ValueError) as exc:
-        raise PlotError(f"cannot read {path}: {exc}") from exc
+    except TraceError as exc:
+        raise PlotError(str(exc)) from exc
+    except OSError as exc:
+        raise PlotError(f"cannot read {path}: {exc.strerror or exc}") from exc
 
 
 def _unit_of(column: str) -> str:
@@ -255,11 +256,17 @@ def build_figures(columns: Columns) -> dict[str, Figure]:
 
 
 def _caption(run_dir: Path) -> str | None:
-    path = run_dir / "summary.json"
+    """The caption of the run's figures from its summary (None: the run has none).
+
+    Raises:
+        PlotError: The summary is there but malformed.
+    """
     try:
-        summary: dict[str, Any] = json.loads(path.read_text())
-    except (OSError, ValueError):
+        summary = load_summary(run_dir / "summary.json")
+    except FileNotFoundError:
         return None
+    except SummaryError as exc:
+        raise PlotError(str(exc)) from exc
     parts = [f"seed {summary.get('seed', '?')}"]
     for key, fmt in (("cutting_force_peak_kn", "peak force {:.1f} kN"),
                      ("tracking_error_peak_mm", "peak error {:.4f} mm"),

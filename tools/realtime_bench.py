@@ -18,7 +18,6 @@ datagram queue deepened for the session where permitted.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import secrets
 import select
@@ -40,20 +39,28 @@ from controller_fw.config_file import dump_config
 from controller_fw.errors import FirmwareError
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
-from tools.args import LOG_FORMATS, config_from_args, machine_from_args, rpdo_deadline_ms
-from tools.procs import (
-    MachineLock,
-    ProcessGroup,
-    QlenChange,
-    raise_unix_dgram_qlen,
-    remove_unixcan_channel,
-    vcan0_present,
+from tools.args import (
+    LOG_FORMATS,
+    config_from_args,
+    feedback_loss_cycles,
+    machine_from_args,
+    max_overruns,
+    rpdo_deadline_ms,
+    sync_loss_factor,
 )
+from tools.host_state import (
+    SESSION_QLEN,
+    MachineLock,
+    QlenChange,
+    RuntimeDirError,
+    raise_unix_dgram_qlen,
+)
+from tools.log_io import OutputError, write_json_atomic
+from tools.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
 from tools.realtime_log import BusRecorder, Predicate
 from tools.realtime_summary import print_summary, session_summary
 from transports.unixcan import default_directory
 
-SESSION_QLEN: Final = 256
 MACHINE_FILE: Final = "machine.toml"
 CONFIG_FILE: Final = "firmware.toml"
 READY_TIMEOUT_S: Final = 60.0
@@ -159,18 +166,26 @@ class RealtimeSession:
         """Start the recorder, the emulator (and wait until it is up), then the firmware
         (if it runs)."""
         opts = self.options
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"cannot write into {self.out_dir}: {exc.strerror or exc}") from exc
         if opts.lock_timeout_s is not None:
             try:
-                waited_s = self.lock.acquire(opts.lock_timeout_s)
-            except TimeoutError as exc:
+                waited_s = self.lock.acquire(opts.lock_timeout_s, on_wait=self._waiting)
+            except (TimeoutError, RuntimeDirError) as exc:
                 raise SessionError(str(exc)) from exc
             if waited_s >= 1.0:
                 self.notes.append(f"waited {waited_s:.0f} s for another real-time session")
         for name in ("emulator.json", "firmware.json", "emulator.ready", "summary.json"):
             self._path(name).unlink(missing_ok=True)
-        self._path(MACHINE_FILE).write_text(dump_machine(opts.machine), encoding="utf-8")
-        self._path(CONFIG_FILE).write_text(dump_config(opts.firmware), encoding="utf-8")
+        for name, text in ((MACHINE_FILE, dump_machine(opts.machine)),
+                           (CONFIG_FILE, dump_config(opts.firmware))):
+            try:
+                self._path(name).write_text(text, encoding="utf-8")
+            except OSError as exc:
+                raise SessionError(f"cannot write {self._path(name)}: "
+                                   f"{exc.strerror or exc}") from exc
         if self.interface == "unixcan":
             self.qlen = raise_unix_dgram_qlen(SESSION_QLEN)
             self.notes.append(self.qlen.note)
@@ -178,8 +193,13 @@ class RealtimeSession:
             self.bus = can.Bus(interface=self.interface, channel=self.channel)
         except Exception as exc:  # each interface raises its own errors
             raise SessionError(f"cannot open {self.interface}:{self.channel}: {exc}") from exc
-        writers: list[can.Listener] = [can.Logger(self._path(f"can{suffix}"))
-                                       for suffix in opts.log_formats]
+        writers: list[can.Listener] = []
+        for suffix in opts.log_formats:
+            try:
+                writers.append(can.Logger(self._path(f"can{suffix}")))
+            except OSError as exc:
+                raise SessionError(f"cannot write {self._path(f'can{suffix}')}: "
+                                   f"{exc.strerror or exc}") from exc
         self.recorder = BusRecorder(self.bus, writers).start()
         parent = ("--parent-pid", str(os.getpid()))
         if not opts.external_drives:
@@ -192,6 +212,10 @@ class RealtimeSession:
         if opts.dashboard:
             self._start_dashboard()
         return self
+
+    def _waiting(self, message: str) -> None:
+        self.notes.append(message)
+        print(message, file=sys.stderr, flush=True)
 
     def _emulate_args(self) -> list[str]:
         opts = self.options
@@ -301,14 +325,29 @@ class RealtimeSession:
             if self.qlen is not None:
                 self.qlen.restore()
             self.lock.release()
-        self.summary = session_summary(self, recorder_info)
-        self._path("summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
+        summary = session_summary(self, recorder_info)
+        error = None if self.recorder is None else self.recorder.error
+        if error is not None:  # the log stopped short: a full disk, a read-only folder
+            logs = ", ".join(str(self._path(f"can{suffix}")) for suffix in self.options.log_formats)
+            why = error.strerror if isinstance(error, OSError) and error.strerror else repr(error)
+            summary["stopped_by"] = summary.get("stopped_by") or "output error"
+            summary["output_error"] = (f"the recording of {logs} stopped: {why}; the log is "
+                                       "complete up to there")
+            summary["faults"] = [f"output error: {summary['output_error']}", *summary["faults"]]
+        self.summary = summary
+        try:
+            write_json_atomic(self._path("summary.json"), summary)
+        except OutputError as exc:
+            raise SessionError(f"{exc}; the session's figures are lost") from exc
         return self.summary
 
     def _close_bus(self) -> dict[str, Any]:
         info: dict[str, Any] = {}
         if self.recorder is not None:
-            self.recorder.stop()
+            try:
+                self.recorder.stop()
+            except OSError as exc:  # a log's last flush: the disk is full
+                self.recorder.error = self.recorder.error or exc
             info["frames"] = self.recorder.frames
             info["longest_lag_ms"] = round(self.recorder.max_lag_s * 1e3, 1)
             info["longest_lag_at_s"] = self.recorder.max_lag_at_s
@@ -362,15 +401,16 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
                        help="channel (default: vcan0, or a fresh unixcan channel)")
     group.add_argument("--dashboard", action="store_true",
                        help="also show the dashboard on the session's bus")
-    group.add_argument("--sync-loss-factor", type=float, default=20.0, metavar="F",
+    group.add_argument("--sync-loss-factor", type=sync_loss_factor, default=20.0, metavar="F",
                        help="drives: SYNC missing for F periods is SYNC loss (default 20, "
                        "for hosts that are not real-time; the drives' own is 3)")
-    group.add_argument("--max-overruns", type=int, default=20, metavar="N",
+    group.add_argument("--max-overruns", type=max_overruns, default=20, metavar="N",
                        help="firmware: N missed deadlines in a row fault it (default 20)")
     group.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=20, metavar="MS",
                        help="drives: no RPDO for MS ms is an RPDO timeout (default 20, as "
                        "--max-overruns; the firmware's own is 10)")
-    group.add_argument("--feedback-loss-cycles", type=int, default=20, metavar="N",
+    group.add_argument("--feedback-loss-cycles", type=feedback_loss_cycles,
+                       default=20, metavar="N",
                        help="firmware: N cycles without a drive's cyclic TPDO stop the machine "
                        "(default 20; its own is 10)")
 

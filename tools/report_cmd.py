@@ -10,12 +10,14 @@ from rich.console import Console
 from rich.table import Table
 
 from tools.args import CommandError, positive_float
+from tools.summary import SummaryError, load_summary
+from tools.trace import TraceError, load_columns
 from tools.tuning.report import (
     RAM_YIELD_MPA,
     SAFETY_FACTOR,
     PrototypeReport,
     markdown,
-    report_of_run_dir,
+    prototype_report,
     to_json,
 )
 
@@ -46,28 +48,54 @@ def print_report(console: Console, report: PrototypeReport) -> None:
     for column in ("item", "value", "limit", "unit", "result"):
         table.add_column(column, justify="right" if column in ("value", "limit") else "left")
     verdicts = {True: "[green]pass[/green]", False: "[red]FAIL[/red]", None: "n/a"}
+    missing = {item.name for item in report.unevidenced()}
     for item in report.items:
+        result = "[red]no evidence[/red]" if item.name in missing else verdicts[item.passed]
         table.add_row(item.name, "—" if item.value is None else f"{item.value:.2f}",
-                      "—" if item.limit is None else f"{item.limit:.2f}", item.unit,
-                      verdicts[item.passed])
+                      "—" if item.limit is None else f"{item.limit:.2f}", item.unit, result)
     console.print(table)
     for item in report.items:
         console.print(f"[dim]{item.name}: {item.basis}[/dim]")
     if report.incomplete:
         console.print(f"[yellow]{report.incomplete}; the per-cycle items are not "
                       "applicable[/yellow]")
-    console.print(f"overall: {'pass' if report.passed else 'FAIL'}")
+    console.print(f"overall: {report.overall}")
+
+
+def load_report(run_dir: Path, yield_mpa: float, safety_factor: float) -> PrototypeReport:
+    """The report of a run folder: its ``summary.json`` and ``trace.npz`` checked.
+
+    Raises:
+        CommandError: the folder is not a run, or a file of it is malformed (named).
+    """
+    summary_path, trace_path = run_dir / "summary.json", run_dir / "trace.npz"
+    for path in (summary_path, trace_path):
+        if not path.exists():
+            raise CommandError(f"{run_dir}: no {path.name} (not a run folder?)")
+    try:
+        summary = load_summary(summary_path)
+        columns = load_columns(trace_path)
+    except (SummaryError, TraceError) as exc:
+        raise CommandError(str(exc)) from exc
+    except OSError as exc:
+        raise CommandError(f"cannot read {exc.filename or run_dir}: {exc.strerror or exc}") from exc
+    try:
+        return prototype_report(summary, columns, str(run_dir), yield_mpa=yield_mpa,
+                                safety_factor=safety_factor)
+    except (TypeError, ValueError, KeyError) as exc:  # a figure of the wrong kind
+        raise CommandError(f"{summary_path}: malformed: {exc!r}") from exc
 
 
 def run(args: argparse.Namespace, console: Console) -> int:
-    """Write and print the report; 1 if an item fails, 2 if the folder is not a run."""
+    """Write and print the report; 1 if an item fails or has no evidence, 2 if the folder is
+    not a run."""
+    report = load_report(args.run_dir, args.yield_mpa, args.safety_factor)
     try:
-        report = report_of_run_dir(args.run_dir, yield_mpa=args.yield_mpa,
-                                   safety_factor=args.safety_factor)
-    except (FileNotFoundError, ValueError, KeyError) as exc:
-        raise CommandError(str(exc)) from exc
-    (args.run_dir / "prototype-report.md").write_text(markdown(report), encoding="utf-8")
-    (args.run_dir / "prototype-report.json").write_text(
-        json.dumps(to_json(report), indent=2) + "\n", encoding="utf-8")
+        (args.run_dir / "prototype-report.md").write_text(markdown(report), encoding="utf-8")
+        (args.run_dir / "prototype-report.json").write_text(
+            json.dumps(to_json(report), indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise CommandError(f"cannot write the report into {args.run_dir}: "
+                           f"{exc.strerror or exc}") from exc
     print_report(console, report)
     return 0 if report.passed else 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -9,6 +11,39 @@ import numpy as np
 from tools.trace import Trace
 
 PLATEAU_TOLERANCE_MM_S = 0.01
+
+
+class SummaryError(ValueError):
+    """A ``summary.json`` that cannot be read as a run's summary; the message names the file."""
+
+
+def load_summary(path: Path) -> dict[str, Any]:
+    """The figures of a run's ``summary.json``: a JSON object.
+
+    Raises:
+        FileNotFoundError: there is no such file.
+        SummaryError: it is a directory, unreadable, not UTF-8 JSON, or not a JSON object.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise SummaryError(f"{path}: is a directory, not a summary")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise SummaryError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise SummaryError(f"{path}: not UTF-8 text, not a summary") from exc
+    try:
+        summary = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        what = "empty" if not text.strip() else f"not JSON ({exc})"
+        raise SummaryError(f"{path}: malformed: {what}") from exc
+    if not isinstance(summary, dict):
+        raise SummaryError(f"{path}: malformed: a JSON {type(summary).__name__}, "
+                           "not an object of figures")
+    return summary
 
 
 def stroke_summary(trace: Trace) -> dict[str, Any]:

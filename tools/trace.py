@@ -149,13 +149,52 @@ class Trace:
             cutting_axis_index=np.array(-1 if self._cutting is None else self._cutting))
 
 
+class TraceError(ValueError):
+    """A ``trace.npz`` that cannot be read as a bench trace; the message names the file."""
+
+
 def load_columns(path: Path) -> dict[str, Array]:
     """The numeric arrays of a ``trace.npz`` (the columns and the step codes; the names of
     steps and axes left out).
 
     Raises:
-        OSError: the file cannot be read; ValueError: it is not a numpy archive.
+        OSError: the file cannot be opened.
+        TraceError: it is not a numpy archive, is cut short or corrupt, or is not a bench
+            trace (the loop's columns missing or of unequal lengths).
     """
-    with np.load(path) as archive:
-        return {name: np.asarray(archive[name], dtype=float) for name in archive.files
-                if archive[name].dtype.kind in "biuf"}
+    path = Path(path)
+    if path.is_dir():
+        raise TraceError(f"{path}: is a directory, not a trace")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except OSError as exc:
+        if not path.is_file():
+            raise
+        raise TraceError(f"{path}: not a numpy archive: {exc}") from exc
+    except Exception as exc:  # a zip cut short, a text or pickle file: numpy's format errors
+        with path.open("rb") as raw:
+            zipped = raw.read(4) == b"PK\x03\x04"
+        if zipped:
+            raise TraceError(f"{path}: malformed (truncated or corrupt?): {exc}") from exc
+        raise TraceError(f"{path}: not a numpy archive (.npz)") from exc
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise TraceError(f"{path}: a single numpy array, not a bench trace (.npz)")
+    try:
+        with archive:
+            columns = {}
+            for name in archive.files:
+                values = archive[name]
+                if values.dtype.kind in "biuf":
+                    columns[name] = np.asarray(values, dtype=float)
+    except Exception as exc:  # zipfile, zlib and format errors of a member cut short
+        raise TraceError(f"{path}: malformed (truncated or corrupt?): {exc}") from exc
+    missing = [name for name in LOOP_COLUMNS if name not in columns]
+    if missing:
+        raise TraceError(f"{path}: not a bench trace: no column {', '.join(missing[:3])}"
+                         f"{' …' if len(missing) > 3 else ''}")
+    rows = columns["t_s"].shape
+    uneven = [name for name in LOOP_COLUMNS if columns[name].shape != rows]
+    if len(rows) != 1 or uneven:
+        raise TraceError(f"{path}: not a bench trace: columns of unequal lengths "
+                         f"({', '.join(uneven[:3]) or 't_s'})")
+    return columns

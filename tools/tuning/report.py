@@ -51,6 +51,9 @@ LIFT_CONTINUOUS_NM = 22.0  # V
 LIFT_LEAD_M = 0.020  # E
 
 
+NO_LIFT = "no lift axis in this run"
+"""The basis of an item that does not apply because the run has no lift axis."""
+
 @dataclass(frozen=True)
 class Item:
     """One checked figure.
@@ -83,9 +86,45 @@ class PrototypeReport:
     are then not applicable."""
 
     @property
+    def failed(self) -> bool:
+        """An item failed."""
+        return any(item.passed is False for item in self.items)
+
+    def unevidenced(self) -> list[Item]:
+        """The items whose figure or limit is missing, NaN or infinite, unless the report
+        says why they do not apply (no lift axis, no complete cycle)."""
+        return [item for item in self.items if item.passed is None
+                and NO_LIFT not in item.basis and not (self.incomplete and item.value is None)]
+
+    @property
+    def no_evidence(self) -> list[str]:
+        """The items the run gives no evidence for, each with what it has: ``name (nan)``."""
+        missing = []
+        for item in self.unevidenced():
+            value = "missing" if item.value is None else f"{item.value:g}"
+            limit = (", no limit" if item.limit is None
+                     else "" if math.isfinite(item.limit) else f", limit {item.limit:g}")
+            missing.append(f"{item.name} ({value}{limit})")
+        return missing
+
+    @property
+    def verdict(self) -> str:
+        """``pass``, ``FAIL``, or ``no evidence`` when a judged figure is missing or NaN."""
+        if self.failed:
+            return "FAIL"
+        return "no evidence" if self.no_evidence else "pass"
+
+    @property
+    def overall(self) -> str:
+        """The verdict, with what the run gives no evidence for."""
+        if self.verdict == "no evidence":
+            return f"no evidence: the run gives none for {'; '.join(self.no_evidence)}"
+        return self.verdict
+
+    @property
     def passed(self) -> bool:
-        """No item failed."""
-        return all(item.passed is not False for item in self.items)
+        """No item failed and every judged figure is there: the verdict is ``pass``."""
+        return self.verdict == "pass"
 
     def item(self, name: str) -> Item:
         """The item called ``name``."""
@@ -163,7 +202,7 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
     def peak(values: Array) -> float:
         return float(np.max(np.abs(values))) if values.size else math.nan
 
-    lift_note = "" if has_lift else "; no lift axis in this run"
+    lift_note = "" if has_lift else f"; {NO_LIFT}"
     items = (
         _check("ram stress at the hot spot", stress, "MPa", allowable,
                f"E: 103.5 MPa (P, Table 3) × F_s,peak {force_peak / 1e3:.1f} kN / 80 kN (P); "
@@ -230,12 +269,13 @@ def markdown(report: PrototypeReport) -> str:
     if report.incomplete:
         lines += ["", f"{report.incomplete[0].upper()}{report.incomplete[1:]}; the per-cycle "
                   "items are not applicable."]
-    lines += ["", f"Overall: {'pass' if report.passed else 'FAIL'}."]
+    lines += ["", f"Overall: {report.overall}."]
     return "\n".join(lines) + "\n"
 
 
 def to_json(report: PrototypeReport) -> dict[str, Any]:
     """The report as plain values."""
-    return {"source": report.source, "passed": report.passed,
+    return {"source": report.source, "verdict": report.verdict, "passed": report.passed,
+            "no_evidence": report.no_evidence,
             "incomplete": report.incomplete or None,
             "items": [asdict(item) for item in report.items]}
