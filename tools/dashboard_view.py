@@ -45,6 +45,30 @@ def _line(text: str, style: str = "") -> Text:
     return Text(text, style=style, no_wrap=True, overflow="ellipsis")
 
 
+def _bin_levels(points: Sequence[tuple[float, float]], width: int, start_s: float,
+                end_s: float, top_level: int) -> tuple[list[int], list[int]]:
+    """The time bins over [start_s, end_s] that have points, and each one's level in
+    0..``top_level``: its value of largest magnitude, scaled between the minimum and maximum
+    of those shown."""
+    if not points or width <= 0:
+        return [], []
+    data = np.asarray(points, dtype=float)
+    span_s = max(end_s - start_s, 1e-9)
+    index = np.floor((data[:, 0] - start_s) / span_s * width).astype(int)
+    inside = (index >= 0) & (index < width)
+    index, values = index[inside], data[inside, 1]
+    if index.size == 0:
+        return [], []
+    order = np.lexsort((np.abs(values), index))  # by bin, then by magnitude
+    index, values = index[order], values[order]
+    last = np.r_[index[1:] != index[:-1], True]  # the largest magnitude closes each bin
+    bins, peaks = index[last], values[last]
+    low, high = float(peaks.min()), float(peaks.max())
+    levels = np.zeros(bins.size, dtype=int) if high <= low else np.rint(
+        (peaks - low) * (top_level / (high - low))).astype(int)
+    return bins.tolist(), levels.tolist()
+
+
 def sparkline(points: Sequence[tuple[float, float]], width: int, start_s: float,
               end_s: float) -> str:
     """Unicode sparkline of (t, value) points over [start_s, end_s], one char per time bin.
@@ -54,24 +78,9 @@ def sparkline(points: Sequence[tuple[float, float]], width: int, start_s: float,
     """
     if width <= 0:
         return ""
-    if not points:
-        return " " * width
-    data = np.asarray(points, dtype=float)
-    span_s = max(end_s - start_s, 1e-9)
-    index = np.floor((data[:, 0] - start_s) / span_s * width).astype(int)
-    inside = (index >= 0) & (index < width)
-    index, values = index[inside], data[inside, 1]
-    if index.size == 0:
-        return " " * width
-    order = np.lexsort((np.abs(values), index))  # by bin, then by magnitude
-    index, values = index[order], values[order]
-    last = np.r_[index[1:] != index[:-1], True]  # the largest magnitude closes each bin
-    bins, peaks = index[last], values[last]
-    low, high = float(peaks.min()), float(peaks.max())
-    levels = np.zeros(bins.size, dtype=int) if high <= low else np.rint(
-        (peaks - low) * ((len(SPARK) - 1) / (high - low))).astype(int)
     chars = [" "] * width
-    for position, level in zip(bins.tolist(), levels.tolist(), strict=True):
+    for position, level in zip(*_bin_levels(points, width, start_s, end_s, len(SPARK) - 1),
+                               strict=True):
         chars[position] = SPARK[level]
     return "".join(chars)
 
@@ -84,25 +93,10 @@ def spark_chart(points: Sequence[tuple[float, float]], width: int, rows: int, st
     """
     if rows <= 1:
         return [sparkline(points, width, start_s, end_s)]
-    if not points or width <= 0:
-        return [" " * max(width, 0)] * rows
-    data = np.asarray(points, dtype=float)
-    span_s = max(end_s - start_s, 1e-9)
-    index = np.floor((data[:, 0] - start_s) / span_s * width).astype(int)
-    inside = (index >= 0) & (index < width)
-    index, values = index[inside], data[inside, 1]
-    if index.size == 0:
-        return [" " * width] * rows
-    order = np.lexsort((np.abs(values), index))
-    index, values = index[order], values[order]
-    last = np.r_[index[1:] != index[:-1], True]
-    bins, peaks = index[last], values[last]
-    low, high = float(peaks.min()), float(peaks.max())
+    grid = [[" "] * max(width, 0) for _ in range(rows)]
     top_level = len(SPARK) * rows - 1
-    levels = np.zeros(bins.size, dtype=int) if high <= low else np.rint(
-        (peaks - low) * (top_level / (high - low))).astype(int)
-    grid = [[" "] * width for _ in range(rows)]
-    for position, level in zip(bins.tolist(), levels.tolist(), strict=True):
+    for position, level in zip(*_bin_levels(points, width, start_s, end_s, top_level),
+                               strict=True):
         for row in range(rows):
             base = len(SPARK) * (rows - 1 - row)
             if level >= base + len(SPARK):
