@@ -13,7 +13,7 @@ reset node at the end takes the drive back to its stored parameters.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
@@ -112,12 +112,6 @@ def _beat(master: DriveMaster) -> None:
         master.poll()
 
 
-def _emcy(master: DriveMaster, node: int, code: int, since: int) -> Callable[[], bool]:
-    emcy = cob_id(FunctionCode.EMCY, node)
-    return lambda: any(m.arbitration_id == emcy and int.from_bytes(m.data[:2], "little") == code
-                       for m in master.frames[since:])
-
-
 def test_every_power_state_transition_by_controlword(master: DriveMaster, node: int) -> None:
     master.reset_node(node)
     assert _until(master, node, SOD, STATE_TIMEOUT_S) is SOD  # 0 and 1: the drive's own
@@ -133,7 +127,9 @@ def test_every_power_state_transition_by_controlword(master: DriveMaster, node: 
     master.set_heartbeat(False)
     assert _until(master, node, FAULT, STATE_TIMEOUT_S) is FAULT, (
         f"node {node}: no fault within {STATE_TIMEOUT_S:g} s of the heartbeat stopping")
-    assert _emcy(master, node, HEARTBEAT_LOSS, seen)(), (
+    emcy = cob_id(FunctionCode.EMCY, node)  # it may come after the statusword shows it
+    assert master.wait_for(lambda m: m.arbitration_id == emcy and int.from_bytes(
+        m.data[:2], "little") == HEARTBEAT_LOSS, STATE_TIMEOUT_S, since=seen) is not None, (
         f"node {node}: fault without EMCY 0x{HEARTBEAT_LOSS:04X}")
     walked += [13, 14]
 
