@@ -66,6 +66,11 @@ class DriveMaster:
     def close(self) -> None:
         """Release the bus (and stop what the master started)."""
 
+    def lost_frames(self) -> int | None:
+        """Frames this process did not receive (its receive queue overflowed), where the bus
+        counts them (``unixcan``); None elsewhere."""
+        return None
+
     # ------------------------------------------------------------------------- shared
     def _take(self) -> list[can.Message]:
         frames = self.poll()
@@ -217,6 +222,12 @@ class LiveMaster(DriveMaster):
         elif not on and self._heartbeat is not None:
             self._heartbeat.stop()
             self._heartbeat = None
+
+    def lost_frames(self) -> int | None:
+        """Sequence gaps the bus counted (``unixcan``); None on a bus that does not count."""
+        stats = getattr(self.bus, "stats", None)  # unixcan: UnixCanStats
+        gaps = getattr(stats, "receive_gaps", None)
+        return None if gaps is None else int(gaps)
 
     def close(self) -> None:
         """Stop the heartbeat, release the bus, stop the emulator the session started."""

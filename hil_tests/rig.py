@@ -330,8 +330,9 @@ class ListeningRig(Rig):
 
     def lost_frames(self) -> int | None:
         """Sequence gaps the bus counted (``unixcan``); None on a bus that does not count."""
-        stats = getattr(self._listen_bus, "stats", None)
-        return int(stats().receive_gaps) if callable(stats) else None
+        stats = getattr(self._listen_bus, "stats", None)  # unixcan: UnixCanStats
+        gaps = getattr(stats, "receive_gaps", None)
+        return None if gaps is None else int(gaps)
 
     def command(self, what: str) -> None:
         """Send the firmware command ``what`` as a CTRL_COMMAND frame."""

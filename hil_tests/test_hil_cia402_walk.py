@@ -5,10 +5,11 @@ drive is in switch on disabled (transitions 0 and 1 are its own); then every tra
 2 to 16 is made by writing the controlword (0x6040) over SDO and the statusword (0x6041)
 is read back after each until it shows the state the transition leads to. The fault
 (13, 14) is the loss of the master's heartbeat, which the drive watches once 0x1016 says
-so; the fault reset (15) needs the heartbeat back. The axis is enabled in cyclic synchronous
-velocity with a target velocity of zero (its speed loop holds it), and the quick stop option
-0x605A = 6 (quick-stop ramp, then stay in quick stop active) makes 12 and 16 reachable; NMT
-reset node at the end takes the drive back to its stored parameters.
+so (its error code 0x603F says why); the fault reset (15) needs the heartbeat back. The axis
+is enabled in cyclic synchronous velocity with a target velocity of zero (its speed loop
+holds it), and the quick stop option 0x605A = 6 (quick-stop ramp, then stay in quick stop
+active) makes 12 and 16 reachable; NMT reset node at the end takes the drive back to its
+stored parameters.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from collections.abc import Iterator
 
 import pytest
 
-from dbc.cia301 import FunctionCode, cob_id
 from dbc.cia402 import (
     CMD_DISABLE_VOLTAGE,
     CMD_ENABLE_OPERATION,
@@ -123,14 +123,13 @@ def test_every_power_state_transition_by_controlword(master: DriveMaster, node: 
     # 13 and 14: a fault while enabled (the master's heartbeat stops), then fault
     master.write(node, 0x1016, 1, master.node_id << 16 | HEARTBEAT_TIMEOUT_MS, 4)
     _beat(master)  # the drive watches the heartbeat from the first one it receives
-    seen = len(master.frames)
     master.set_heartbeat(False)
     assert _until(master, node, FAULT, STATE_TIMEOUT_S) is FAULT, (
         f"node {node}: no fault within {STATE_TIMEOUT_S:g} s of the heartbeat stopping")
-    emcy = cob_id(FunctionCode.EMCY, node)  # it may come after the statusword shows it
-    assert master.wait_for(lambda m: m.arbitration_id == emcy and int.from_bytes(
-        m.data[:2], "little") == HEARTBEAT_LOSS, STATE_TIMEOUT_S, since=seen) is not None, (
-        f"node {node}: fault without EMCY 0x{HEARTBEAT_LOSS:04X}")
+    error_code = master.read(node, 0x603F)  # the drive's own record of why (CiA 402)
+    assert error_code == HEARTBEAT_LOSS, (
+        f"node {node}: fault with error code 0x{error_code:04X}, not the heartbeat loss "
+        f"0x{HEARTBEAT_LOSS:04X}")
     walked += [13, 14]
 
     # a fault reset while the cause is present leaves the drive in fault
