@@ -178,7 +178,7 @@ class Firmware:
         for drive in self.drives:
             if drive.pdo_length_errors and drive.pdo_error not in self._pdo_errors_named:
                 self._pdo_errors_named.add(drive.pdo_error)
-                status.messages.append(f"cycle {status.cycle}: {drive.pdo_error}")
+                status.note(f"cycle {status.cycle}: {drive.pdo_error}")
         phase = status.phase
         if phase is Phase.RUN or phase is Phase.DONE:
             self._run()
@@ -223,7 +223,7 @@ class Firmware:
             return  # a repeat of the last command
         self._command_sequence = frame.sequence
         name = COMMAND_NAMES.get(frame.command, str(frame.command))
-        self.status.messages.append(f"cycle {self.status.cycle}: command {name}")
+        self.status.note(f"cycle {self.status.cycle}: command {name}")
         if frame.command == COMMANDS["pause"]:
             self.pause()
         elif frame.command == COMMANDS["resume"]:
@@ -241,7 +241,7 @@ class Firmware:
         if status.fault is None:
             status.fault = reason
             status.fault_ns = self.now_ns
-            status.messages.append(f"cycle {status.cycle}: {phase.value}: {reason}")
+            status.note(f"cycle {status.cycle}: {phase.value}: {reason}")
         status.phase = phase
         self._quick_stop_all()
 
@@ -265,7 +265,7 @@ class Firmware:
         new_phase = _BRINGUP_PHASES[bringup.step]
         if new_phase is not self.status.phase:
             self.status.phase = new_phase
-            self.status.messages.append(f"cycle {self.status.cycle}: {new_phase.value}")
+            self.status.note(f"cycle {self.status.cycle}: {new_phase.value}")
         if bringup.step in (Step.BOOT, Step.CONFIGURE):
             return  # no PDOs before NMT start
         commands = bringup.commands()
@@ -281,7 +281,7 @@ class Firmware:
             loop.start()
         self.status.run_start_ns = self.now_ns
         self.status.phase = Phase.RUN
-        self.status.messages.append(f"cycle {self.status.cycle}: run")
+        self.status.note(f"cycle {self.status.cycle}: run")
         self._last_tick_ns = self.now_ns - self.period_ns
         self._run()
 
@@ -318,7 +318,7 @@ class Firmware:
         if self.status.phase is Phase.RUN and seq.finished:
             self.status.done_ns = now
             self.status.phase = Phase.DONE
-            self.status.messages.append(f"cycle {self.status.cycle}: done")
+            self.status.note(f"cycle {self.status.cycle}: done")
         if self._clamp is not None:
             bit = 1 << (self._clamp.spec.io.clamp_valve_bit or 0)
             self._clamp.drive.commands["digital_outputs"] = bit if seq.clamp_output else 0

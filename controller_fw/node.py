@@ -12,10 +12,11 @@ axis is filled from :attr:`RemoteDrive.commands` by name.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from operator import itemgetter
-from typing import Any
+from typing import Any, Final
 
 from controller_fw.sdo_client import SdoClient
 from dbc import Contract
@@ -24,6 +25,9 @@ from dbc.cia402 import MODE_HOMING
 from dbc.codec import FrameCodec
 from dbc.machine import MODE_TARGETS, AxisSpec
 from dbc.scaling import AxisScaling
+
+EMCY_KEPT: Final = 64
+"""EMCY messages a node keeps, newest last; :attr:`RemoteDrive.emcy_received` counts them all."""
 
 Send = Callable[[int, bytes], None]
 
@@ -79,7 +83,8 @@ class RemoteDrive:
         self.booted = False
         self.nmt_state: int | None = None
         self.last_heartbeat_ns: int | None = None
-        self.emcy: list[tuple[int, int]] = []
+        self.emcy: deque[tuple[int, int]] = deque(maxlen=EMCY_KEPT)  # (code, register), newest last
+        self.emcy_received = 0
         self.pdos_checked = False
         self.pdo_error: str | None = None
         self.pdo_length_errors = 0
@@ -140,6 +145,7 @@ class RemoteDrive:
                 self.booted = True
         elif frame_id == self.emcy_id and len(data) >= 3:
             self.emcy.append((int.from_bytes(data[0:2], "little"), data[2]))
+            self.emcy_received += 1
         else:
             return False
         return True

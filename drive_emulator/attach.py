@@ -48,6 +48,7 @@ from transports.clock import (
     WallClock,
     enter_realtime,
 )
+from transports.frames import is_classical_data_frame
 
 LOG = logging.getLogger(__name__)
 
@@ -249,8 +250,7 @@ class EmulatedDrives:
                     break
                 msg = bus.recv(0.0)
             syncs = [i for i, frame in enumerate(batch) if frame.arbitration_id == SYNC_COB_ID
-                     and not (frame.is_extended_id or frame.is_remote_frame
-                              or frame.is_error_frame or frame.is_fd)]
+                     and is_classical_data_frame(frame)]
             last_sync = syncs[-1] if syncs else -1
             for index, frame in enumerate(batch):
                 if index != last_sync and index in syncs:

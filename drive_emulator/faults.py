@@ -42,6 +42,7 @@ import can
 from dbc.cia301 import COB_ID_MASK, MAX_NODE_ID, FunctionCode, cob_id
 from drive_emulator.errors import FaultConfigError
 from drive_emulator.fault_plan import Fault, FaultKind, FaultPlan
+from transports.frames import is_classical_data_frame
 
 if TYPE_CHECKING:
     from drive_emulator.drive import ServoDrive
@@ -293,13 +294,13 @@ class FaultInjector:
 
     def _matches(self, fault: Fault, msg: can.Message, direction: str) -> bool:
         kind = fault.kind
-        if kind is FaultKind.SYNC_LOSS:
-            return direction == "rx" and msg.arbitration_id == (
-                self.drive.store.get(0x1005, 0) & COB_ID_MASK)
+        if kind is FaultKind.SYNC_LOSS:  # the SYNCs the drive would take, nothing else
+            return (direction == "rx" and is_classical_data_frame(msg)
+                    and msg.arbitration_id == self.drive.store.get(0x1005, 0) & COB_ID_MASK)
         if kind is FaultKind.HEARTBEAT_LOSS:
             master = (self.drive.store.get(0x1016, 1) >> 16) & MAX_NODE_ID
-            return direction == "rx" and msg.arbitration_id == cob_id(FunctionCode.HEARTBEAT,
-                                                                      master)
+            return (direction == "rx" and is_classical_data_frame(msg)
+                    and msg.arbitration_id == cob_id(FunctionCode.HEARTBEAT, master))
         if fault.direction != "both" and fault.direction != direction:
             return False
         return not fault.cob_ids or msg.arbitration_id in fault.cob_ids

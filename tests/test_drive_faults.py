@@ -125,6 +125,19 @@ def test_sync_loss_faults_stops_and_brakes(rig: DriveRig) -> None:
     assert rig.read(0x603F) == 0x8700
 
 
+def test_sync_loss_leaves_frames_that_are_not_syncs_alone(rig: DriveRig) -> None:
+    """The fault takes the drive's SYNCs away; a remote or 29-bit frame at ID 0x080 is not a
+    SYNC (the drive ignores it), so the injector does not count it as a SYNC it dropped."""
+    injector = FaultInjector(rig.drive, [Fault(FaultKind.SYNC_LOSS, duration_s=10.0)])
+    rig.send(0x080, b"", is_remote_frame=True)
+    rig.send(0x080, b"", is_extended_id=True)
+    rig.service()
+    assert injector.counts["rx sync_loss"] == 0
+    rig.send(0x080)
+    rig.service()
+    assert injector.counts["rx sync_loss"] == 1
+
+
 def test_heartbeat_loss_faults_and_reset_succeeds_once_it_is_back(rig: DriveRig) -> None:
     target = _holding(rig)
     FaultInjector(rig.drive, [Fault(FaultKind.HEARTBEAT_LOSS, duration_s=0.6)])

@@ -24,8 +24,10 @@ import pytest
 from test_drive_fuzz import ABSURD_TIMESTAMPS_S, node_ids, random_frame, silences_a_drive
 
 import drive_emulator
-from controller_fw.status import Phase
+from controller_fw.node import EMCY_KEPT
+from controller_fw.status import MESSAGES_KEPT, Phase
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, SdoClientCommand, cob_id
+from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.attach import EmulatedDrives
 from tools.bench import BenchOptions, LockstepBench
 from transports import unixcan_wire as wire
@@ -297,6 +299,43 @@ def test_random_frames_never_stop_the_firmware_loop() -> None:
         assert final.phase in (Phase.RUN, Phase.FAULT, Phase.ESTOP, Phase.DONE)
         if final.phase is not Phase.RUN:
             assert final.fault, final.messages  # a stop always says why
+    finally:
+        attacker.shutdown()
+        bench.close()
+
+
+def test_a_flood_of_commands_and_emcys_keeps_the_firmware_bounded() -> None:
+    """Thousands of distinct CTRL_COMMAND frames and spoofed EMCYs: the firmware keeps its
+    first messages and its latest EMCYs, counts the rest, and runs on."""
+    bench = LockstepBench(BenchOptions(seed=1, trace=False))
+    attacker = LockstepBus(channel=bench.channel)
+    commands = 3 * MESSAGES_KEPT
+    emcys = 4 * EMCY_KEPT
+    try:
+        status = bench.firmware.status
+        for _ in range(3_000):
+            bench.step()
+            if status.phase in (Phase.RUN, Phase.FAULT):
+                break
+        assert status.phase is Phase.RUN, status.messages
+        codec = bench.firmware.contract.codec("CTRL_COMMAND")
+        none = dict((name, value) for value, name in CONTROLLER_COMMANDS)["none"]
+        for k in range(commands):
+            attacker.send(can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
+                                      data=codec.encode((none, (k + 1) % 256))))
+            if k % 2 == 1:
+                bench.step()
+        for k in range(emcys):  # "error reset or no error" from node 1, each one different
+            attacker.send(can.Message(arbitration_id=cob_id(FunctionCode.EMCY, 1),
+                                      is_extended_id=False,
+                                      data=bytes([0, 0, 0, k % 256, 0, 0, 0, 0])))
+            bench.step()
+        node = bench.firmware.drives[0]
+        assert len(status.messages) == MESSAGES_KEPT
+        assert len(status.messages) + status.messages_left_out >= commands
+        assert len(node.emcy) == EMCY_KEPT
+        assert node.emcy_received >= emcys
+        assert status.phase is Phase.RUN, status.fault
     finally:
         attacker.shutdown()
         bench.close()

@@ -275,3 +275,52 @@ def test_a_realtime_summary_that_cannot_be_written_is_named(
         session.stop()
     assert not (tmp_path / "summary.json").exists()
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_realtime_session_clears_the_earlier_run_it_may_overwrite(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With ``--force`` an earlier run's files (another log format, its report, the
+    children's output) are gone before the new session writes: none passes for the new one."""
+    from tools.realtime_bench import RealtimeSession, SessionError, SessionOptions
+
+    earlier = ["can.blf", "summary.json", "prototype-report.md", "firmware.out",
+               "emulator.json"]
+    for name in [*earlier, "notes.txt"]:
+        (tmp_path / name).write_text("earlier run\n")
+
+    def no_bus(**kwargs: Any) -> can.BusABC:
+        raise can.CanInitializationError("no bus in this test")
+
+    monkeypatch.setattr("tools.realtime_bench.can.Bus", no_bus)
+    session = RealtimeSession(SessionOptions(out_dir=tmp_path, interface="virtual",
+                                             channel="output-safety", lock_timeout_s=None))
+    with pytest.raises(SessionError, match="cannot open virtual:output-safety"):
+        session.start()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["firmware.toml", "machine.toml",
+                                                          "notes.txt"]
+
+
+@pytest.mark.parametrize("failure", ["summary", "log"])
+def test_bench_realtime_output_errors_exit_2_naming_the_path(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        failure: str) -> None:
+    """An output error ends ``broach bench --realtime`` with exit 2, as in lockstep."""
+    import tools.realtime_bench as realtime_bench
+
+    def session(options: Any) -> dict[str, Any]:
+        if failure == "summary":
+            raise realtime_bench.SessionOutputError(
+                f"cannot write {options.out_dir / 'summary.json'}: No space left on device; "
+                "the session's figures are lost")
+        return {"faults": ["output error: ..."], "stopped_by": "output error",
+                "output_error": f"the recording of {options.out_dir / 'can.log'} stopped"}
+
+    monkeypatch.setattr(realtime_bench, "run_session", session)
+    monkeypatch.setattr(realtime_bench, "print_summary", lambda *args: None)
+    run = tmp_path / "run"
+    code = main(["bench", "--realtime", "--interface", "virtual", "--channel", "rt-output",
+                 "--out", str(run)])
+    err = capsys.readouterr().err
+    assert code == 2
+    named = run / ("summary.json" if failure == "summary" else "can.log")
+    assert "broach bench: error: " in err and str(named) in err

@@ -211,6 +211,7 @@ def firmware_summary(firmware: Firmware) -> dict[str, Any]:
             "feedback_received_cycles": feedback.received_cycles,
             "feedback_missed_cycles": feedback.missed_cycles,
             "emcy": [{"code": code, "error_register": register} for code, register in drive.emcy],
+            "emcy_received": drive.emcy_received,
             "mm_per_increment": scaling.metres_per_increment * 1e3,
         })
     return {
@@ -218,6 +219,7 @@ def firmware_summary(firmware: Firmware) -> dict[str, Any]:
         "fault_monotonic_ns": status.fault_ns, "cycles": status.cycle,
         "sync_overruns": status.sync_overruns, "run_start_monotonic_ns": status.run_start_ns,
         "done_monotonic_ns": status.done_ns, "messages": status.messages,
+        "messages_left_out": status.messages_left_out,
         "machine_cycles_completed": sequencer.cycles_completed,
         "planned_cycle_s": sequencer.planned_cycle_s,
         "step_durations_s": [list(step) for step in sequencer.step_durations_s],

@@ -327,6 +327,13 @@ DERIVED_FILES = ("prototype-report.md", "prototype-report.json")
 """Files made from a run (``broach report``): stale once the run is overwritten."""
 
 
+def remove_run_files(path: Path, also: tuple[str, ...] = ()) -> None:
+    """Remove a run's files (and ``also``) from the folder ``path``, so that none of an
+    earlier run's (a log of another format, its report) passes for the next run's."""
+    for name in (*RUN_FILES, *DERIVED_FILES, *also):
+        (path / name).unlink(missing_ok=True)
+
+
 def prepare_run_dir(path: Path, force: bool = False, create: bool = True) -> Path:
     """Create the run folder ``path`` (or accept an empty one) and check it can be written.
 
@@ -355,8 +362,7 @@ def prepare_run_dir(path: Path, force: bool = False, create: bool = True) -> Pat
             path.mkdir(parents=True, exist_ok=True)
             _probe_writable(path)
             if force:
-                for name in (*RUN_FILES, *DERIVED_FILES):
-                    (path / name).unlink(missing_ok=True)
+                remove_run_files(path)
         else:
             existing = next(folder for folder in (path, *path.parents)
                             if folder.exists() or folder == Path(folder.anchor or "."))

@@ -41,6 +41,7 @@ from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
 from tools.args import (
     LOG_FORMATS,
+    CommandError,
     config_from_args,
     feedback_loss_cycles,
     machine_from_args,
@@ -55,7 +56,7 @@ from tools.host_state import (
     RuntimeDirError,
     raise_unix_dgram_qlen,
 )
-from tools.log_io import OutputError, write_json_atomic
+from tools.log_io import OutputError, remove_run_files, write_json_atomic
 from tools.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
 from tools.realtime_log import BusRecorder, Predicate
 from tools.realtime_summary import print_summary, session_summary
@@ -63,6 +64,9 @@ from transports.unixcan import default_directory
 
 MACHINE_FILE: Final = "machine.toml"
 CONFIG_FILE: Final = "firmware.toml"
+SESSION_FILES: Final = ("emulator.json", "firmware.json", "emulator.ready", "emulator.out",
+                        "firmware.out", MACHINE_FILE, CONFIG_FILE)
+"""What a session writes into its folder besides a run's files (logs, summary)."""
 READY_TIMEOUT_S: Final = 60.0
 FIRMWARE_STOP_TIMEOUT_S: Final = 10.0
 CHILD_STOP_TIMEOUT_S: Final = 5.0
@@ -71,6 +75,10 @@ POLL_S: Final = 0.05
 
 class SessionError(RuntimeError):
     """A bench session could not be started; the message says which part and why."""
+
+
+class SessionOutputError(SessionError):
+    """The session ran, but its ``summary.json`` could not be written (the message says why)."""
 
 
 @dataclass(frozen=True)
@@ -177,8 +185,10 @@ class RealtimeSession:
                 raise SessionError(str(exc)) from exc
             if waited_s >= 1.0:
                 self.notes.append(f"waited {waited_s:.0f} s for another real-time session")
-        for name in ("emulator.json", "firmware.json", "emulator.ready", "summary.json"):
-            self._path(name).unlink(missing_ok=True)
+        try:  # the folder is empty, or --force said an earlier run may go
+            remove_run_files(self.out_dir, also=SESSION_FILES)
+        except OSError as exc:
+            raise SessionError(f"cannot clear {self.out_dir}: {exc.strerror or exc}") from exc
         for name, text in ((MACHINE_FILE, dump_machine(opts.machine)),
                            (CONFIG_FILE, dump_config(opts.firmware))):
             try:
@@ -338,7 +348,7 @@ class RealtimeSession:
         try:
             write_json_atomic(self._path("summary.json"), summary)
         except OutputError as exc:
-            raise SessionError(f"{exc}; the session's figures are lost") from exc
+            raise SessionOutputError(f"{exc}; the session's figures are lost") from exc
         return self.summary
 
     def _close_bus(self) -> dict[str, Any]:
@@ -448,6 +458,8 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
     try:
         console.print(f"real-time bench on {interface}:{channel}, run folder {out_dir}")
         summary = run_session(options)
+    except SessionOutputError as exc:  # an output error, as in lockstep
+        raise CommandError(str(exc)) from exc
     except SessionError as exc:
         console.print(f"[red]{exc}")
         return 1
@@ -457,6 +469,9 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
     print_summary(console, summary, out_dir)
     if summary.get("stopped_by") == "duration reached" and args.duration is not None:
         console.print(f"stopped at {args.duration:g} s (--duration)")
+    if summary.get("output_error"):  # the log stopped short: an output error, as in lockstep
+        raise CommandError(f"{summary['output_error']}; the figures are in "
+                           f"{out_dir / 'summary.json'}")
     if interrupted:
         return 130
     return 1 if summary["faults"] else 0

@@ -31,7 +31,6 @@ import contextlib
 import fcntl
 import mmap
 import os
-import stat
 import struct
 import sys
 from collections.abc import Iterator
@@ -246,23 +245,6 @@ def validate_channel(channel: object, directory: Path) -> str:
             f"shorten the name or point {ENV_DIRECTORY} at a shorter directory"
         )
     return channel
-
-
-def prepare_channel_directory(directory: Path, channel: str) -> Path:
-    """Create ``directory/channel`` if needed and return it.
-
-    Raises:
-        UnixCanError: If the ``/tmp`` fallback directory is not a directory owned by this user.
-        OSError: If a directory cannot be created.
-    """
-    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
-    if directory == _tmp_directory():
-        info = os.lstat(directory)
-        if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid():
-            raise UnixCanError(f"unixcan directory {directory} is not a directory owned by you")
-    channel_dir = directory / channel
-    channel_dir.mkdir(exist_ok=True)
-    return channel_dir
 
 
 def socket_name(pid: int, sender_id: int) -> str:
