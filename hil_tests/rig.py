@@ -300,20 +300,15 @@ class LockstepRig(Rig):
 
 
 class ListeningRig(Rig):
-    """A rig whose machine runs on a real clock; a bus listener feeds the model."""
+    """A rig whose machine runs on a real clock; frames from the bus feed the model (from a
+    thread of this process: :meth:`on_message_received`), and the test waits on them."""
 
     def __init__(self, options: BenchOptions) -> None:
         super().__init__(options)
         self._changed = threading.Condition()
         self._frames_seen = 0
-        self._listen_bus: can.BusABC | None = None
-        self._notifier: can.Notifier | None = None
         self._command_codec = self.contract.codec("CTRL_COMMAND")
         self._command_sequence = 0
-
-    def _listen(self, bus: can.BusABC) -> None:
-        self._listen_bus = bus
-        self._notifier = can.Notifier(bus, [self], timeout=0.05)
 
     def on_message_received(self, msg: can.Message) -> None:
         """Take the frame and wake a waiting test every 10 frames."""
@@ -328,21 +323,18 @@ class ListeningRig(Rig):
         with self._changed:
             return self.model.snapshot()
 
-    def lost_frames(self) -> int | None:
-        """Sequence gaps the bus counted (``unixcan``); None on a bus that does not count."""
-        stats = getattr(self._listen_bus, "stats", None)  # unixcan: UnixCanStats
-        gaps = getattr(stats, "receive_gaps", None)
-        return None if gaps is None else int(gaps)
+    @abstractmethod
+    def send(self, msg: can.Message) -> None:
+        """Put a frame on the rig's bus."""
 
     def command(self, what: str) -> None:
         """Send the firmware command ``what`` as a CTRL_COMMAND frame."""
         codes = {name: value for value, name in CONTROLLER_COMMANDS}
         if what not in codes or what == "none":
             raise ValueError(f"unknown command {what!r}: expected pause, resume, finish, estop")
-        assert self._listen_bus is not None, "the rig is not listening"
         self._command_sequence = (self._command_sequence + 1) % 256
         data = self._command_codec.encode((codes[what], self._command_sequence))
-        self._listen_bus.send(data_frame(self._command_codec.frame_id, data))
+        self.send(data_frame(self._command_codec.frame_id, data))
 
     def now_s(self) -> float:
         """Monotonic wall time, s."""
@@ -359,12 +351,6 @@ class ListeningRig(Rig):
                 if remaining <= 0:
                     return False
                 self._changed.wait(min(remaining, 0.1))
-
-    def _stop_listening(self) -> None:
-        if self._notifier is not None:
-            self._notifier.stop()
-        if self._listen_bus is not None:
-            self._listen_bus.shutdown()
 
 
 def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:

@@ -20,7 +20,6 @@ import can
 
 from hil_tests.rig import ListeningRig, RigSpec
 from tools.bench import BenchOptions
-from tools.host_state import session_queue_depth
 from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
 
 
@@ -38,14 +37,21 @@ class SessionRig(ListeningRig):
             self._tmp = tempfile.TemporaryDirectory(prefix=f"hil-{self.target}-")
             out_dir = Path(self._tmp.name)
         interface, channel = choose_bus(spec.interface, spec.channel)
-        self.session = RealtimeSession(SessionOptions(
+        self.session = RealtimeSession(SessionOptions(  # its recorder feeds this rig's model
             out_dir=out_dir, interface=interface, channel=channel, machine=self.machine,
             firmware=options.firmware_config(), external_drives=self.external_drives,
             seed=options.seed, material_factor=options.material_factor,
-        ))
-        with session_queue_depth(interface, "hil rig"):  # a listener that keeps up
-            self._listen(can.Bus(interface=interface, channel=channel))
+        ), listeners=(self,))
         self.session.start()
+
+    def send(self, msg: can.Message) -> None:
+        """Send on the session's bus."""
+        self.session.send(msg)
+
+    def lost_frames(self) -> int | None:
+        """Frames the session's recorder (this rig's source) did not receive, where the bus
+        counts them (``unixcan``); None where it cannot tell."""
+        return self.session.lost_frames()
 
     def close(self) -> dict[str, Any]:
         """Tear the session down; its summary (the same one when called again)."""
@@ -54,7 +60,6 @@ class SessionRig(ListeningRig):
         try:
             self._summary = self.session.stop()
         finally:
-            self._stop_listening()
             if self._tmp is not None:
                 self._tmp.cleanup()
         return self._summary

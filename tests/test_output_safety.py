@@ -324,3 +324,31 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
     assert code == 2
     named = run / ("summary.json" if failure == "summary" else "can.log")
     assert "broach bench: error: " in err and str(named) in err
+
+
+def test_a_full_disk_stops_the_recording_but_not_the_listeners(tmp_path: Path) -> None:
+    """The session's recorder: its log stops at the first failed write (named in ``error``);
+    its listeners (a HIL rig's bus model) still get every frame, in order."""
+    from tools.realtime_log import BusRecorder
+
+    channel = f"recorder-{os.getpid()}"
+    sender = can.Bus(interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    log = _FullDisk(can.Logger(tmp_path / "can.log"))
+    listener = can.BufferedReader()
+    recorder = BusRecorder(bus, [log], [listener]).start()
+    frames = 3 * FULL_AFTER_FRAMES
+    try:
+        for k in range(frames):
+            sender.send(can.Message(arbitration_id=0x181, is_extended_id=False,
+                                    data=k.to_bytes(4, "little")))
+    finally:
+        recorder.stop()
+        sender.shutdown()
+        bus.shutdown()
+    received = []
+    while (msg := listener.get_message(0.0)) is not None:
+        received.append(int.from_bytes(msg.data, "little"))
+    assert received == list(range(frames))
+    assert isinstance(recorder.error, OSError) and recorder.error.errno == errno.ENOSPC
+    assert len((tmp_path / "can.log").read_text().splitlines()) == FULL_AFTER_FRAMES

@@ -45,6 +45,7 @@ from tools.log_io import (
     open_bus,
     read_log,
 )
+from transports.clock import LISTENER_PRIORITY, enter_realtime
 
 RECEIVE_TIMEOUT_S = 0.1
 REFRESH_HZ = 12.0  # at least 10 screens per second even when a render runs late
@@ -100,6 +101,9 @@ class Receiver(threading.Thread):
 
     def run(self) -> None:
         """Receive until stopped; a bus error ends the thread and is shown."""
+        # Above ordinary load, below the machine's processes, where permitted (as the
+        # session's recorder): a render or another process does not hold the socket unread.
+        enter_realtime(LISTENER_PRIORITY)
         recv, on_frame = self.bus.recv, self.listener.on_message_received
         try:
             while not self.stopping.is_set():

@@ -149,8 +149,13 @@ def choose_bus(interface: str | None, channel: str | None) -> tuple[str, str]:
 class RealtimeSession:
     """One bench session: start, watch the bus, stop; usable as a context manager."""
 
-    def __init__(self, options: SessionOptions) -> None:
+    def __init__(self, options: SessionOptions,
+                 listeners: tuple[can.Listener, ...] = ()) -> None:
+        """``listeners`` get every frame of the session's bus from its recorder (from the
+        recorder's start on, in order, on its write thread): a bus model in this process
+        needs no socket of its own, so it loses no frame the recorder has."""
         self.options = options
+        self.listeners = listeners
         self.interface, self.channel = choose_bus(options.interface, options.channel)
         self.out_dir = options.out_dir
         self.group = ProcessGroup()
@@ -210,7 +215,7 @@ class RealtimeSession:
             except OSError as exc:
                 raise SessionError(f"cannot write {self._path(f'can{suffix}')}: "
                                    f"{exc.strerror or exc}") from exc
-        self.recorder = BusRecorder(self.bus, writers).start()
+        self.recorder = BusRecorder(self.bus, writers, self.listeners).start()
         parent = ("--parent-pid", str(os.getpid()))
         if not opts.external_drives:
             self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
@@ -284,6 +289,13 @@ class RealtimeSession:
         """Send a frame on the session's bus (as a test or service tool would)."""
         assert self.bus is not None, "the session is not started"
         self.bus.send(msg)
+
+    def lost_frames(self) -> int | None:
+        """Frames of the bus the recorder did not receive (its socket's queue overflowed),
+        where the bus counts them (``unixcan``); None where it cannot tell."""
+        stats = getattr(self.bus, "stats", None)  # unixcan: UnixCanStats, a property
+        gaps = getattr(stats, "receive_gaps", None)
+        return None if gaps is None else int(gaps)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         """Signal child ``name`` (``emulator``, ``firmware``, ``dashboard``)."""
@@ -363,9 +375,9 @@ class RealtimeSession:
             info["longest_lag_at_s"] = self.recorder.max_lag_at_s
             info["error"] = repr(self.recorder.error) if self.recorder.error else None
         if self.bus is not None:
-            stats = getattr(self.bus, "stats", None)
-            if stats is not None:
-                info["receive_gaps"] = stats.receive_gaps
+            lost = self.lost_frames()
+            if lost is not None:
+                info["receive_gaps"] = lost
             self.bus.shutdown()
         return info
 

@@ -27,14 +27,14 @@ import numpy as np
 from dbc import AxisSpec, MachineDescription, contract_for
 from dbc.codec import FrameCodec
 from tools.log_io import read_log
-from transports.clock import enter_realtime
+from transports.clock import LISTENER_PRIORITY, enter_realtime
 
 Predicate = Callable[[can.Message], bool]
 
 MOVING_MM_S: Final = 5.0
 VELOCITY_SPAN_S: Final = 0.02
 HISTORY_FRAMES: Final = 20_000
-RECORDER_PRIORITY: Final = 10
+RECORDER_PRIORITY: Final = LISTENER_PRIORITY
 WRITER_PRIORITY: Final = 5
 RECEIVE_POLL_S: Final = 0.05
 WRITE_POLL_S: Final = 0.05
@@ -49,7 +49,8 @@ MIN_PLATEAU_FRACTION: Final = 0.3
 
 class BusRecorder:
     """Records every frame of ``bus`` with ``writers`` (python-can listeners such as
-    ``can.Logger``) from two background threads.
+    ``can.Logger``) from two background threads, and hands each frame to ``listeners`` too
+    (in-memory consumers: a HIL rig's bus model), which need no socket of their own.
 
     The receive thread only drains the socket (at a real-time priority where permitted) into
     a queue and serves :meth:`wait_for`; the write thread hands the frames to the writers, so
@@ -62,9 +63,11 @@ class BusRecorder:
     of its full collections stops every thread for tens of ms.
     """
 
-    def __init__(self, bus: can.BusABC, writers: list[can.Listener]) -> None:
+    def __init__(self, bus: can.BusABC, writers: list[can.Listener],
+                 listeners: Iterable[can.Listener] = ()) -> None:
         self.bus = bus
         self.writers = writers
+        self.listeners = tuple(listeners)
         self.frames = 0
         self.max_lag_s = 0.0
         self.max_lag_at_s = 0.0
@@ -163,7 +166,7 @@ class BusRecorder:
                 queued.notify()
 
     def _write(self) -> None:
-        queue, queued, writers = self._queue, self._queued, self.writers
+        queue, queued, writers, listeners = self._queue, self._queued, self.writers, self.listeners
         # Real-time too (below the receiver): preempted by ordinary load while it holds the
         # interpreter lock, this thread would stall the receiver with it.
         enter_realtime(WRITER_PRIORITY)
@@ -175,11 +178,17 @@ class BusRecorder:
                     done = self._received_all
                 while queue:
                     msg = queue.popleft()
-                    for writer in writers:
-                        writer.on_message_received(msg)
+                    try:
+                        for writer in writers:
+                            writer.on_message_received(msg)
+                    except OSError as exc:  # a full disk ends the writing, not the listening
+                        self.error = exc
+                        writers = []
+                    for listener in listeners:
+                        listener.on_message_received(msg)
                 if done and not queue:
                     return
-        except BaseException as exc:  # a full disk ends the writing
+        except BaseException as exc:  # anything else ends both
             self.error = exc
 
     def _notify(self, msg: can.Message) -> None:

@@ -19,6 +19,9 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 NS_PER_S = 1_000_000_000
+LISTENER_PRIORITY = 10
+"""SCHED_FIFO priority of a thread that only reads the bus (a recorder, a dashboard): above
+ordinary load, below the machine's processes (firmware 80, drives 70)."""
 HISTOGRAM_BINS = 20_001  # 1 µs bins over 0..20 ms; the last bin holds everything above
 
 
