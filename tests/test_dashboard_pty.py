@@ -32,6 +32,9 @@ HOME = "\x1b[H"
 LEAVE_ALTERNATE_SCREEN = "\x1b[?1049l"
 SHOW_CURSOR = "\x1b[?25h"
 TAIL_CHARS = 1 << 16
+QUIT_TIMEOUT_S = 60.0
+"""How long a quit (q, Ctrl-C) may take to end the program: on a host busy with other work a
+process can wait seconds for a CPU; a program that does not end at all still fails."""
 
 
 REFERENCE_RECEIVER = """
@@ -145,7 +148,19 @@ class Terminal:
             if code is not None:
                 self.pump(0.0)
                 return code
-        raise AssertionError(f"still running after {timeout_s} s; screen:\n{self.screen()}")
+        raise AssertionError(f"still running after {timeout_s} s; where its threads wait: "
+                             f"{self.waiting_in()}; screen:\n{self.screen()}")
+
+    def waiting_in(self) -> dict[str, str]:
+        """Each of the child's threads: its name and the kernel function it sleeps in."""
+        where = {}
+        for task in Path(f"/proc/{self.pid}/task").glob("*"):
+            try:
+                name = (task / "comm").read_text().strip()
+                where[f"{task.name} {name}"] = (task / "wchan").read_text().strip() or "running"
+            except OSError:  # the thread ended meanwhile
+                continue
+        return where
 
     def close(self) -> None:
         """Kill the child if it still runs and close the terminal."""
@@ -260,7 +275,7 @@ def _replay_into_dashboard(log: Path, env: dict[str, str], channel: str) -> str 
         assert frames - 3 <= shown + lost <= frames
         held_up_share = term.held_up_share()
         term.send(b"q")
-        assert term.wait_exit(10) == 0
+        assert term.wait_exit(QUIT_TIMEOUT_S) == 0
         tail = ANSI.sub("", term.output[term.output.rfind(LEAVE_ALTERNATE_SCREEN):])
         assert SHOW_CURSOR in term.output[term.output.rfind(HOME):]
         assert f"broach dashboard: {shown} frames from unixcan:{channel}" in tail
@@ -289,7 +304,7 @@ def test_the_replay_option_shows_a_log_without_a_bus(log: Path, env: dict[str, s
         assert "operation enabled" in screen
         assert f"{log.parent.name}/{log.name} · {frames} frames" in screen  # the path's end
         term.send(b"Q")
-        assert term.wait_exit(10) == 0
+        assert term.wait_exit(QUIT_TIMEOUT_S) == 0
     finally:
         term.close()
 
@@ -317,7 +332,7 @@ def test_at_80x24_a_fast_replay_ends_whole_and_finished(log: Path, env: dict[str
         assert re.search(r"\d Mbit/s", later)
         assert "operation enabled" in screen
         term.send(b"q")
-        assert term.wait_exit(10) == 0
+        assert term.wait_exit(QUIT_TIMEOUT_S) == 0
     finally:
         term.close()
 
@@ -326,7 +341,7 @@ def test_dashboard_quits_cleanly_on_ctrl_c(env: dict[str, str], channel: str) ->
     with dashboard(env, channel) as term:
         term.wait_for(lambda s: "BUS SILENT" in s, 60, "the first screen")
         term.send(b"\x03")
-        assert term.wait_exit(10) == 0
+        assert term.wait_exit(QUIT_TIMEOUT_S) == 0
         assert LEAVE_ALTERNATE_SCREEN in term.output
         assert "broach dashboard: 0 frames" in ANSI.sub("", term.output)
 
