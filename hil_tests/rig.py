@@ -47,6 +47,9 @@ FIRST_FRAMES_KEPT = 600_000
 bring-up, homing from anywhere in the stroke included (the firmware's timeouts, 92.5 s, at
 about 6 frames per ms)."""
 CHECK_EVERY_CYCLES = 10
+LAST_FRAMES_S = 2.0
+"""How long a listening rig still waits once the machine has ended: its recorder hands
+frames over in batches, and a busy host delays them."""
 
 
 def bring_up_s(config: FirmwareConfig | None = None,
@@ -340,14 +343,25 @@ class ListeningRig(Rig):
         """Monotonic wall time, s."""
         return time.monotonic()
 
+    def machine_ended(self) -> bool:
+        """Whether the machine stopped for good (its firmware process ended): nothing a test
+        waits for can come after that."""
+        return False
+
     def run_until(self, predicate: Callable[[Rig], bool], timeout_s: float) -> bool:
-        """Wait, woken by frames, until the predicate holds or the wall time is up."""
+        """Wait, woken by frames, until the predicate holds or the wall time is up; once the
+        machine has ended, only as long as its last frames take to arrive."""
         deadline = time.monotonic() + timeout_s
+        ended = False
         with self._changed:
             while True:
                 if predicate(self):
                     return True
-                remaining = deadline - time.monotonic()
+                now = time.monotonic()
+                if not ended and self.machine_ended():
+                    ended = True
+                    deadline = min(deadline, now + LAST_FRAMES_S)
+                remaining = deadline - now
                 if remaining <= 0:
                     return False
                 self._changed.wait(min(remaining, 0.1))

@@ -48,6 +48,10 @@ class SessionRig(ListeningRig):
         """Send on the session's bus."""
         self.session.send(msg)
 
+    def machine_ended(self) -> bool:
+        """The session's firmware process has ended (done, faulted, or killed)."""
+        return self.session.group.exit_codes().get("firmware") is not None
+
     def lost_frames(self) -> int | None:
         """Frames the session's recorder (this rig's source) did not receive, where the bus
         counts them (``unixcan``); None where it cannot tell."""
