@@ -63,6 +63,19 @@ def bring_up_s(config: FirmwareConfig | None = None,
     return cycles * machine.bus.period_s
 
 
+STARVED = "host starved: "
+"""How a reason to skip begins when the session's own figures say the host held it up."""
+
+
+def session_faults(session: dict[str, Any]) -> str:
+    """What a wall-clock session reported when it ended: its faults and the longest stalls
+    of its processes (from its ``close()`` summary)."""
+    faults = "; ".join(session.get("faults") or []) or "no fault reported"
+    stalls = session.get("host_stalls") or {}
+    shown = ", ".join(f"{name} {ms:.1f}" for name, ms in stalls.items() if ms is not None)
+    return f"{faults}; {shown}" if shown else faults
+
+
 class RigUnsupported(Exception):  # noqa: N818 - a reason to skip, not an error
     """The target cannot do what the test needs (the message says why)."""
 

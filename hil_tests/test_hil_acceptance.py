@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
-from typing import Any
 
 import pytest
 
 from hil_tests.measure import CycleMeter
-from hil_tests.rig import Rig, RigSpec, bring_up_s
+from hil_tests.rig import STARVED, Rig, RigSpec, bring_up_s, session_faults
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
 from tools.realtime_summary import host_starved
@@ -17,7 +16,6 @@ from tools.realtime_summary import host_starved
 CYCLES = 2
 CYCLES_S = 90.0  # the CYCLES machine cycles, 24 s each, with room
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
-STARVED = "host starved: "
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
 # shared 2-core VM here: 0.4-0.6 % missed deadlines, stalls of up to tens of ms) a missed
 # cycle holds the last torque for a period, which shows in the peak error and the
@@ -54,14 +52,6 @@ def _cycles_done(meter: CycleMeter) -> Callable[[Rig], bool]:
                         and meter.step_counts().get(meter.cycle_steps[-1], 0) >= CYCLES)
 
 
-def _session_faults(session: dict[str, Any]) -> str:
-    """What a session reported when it ended: its faults and the longest stalls."""
-    faults = "; ".join(session.get("faults") or []) or "no fault reported"
-    stalls = session.get("host_stalls") or {}
-    shown = ", ".join(f"{name} {ms:.1f}" for name, ms in stalls.items() if ms is not None)
-    return f"{faults}; {shown}" if shown else faults
-
-
 @pytest.fixture
 def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
     """One run of the machine cycles per module, shared by its tests (also when it failed)."""
@@ -86,12 +76,12 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
         if done:
             _RUN["run"] = meter
             if rig.target != "lockstep" and host_starved(session := rig.close()):
-                _STARVED_BY["run"] = _session_faults(session)
+                _STARVED_BY["run"] = session_faults(session)
             break
         report = rig.describe()
         session = rig.close()
         starved = rig.target != "lockstep" and host_starved(session)
-        why = _session_faults(session)
+        why = session_faults(session)
         if starved and attempt < ATTEMPTS:
             warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
                           f"session ({why}); running it again", stacklevel=1)

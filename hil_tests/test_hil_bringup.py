@@ -26,9 +26,10 @@ from dbc.cia301 import (
 )
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
-from hil_tests.rig import Rig, bring_up_s
+from hil_tests.rig import STARVED, Rig, bring_up_s, session_faults
 from tools.bench import BenchOptions
 from tools.dashboard_types import DriveView
+from tools.realtime_summary import host_starved
 
 
 def _running(rig: Rig) -> bool:
@@ -78,8 +79,18 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
         if "boot" in _BOOT:
             break
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
-        assert rig.run_until(_running, timeout_s=rig.bring_up_s()), (
-            "the machine cycle never started")
+        if not rig.run_until(_running, timeout_s=rig.bring_up_s()):
+            report = rig.describe()
+            session = rig.close()
+            starved = rig.target != "lockstep" and host_starved(session)
+            why = session_faults(session)
+            if starved and attempt < ATTEMPTS:
+                warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
+                              f"session ({why}); running it again", stacklevel=1)
+                continue
+            _BOOT["boot"] = (f"{STARVED if starved else ''}the machine cycle never started "
+                             f"({why})\n{report}")
+            break
         lost = rig.lost_frames()
         if lost:  # every test here reads the whole bring-up: a gap would fail it wrongly
             if attempt < ATTEMPTS:
@@ -88,7 +99,7 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
                               "running it again", stacklevel=1)
                 rig.close()
                 continue
-            _BOOT["boot"] = (f"this process lost frames of the bring-up in each of "
+            _BOOT["boot"] = (f"{STARVED}this process lost frames of the bring-up in each of "
                              f"{ATTEMPTS} attempts (its receive queue was full; {lost} "
                              "in the last)")
             break
@@ -99,8 +110,10 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
         assert reset is not None, "the firmware sent no NMT reset node"
         _BOOT["boot"] = Boot(rig.machine, frames[reset:], {n: rig.drive(n) for n in nodes})
     boot = _BOOT["boot"]
+    if isinstance(boot, str) and boot.startswith(STARVED):
+        pytest.skip(boot.splitlines()[0])
     if isinstance(boot, str):
-        pytest.skip(f"host starved: {boot}")
+        pytest.fail(boot)
     return boot
 
 
