@@ -64,6 +64,10 @@ class Terminal:
         if pid == 0:  # the child: size its terminal and become the program
             try:
                 fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", rows, columns, 0, 0))
+                # as a shell starts a job in a terminal: Ctrl-C and Ctrl-\ act, even when this
+                # test run was started in the background (which ignores SIGINT and SIGQUIT)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                signal.signal(signal.SIGQUIT, signal.SIG_DFL)
                 os.execve(sys.executable, [sys.executable, *argv], env)
             finally:
                 os._exit(127)

@@ -131,6 +131,12 @@ def _runner(channel: str, options: RealtimeOptions) -> tuple[RealtimeRunner, can
     return RealtimeRunner(bus, config=FirmwareConfig(), options=options), bus
 
 
+HOST_STALL_TOLERANT = 1_000_000
+"""Missed deadlines in a row a test's loop takes without faulting: these tests check what the
+loop counts and how it stops, not the overrun policy (tested on its own), and a busy host
+(SCHED_OTHER here) can hold a loop up for tens of periods."""
+
+
 def _held_up(report: RealtimeReport) -> bool:
     """The run's own counters show the host held the loop up beyond what the wall-clock
     checks allow: more than one slot in ten skipped (the loop kept from running for more than
@@ -148,7 +154,8 @@ def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
     a run that was held up runs again, at most ``ATTEMPTS`` times."""
     for attempt in range(1, ATTEMPTS + 1):
         options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
-                                  max_duration_ns=300_000_000, stop_linger_ns=0)
+                                  max_duration_ns=300_000_000, stop_linger_ns=0,
+                                  max_consecutive_overruns=HOST_STALL_TOLERANT)
         runner, bus = _runner(f"{virtual_channel}-{attempt}", options)
         watcher = can.Bus(interface="virtual", channel=f"{virtual_channel}-{attempt}")
         try:
@@ -235,7 +242,8 @@ def test_the_loop_can_run_through_a_fault_until_its_duration(virtual_channel: st
 
 def test_a_stop_request_ends_the_run_after_an_emergency_stop(virtual_channel: str) -> None:
     options = RealtimeOptions(priority=None, cpu_latency_us=None, lock_memory=False,
-                              stop_linger_ns=10_000_000, max_duration_ns=5_000_000_000)
+                              stop_linger_ns=10_000_000, max_duration_ns=5_000_000_000,
+                              max_consecutive_overruns=HOST_STALL_TOLERANT)
     runner, bus = _runner(virtual_channel, options)
     runner.request("estop")
     try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +19,10 @@ from tools.log_io import load_log
 from tools.replay import replay
 
 RECEIVE_TIMEOUT_S = 30.0
+ATTEMPTS = 3
+HELD_UP_S = 0.01
+"""A player thread that waited this long for a CPU during a 0.4 s replay was held up by the
+host: its timing says nothing about the pacing."""
 
 
 @pytest.fixture(scope="module")
@@ -73,28 +78,65 @@ def _same_frames(got: list[can.Message], want: list[can.Message]) -> None:
         assert bytes(received.data) == bytes(recorded.data)
 
 
-def _play(frames: list[can.Message], channel: str, pacing: str,
-          loops: int = 1) -> threading.Thread:
-    def run() -> None:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            replay(frames, bus, pacing=pacing, loops=loops)
+def _cpu_wait_s() -> float | None:
+    """How long the calling thread has waited, ready to run, for a CPU (the kernel's
+    run-queue wait, ``/proc/thread-self/schedstat``); None where the kernel does not say."""
+    try:
+        return int(Path("/proc/thread-self/schedstat").read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return None
 
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    return thread
+
+class _Player(threading.Thread):
+    """Replays frames on a channel; knows how long the host kept it waiting for a CPU."""
+
+    def __init__(self, frames: list[can.Message], channel: str, pacing: str,
+                 loops: int) -> None:
+        super().__init__(daemon=True)
+        self.frames, self.channel, self.pacing, self.loops = frames, channel, pacing, loops
+        self.held_up_s: float | None = None
+
+    def run(self) -> None:
+        with can.Bus(interface="virtual", channel=self.channel) as bus:
+            before_s = _cpu_wait_s()
+            replay(self.frames, bus, pacing=self.pacing, loops=self.loops)
+            after_s = _cpu_wait_s()
+        if before_s is not None and after_s is not None:
+            self.held_up_s = after_s - before_s
+
+
+def _play(frames: list[can.Message], channel: str, pacing: str,
+          loops: int = 1) -> _Player:
+    player = _Player(frames, channel, pacing, loops)
+    player.start()
+    return player
 
 
 @pytest.mark.parametrize("pacing", ["realtime", "precise"])
 def test_realtime_replay_keeps_order_data_and_timing(
         excerpt: Path, receiver: can.BusABC, virtual_channel: str, pacing: str) -> None:
+    """Frames, order and data in every run; the timing on a run the host did not hold up
+    (the player thread's own wait for a CPU says so), which runs again at most
+    ``ATTEMPTS`` times."""
     recorded = load_log(excerpt)
-    player = _play(recorded, virtual_channel, pacing)
-    got = _receive(receiver, len(recorded))
-    player.join(RECEIVE_TIMEOUT_S)
-    _same_frames(got, recorded)
     want_s = np.array([m.timestamp for m in recorded]) - recorded[0].timestamp
-    got_s = np.array([m.timestamp for m in got]) - got[0].timestamp
-    error_s = np.abs(got_s - want_s)
+    for attempt in range(1, ATTEMPTS + 1):
+        player = _play(recorded, virtual_channel, pacing)
+        got = _receive(receiver, len(recorded))
+        player.join(RECEIVE_TIMEOUT_S)
+        _same_frames(got, recorded)
+        got_s = np.array([m.timestamp for m in got]) - got[0].timestamp
+        error_s = np.abs(got_s - want_s)
+        timed = (got_s[-1] == pytest.approx(want_s[-1], abs=0.02)
+                 and float(np.median(error_s)) < 0.002 and float(np.max(error_s)) < 0.05)
+        held_up_s = player.held_up_s
+        if timed or held_up_s is None or held_up_s < HELD_UP_S:
+            break
+        warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the player waited {held_up_s:.3f} s "
+                      "for a CPU; running it again", stacklevel=1)
+    else:
+        pytest.skip(f"the host kept the player from a CPU in all {ATTEMPTS} attempts "
+                    f"({held_up_s:.3f} s in the last)")
     assert got_s[-1] == pytest.approx(want_s[-1], abs=0.02)
     assert float(np.median(error_s)) < 0.002
     assert float(np.max(error_s)) < 0.05
