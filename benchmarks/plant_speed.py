@@ -30,7 +30,7 @@ def _cutting_model(substep_s: float) -> AxisModel:
 def _rewind(model: AxisModel) -> None:
     """Puts the ram back at 0.2 m moving up at cutting speed."""
     r = model.params.screw_ratio_m_rad
-    stretch = (model.params.weight_n + 75e3) / model.params.stiffness_n_m
+    stretch = (model.params.weight_n + 75e3) / model.params.stiffness_at_n_m(0.2)
     model.set_state(
         motor_angle_rad=(0.2 + stretch) / r,
         motor_speed_rad_s=0.1 / r,

@@ -49,7 +49,10 @@ class DriveConfig:
         speed_loop_bandwidth_hz: bandwidth of the drive's internal speed loop.
         position_loop_gain_1_s: proportional gain of the internal position loop (CSP, holds).
         i2t_warning: I²t load (1 = continuous rating reached) that sets the warning bit;
-            an I²t fault can be reset only below it.
+            an I²t fault can be reset only below it, and a foldback ends below it.
+        i2t_foldback: I²t load at which the drive folds its torque limit back to the motor's
+            continuous (S1) torque at the present speed, until the load is below
+            ``i2t_warning`` again; at ``i2t_fault`` or above: no foldback.
         i2t_fault: I²t load that faults the drive (EMCY 0x2310).
         software_limits_m: 0x607D:1 / 0x607D:2 defaults, load positions.
         negative_limit_switch_m: load position at and below which 0x60FD bit 0 is on.
@@ -99,6 +102,7 @@ class DriveConfig:
     speed_loop_bandwidth_hz: float = 40.0
     position_loop_gain_1_s: float = 60.0
     i2t_warning: float = 0.9
+    i2t_foldback: float = 0.95
     i2t_fault: float = 1.0
     software_limits_m: tuple[float, float] = (-0.002, 1.237)
     negative_limit_switch_m: float = -0.0035
@@ -151,6 +155,9 @@ class DriveConfig:
             raise DriveConfigError(
                 f"i2t_fault ({self.i2t_fault}) must be above i2t_warning ({self.i2t_warning})"
             )
+        if not self.i2t_foldback > self.i2t_warning:
+            raise DriveConfigError(f"i2t_foldback ({self.i2t_foldback}) must be above "
+                                   f"i2t_warning ({self.i2t_warning})")
         if not self.sync_loss_factor >= 1.5:
             raise DriveConfigError(f"sync_loss_factor must be >= 1.5, got {self.sync_loss_factor}")
         if not self.overspeed_factor > 1.0:
@@ -219,7 +226,8 @@ class DriveConfig:
 
 
 def main_drive_config(cutting: CuttingLoad | None = None, node_id: int = 1) -> DriveConfig:
-    """The 14 kW main-axis drive: 75 N·m rated, 215 N·m peak, 5:1 gear, 25 mm lead.
+    """The 14 kW main-axis drive: 75 N·m rated (0x6076, S1 up to 1783 rpm, 14 kW above),
+    215 N·m peak, 5:1 gear, 25 mm lead.
 
     Switches (E): limit switches 3.5 mm outside the 0..1235 mm stroke, inside the stop blocks
     at -5 / 1240 mm; software limits 2 mm outside the stroke; a home cam on the bottom 10 mm.

@@ -3,6 +3,10 @@
 One call runs the loops of :mod:`drive_emulator.loops` over a whole span of substeps, the PI
 update every ``SPEED_LOOP_SUBSTEPS`` substeps and one plant kernel call in between, exactly
 as the Python loop does; the loop state travels in one float64 vector (``L_*`` layout).
+
+numba's disk cache of :func:`loops_kernel` is keyed on this file alone, yet it compiles the
+plant kernel in: a change to :mod:`drive_emulator.plant.kernel` must come with a new
+``PLANT_KERNEL_REVISION`` here, or a drive's loops keep running the cached old plant.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from drive_emulator.plant import kernel as kn
 from drive_emulator.plant.kernel import FloatArray, jit
 
 SPEED_LOOP_SUBSTEPS = 2
+PLANT_KERNEL_REVISION = 2  # 2: stiffness K(x) of the nut position, I²t on the S1 torque
 
 # Loop vector: parameters, then states the kernel updates.
 L_POSITION_MODE = 0  # 1.0: position loop, 0.0: speed loop

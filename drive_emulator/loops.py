@@ -193,6 +193,7 @@ class MotionLoops:
         loop[lk.L_SPEED_REFERENCE] = self.speed_reference_rad_s
         loop[lk.L_ELAPSED] = self._elapsed_s
         loop[lk.L_DEMAND] = self.demand_inc
+        model.update_payload()
         state, params, teeth, extra_n = model.kernel_inputs()
         lk.loops_kernel(loop, state, params, teeth, extra_n, substeps, brake_engaged)
         (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,

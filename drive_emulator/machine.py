@@ -8,6 +8,13 @@ motor and switches (on the 4 kW product unless the identity names another). The 
 product (its EDS) and the power-on position are the description's; an emulated drive's
 factor group is its own mechanics, and the emulator refuses a description that says otherwise
 (the master would refuse that drive too).
+
+The broach (35.4 kg, P) is handed over between the lift and the ram (:class:`PayloadHandover`)
+where the description's cycle has an ``engage`` and a ``retrieve`` step and both a ``main``
+cutting axis and a ``lift`` axis: it rides on the lift until the ram's pulling head engages it
+(both axes where they stand in the ``engage`` step), then on the ram until the lift's
+retrieving head takes it back (both where they stand in ``retrieve``). Without a lift (the
+main stroke alone) the broach stays in the pulling head: the ram carries it throughout.
 """
 
 from __future__ import annotations
@@ -25,10 +32,12 @@ from drive_emulator.config import (
 )
 from drive_emulator.errors import DriveConfigError
 from drive_emulator.plant import (
+    BROACH_KG,
     AxisParams,
     BroachParams,
     CuttingLoad,
     MotorParams,
+    PayloadHandover,
     PlantVariation,
     WorkpieceParams,
 )
@@ -37,15 +46,25 @@ SWITCH_INSIDE_STOP_M = 0.0015  # generic plant: limit switches this far inside t
 SOFT_INSIDE_LIMIT_M = 0.001  # generic plant: the drive's own limits inside the firmware's
 GENERIC_MODE_RAD_S = 1500.0  # E: screw and end stops as stiff as the 10 kHz integration allows
 GENERIC_DAMPING_RATIO = 0.05  # E
+ENGAGE_STEP, RETRIEVE_STEP = "engage", "retrieve"
+HANDOVER_TOLERANCE_M = 0.001  # E: both heads within 1 mm of where the cycle brings them
 
 
 def workpiece(seed: int, material_factor: float = 1.0,
-              tooth_scatter: float | None = None) -> CuttingLoad:
-    """The part the cutting axis broaches: the paper's broach, seeded per-tooth scatter."""
+              tooth_scatter: float | None = None,
+              engage_ramp_m: float | None = None) -> CuttingLoad:
+    """The part the cutting axis broaches: the paper's broach, seeded per-tooth scatter.
+
+    ``engage_ramp_m`` calibrates the length over which a tooth's force builds up (None: the
+    default of :class:`BroachParams`, docs/plant.md gives its sensitivity).
+    """
     part = WorkpieceParams(material_factor=material_factor)
     if tooth_scatter is not None:
         part = replace(part, tooth_scatter=tooth_scatter)
-    return CuttingLoad(BroachParams(), part, seed=seed)
+    broach = BroachParams()
+    if engage_ramp_m is not None:
+        broach = replace(broach, engage_ramp_m=engage_ramp_m)
+    return CuttingLoad(broach, part, seed=seed)
 
 
 def drive_configs(machine: MachineDescription, cutting: CuttingLoad | None = None,
@@ -69,6 +88,43 @@ def drive_configs(machine: MachineDescription, cutting: CuttingLoad | None = Non
         if axis.cutting and plant is not None:
             config = replace(config, axis=plant.apply(config.axis))
         configs.append(config)
+    return _with_broach_handover(machine, configs)
+
+
+def positions_in_step(machine: MachineDescription, step: str) -> dict[str, float]:
+    """Where each axis stands in ``step`` once its move there (if any) is done."""
+    order = [spec.name for spec in machine.cycle.steps]
+    index = order.index(step)
+    positions = {}
+    for axis in machine.axes:
+        position_m = axis.park_m
+        for move in axis.moves:
+            if order.index(move.step) <= index:
+                position_m = move.to_m
+        positions[axis.name] = position_m
+    return positions
+
+
+def _with_broach_handover(machine: MachineDescription,
+                          configs: list[DriveConfig]) -> tuple[DriveConfig, ...]:
+    """The configs with the broach handed over between ram and lift (module docstring)."""
+    steps = {spec.name for spec in machine.cycle.steps}
+    ram = next((i for i, axis in enumerate(machine.axes)
+                if axis.cutting and axis.emulation.plant == "main"), None)
+    lift = next((i for i, axis in enumerate(machine.axes) if axis.emulation.plant == "lift"),
+                None)
+    if ram is None or lift is None or not {ENGAGE_STEP, RETRIEVE_STEP} <= steps:
+        return tuple(configs)
+    names = machine.axes[ram].name, machine.axes[lift].name
+    engage = positions_in_step(machine, ENGAGE_STEP)
+    retrieve = positions_in_step(machine, RETRIEVE_STEP)
+    handover = PayloadHandover(BROACH_KG, (engage[names[0]], engage[names[1]]),
+                               (retrieve[names[0]], retrieve[names[1]]),
+                               tolerance_m=HANDOVER_TOLERANCE_M)
+    for index, side in ((ram, handover.puller), (lift, handover.retriever)):
+        axis = configs[index].axis
+        configs[index] = replace(configs[index], axis=replace(
+            axis, moving_mass_kg=axis.moving_mass_kg - BROACH_KG, payload=side))
     return tuple(configs)
 
 

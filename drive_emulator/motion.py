@@ -5,7 +5,8 @@ to the current loop; velocity (CSV, 0x60FF + 0x60B1) runs the speed loop; positi
 0x607A) runs the position loop with velocity and acceleration feed-forward from the setpoint
 differences; homing runs :mod:`drive_emulator.homing`. Software limits (0x607D) and limit
 switches stop motion past them in every mode and set the internal-limit bit. Halt (bit 8)
-stops on the slow-down ramp (0x6084).
+stops on the slow-down ramp (0x6084). The torque limit is 0x6072 within the motor's peak
+torque–speed envelope, and its continuous (S1) torque while the I²t supervision folds it back.
 
 Quick stop (0x605A) and fault reaction (0x605E) stop on the slow-down ramp (options 1, 5),
 the quick-stop ramp 0x6085 (2, 6) or at the torque limit (3, 4, 7, 8); option 0 disables at
@@ -107,6 +108,8 @@ class MotionControl:
         limit_nm = values[_MAX_TORQUE] * self._nm_per_permille
         if speed > self._corner_rad_s or speed < -self._corner_rad_s:
             limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed))
+        if drive.supervisor.foldback:  # I²t: held to the continuous (S1) torque
+            limit_nm = min(limit_nm, self._motor.continuous_torque_nm(speed))
         loops.limit_nm = limit_nm
         device = drive.device
         state = device.state

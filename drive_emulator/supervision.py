@@ -4,8 +4,11 @@ Each one raises a fault (EMCY, 0x603F, 0x1001, 0x1003 and the fault reaction of 
 
 * over-speed: motor speed above ``overspeed_factor`` x 0x6080 (0x8400);
 * encoder plausibility: a position step between two cycles no motor could make (0x7305);
-* I²t: the motor's I²t load above ``i2t_fault`` (0x2310; the warning bit from
-  ``i2t_warning``, and the fault can be reset only once the load is below it again);
+* I²t, on the motor's continuous (S1) torque: the warning bit above ``i2t_warning``; at
+  ``i2t_foldback`` the torque limit folds back to the S1 torque at the present speed (as a
+  real drive limits its current to the continuous current) until the load is below the
+  warning level again, so a long demand above S1 is held at S1 instead of tripping; at
+  ``i2t_fault`` the fault 0x2310 (reset only once the load is below the warning level);
 * motor blocked: at the torque limit and (nearly) standing still, below 2 % of 0x6080, for
   ``stall_time_ms`` (0x7121);
 * following error (CSP): beyond 0x6065 for longer than 0x6066 ms (0x8611, statusword bit 13).
@@ -41,6 +44,7 @@ class Supervisor:
         config = drive.config
         self._i2t_warning = config.i2t_warning
         self._i2t_fault = config.i2t_fault
+        self._i2t_foldback = config.i2t_foldback
         self._overspeed_factor = config.overspeed_factor
         self._stall_ns = config.stall_time_ms * 1_000_000
         self._jump_factor = config.encoder_jump_factor
@@ -62,6 +66,7 @@ class Supervisor:
     def reset(self) -> None:
         """Power-on: nothing counted."""
         self.warning = False
+        self.foldback = False
         self.following_error = False
         self._following_ns = 0
         self._stalled_ns = 0
@@ -90,11 +95,13 @@ class Supervisor:
         i2t = drive.model.i2t_load
         if i2t > self._i2t_warning:
             self.warning = True
+            if i2t >= self._i2t_foldback:
+                self.foldback = True
             if i2t >= self._i2t_fault:
                 drive.fault(EMCY_I2T, f"I²t load {i2t:.2f} above {self._i2t_fault:g}",
                             present=True)
         elif self.warning:
-            self.warning = False
+            self.warning = self.foldback = False
             if drive.errors.is_present(EMCY_I2T):
                 drive.errors.cause_gone(EMCY_I2T)
         powered = drive.stage.follows

@@ -7,6 +7,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import replace
 
+import can
 import pytest
 from drive_rig import DriveRig
 
@@ -272,3 +273,46 @@ def test_detach_gives_the_drive_its_bus_back(rig: DriveRig) -> None:
     injector.detach()
     assert rig.drive.bus is bus and rig.drive.injector is None
     assert rig.read(0x1000) == 0x00020192
+
+
+def test_i2t_folds_a_long_demand_back_to_the_s1_torque_instead_of_tripping(
+        channel: str) -> None:
+    # a fast-heating motor (τ 5 s) reversing at ±120 mm/s every 150 ms: the speed loop asks
+    # for the peak torque in every reversal, ≈ 1.5 × the S1 torque RMS
+    config = main_drive_config()
+    motor = replace(config.axis.motor, thermal_time_constant_s=5.0)
+    config = replace(config, axis=replace(config.axis, motor=motor), start_position_m=0.3)
+    rig = DriveRig(channel, config, master_heartbeat_ms=100)
+    try:
+        rig.configure()
+        rig.enable(9)
+        drive, s1_nm = rig.drive, motor.continuous_torque_nm(0.0)
+        peak_nm = folded_nm = 0.0
+        highest_i2t, folded_cycles, warned, reversals = 0.0, 0, False, 0
+        frames: list[can.Message] = []
+        for half_period in range(60):  # 9 s
+            velocity_inc_s = 24_000_000 if half_period % 2 == 0 else -24_000_000
+            for _ in range(150):
+                folded = drive.supervisor.foldback  # the limit of the period about to run
+                frames += rig.step(rpdo=rig.rpdo3(CMD_ENABLE_OPERATION, velocity_inc_s))
+                torque_nm = abs(drive.model.motor_torque_nm)
+                highest_i2t = max(highest_i2t, drive.model.i2t_load)
+                warned = warned or bool(rig.statusword() & SW_WARNING)
+                if folded and drive.supervisor.foldback:
+                    folded_cycles += 1
+                    folded_nm = max(folded_nm, torque_nm)
+                else:
+                    peak_nm = max(peak_nm, torque_nm)
+            reversals += (drive.model.motor_speed_rad_s > 0) == (velocity_inc_s > 0)
+        assert peak_nm > 2.5 * s1_nm  # the peak envelope before the I²t limit
+        assert highest_i2t >= config.i2t_foldback and warned
+        assert folded_cycles > 1000
+        # folded back to S1 (75 N·m below 1783 rpm); the current loop's lag (0.16 ms) leaves
+        # 0.2 % of the step from the peak after the first folded period
+        assert s1_nm - 1.0 < folded_nm <= s1_nm + 0.5
+        assert highest_i2t < config.i2t_fault
+        assert rig.emcy(frames) == []  # no I²t fault: the drive limits instead
+        assert rig.state() is PowerState.OPERATION_ENABLED
+        assert reversals == 60  # and the axis still follows every reversal
+    finally:
+        rig.close()

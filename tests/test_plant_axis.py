@@ -105,7 +105,7 @@ def test_main_axis_derived_values() -> None:
     assert params.efficiency_driving == pytest.approx(0.855)
     assert params.efficiency_backdriven == pytest.approx(0.8)
     assert params.holding_torque_nm == pytest.approx(8.55, abs=0.01)
-    assert 116.0 < params.locked_mode_hz < 117.0
+    assert 116.0 < params.locked_mode_hz(0.44) < 117.0
     model = AxisModel(params, position_m=0.3)
     assert model.screw_force_n == pytest.approx(params.weight_n)
     assert model.velocity_m_s == 0.0
@@ -122,7 +122,7 @@ def test_axial_mode_frequency_and_damping() -> None:
 
 
 def test_axial_mode_with_the_motor_free() -> None:
-    # held by torque inside the screw's hold band, the motor takes part: ≈ 117.5 Hz
+    # held by torque inside the screw's hold band, the motor takes part: ≈ 119.3 Hz at 0.5 m
     params = _frictionless(main_axis_params())
     r = params.screw_ratio_m_rad
     torque_nm = (
@@ -143,7 +143,8 @@ def test_axial_mode_with_the_motor_free() -> None:
         stretch[i] = model.position_m - r * model.motor_angle_rad + (r * angle - 0.5)
     assert model.motor_angle_rad != angle
     frequency_hz, zeta = _mode(stretch, SUBSTEP_S, cycles=4)
-    assert 117.0 < frequency_hz < 118.5
+    assert frequency_hz == pytest.approx(params.free_mode_hz(0.5), abs=0.5)
+    assert frequency_hz > params.locked_mode_hz(0.5) + 0.8
     assert zeta == pytest.approx(0.03, abs=0.003)
 
 
@@ -151,7 +152,7 @@ def test_lift_axial_mode() -> None:
     params = lift_axis_params()
     deviation, sample_s = _pluck(params, 40e-6, 0.1)
     frequency_hz, zeta = _mode(deviation, sample_s, cycles=4)
-    assert frequency_hz == pytest.approx(params.locked_mode_hz, rel=0.01)
+    assert frequency_hz == pytest.approx(params.locked_mode_hz(0.5), rel=0.01)
     assert 150.0 < frequency_hz < 170.0
     assert 0.03 < zeta < 0.04  # guide friction adds to the viscous 0.03 at this amplitude
     viscous_only, _ = _pluck(_frictionless(params), 40e-6, 0.1)
@@ -271,7 +272,9 @@ def test_end_stops_stop_the_ram() -> None:
     assert -0.2 < up.motor_speed_rad_s * r < 0.0
     pushing = AxisModel(params, position_m=1.235)
     highest = float(np.max(_run(pushing, 215.0, 0.5)))
-    assert highest < params.travel_max_m + 1e-3
+    # the motor's ≈ 1.3 kJ after a 5 mm run at peak torque; the screw, stiffest at the top
+    # (docs/plant.md), passes close to half of it to the stop block
+    assert highest < params.travel_max_m + 1.5e-3
     assert abs(pushing.velocity_m_s) < 1e-3
 
 
@@ -284,7 +287,7 @@ def _energy_j(model: AxisModel) -> float:
     return (
         0.5 * params.motor_side_inertia_kgm2 * model.motor_speed_rad_s**2
         + 0.5 * params.moving_mass_kg * model.velocity_m_s**2
-        + 0.5 * params.stiffness_n_m * stretch**2
+        + 0.5 * params.stiffness_at_n_m(x) * stretch**2
         + params.weight_n * x
         + 0.5 * params.end_stop_stiffness_n_m * penetration**2
     )

@@ -11,7 +11,9 @@ from drive_emulator.plant.cutting import (
     nominal_tooth_forces_n,
     tooth_forces_n,
 )
+from drive_emulator.plant.handover import PayloadHandover, PayloadSide
 from drive_emulator.plant.params import (
+    BROACH_KG,
     AxisParams,
     BroachParams,
     MotorParams,
@@ -24,12 +26,15 @@ from drive_emulator.plant.params import (
 from drive_emulator.plant.variation import PlantVariation
 
 __all__ = [
+    "BROACH_KG",
     "MAX_SUBSTEP_S",
     "AxisModel",
     "AxisParams",
     "BroachParams",
     "CuttingLoad",
     "MotorParams",
+    "PayloadHandover",
+    "PayloadSide",
     "PlantError",
     "PlantParameterError",
     "PlantVariation",

@@ -1,7 +1,10 @@
 """One axis of the plant: motor, current loop, gear, elastic ball screw and moving mass.
 
 DESIGN §5, integrated at a fixed substep by the numba kernels of
-:mod:`drive_emulator.plant.kernel`, one kernel call per :meth:`AxisModel.advance`.
+:mod:`drive_emulator.plant.kernel`, one kernel call per :meth:`AxisModel.advance`. An axis
+that takes part in a payload handover (the broach between lift and ram, docs/plant.md)
+reports its position before every advance and moves its own mass plus the payload's while it
+holds it.
 """
 
 from __future__ import annotations
@@ -45,6 +48,13 @@ def pack_params(
     packed[kn.P_HALF_BACKLASH] = 0.5 * params.backlash_m
     packed[kn.P_MASS] = params.moving_mass_kg
     packed[kn.P_WEIGHT] = params.weight_n
+    packed[kn.P_INV_K] = 1.0 / params.stiffness_n_m
+    packed[kn.P_SHAFT_COMPLIANCE] = (
+        1.0 / params.shaft_rigidity_n if params.shaft_rigidity_n > 0.0 else 0.0
+    )
+    packed[kn.P_FIXED_X] = params.fixed_bearing_m
+    packed[kn.P_W_RATED] = motor.rated_speed_rad_s
+    packed[kn.P_P_RATED] = motor.rated_power_w
     packed[kn.P_TC] = params.coulomb_torque_nm
     packed[kn.P_TS] = params.static_torque_nm
     packed[kn.P_WS] = params.stribeck_speed_rad_s
@@ -63,6 +73,10 @@ def pack_params(
     packed[kn.P_BRAKE] = motor.brake_torque_nm
     packed[kn.P_T_RATED] = motor.rated_torque_nm
     packed[kn.P_I2T_DECAY] = math.exp(-substep_s / motor.thermal_time_constant_s)
+    if params.payload is not None and params.payload.carried:
+        mass = params.moving_mass_kg + params.payload.handover.mass_kg
+        packed[kn.P_MASS] = mass
+        packed[kn.P_WEIGHT] = mass * params.gravity_m_s2
     if cutting is None:
         packed[kn.P_CUT_PITCH] = 1.0
         packed[kn.P_CUT_RAMP] = 1.0
@@ -135,6 +149,8 @@ class AxisModel:
         self._packed = pack_params(params, self._substep_s)
         self._state = np.zeros(kn.STATE_SIZE, dtype=np.float64)
         self._substeps: dict[float, int] = {}
+        self._payload = params.payload
+        self._carrying = False if self._payload is None else self._payload.carried
         self.cutting = cutting
         self.reset(position_m)
 
@@ -162,6 +178,7 @@ class AxisModel:
         self._cutting = load
         self._teeth = _NO_TEETH if load is None else load.tooth_forces_n
         self._packed = pack_params(self._params, self._substep_s, load)
+        self._carry(self._carrying)
         kn.refresh_outputs(self._state, self._packed, self._teeth, self._extra_force_n())
 
     # -- state ---------------------------------------------------------------------------
@@ -180,8 +197,9 @@ class AxisModel:
                 f"position_m must be within the end stops [{params.travel_min_m:g}, "
                 f"{params.travel_max_m:g}] m of axis {params.name!r}, got {position_m!r}",
             )
-        stretch = params.weight_n / params.stiffness_n_m
-        if params.weight_n > 0.0:
+        weight_n = float(self._packed[kn.P_WEIGHT])
+        stretch = weight_n / params.stiffness_at_n_m(x)
+        if weight_n > 0.0:
             stretch += 0.5 * params.backlash_m
         self.set_state(
             motor_angle_rad=(x + stretch) / params.screw_ratio_m_rad,
@@ -214,6 +232,40 @@ class AxisModel:
         kn.refresh_outputs(state, self._packed, self._teeth, self._extra_force_n())
         state[kn.S_FC_PEAK] = state[kn.S_FC]
 
+    # -- payload handover ----------------------------------------------------------------
+
+    @property
+    def moving_mass_kg(self) -> float:
+        """Mass moving with the load now: the axis's own and a payload it holds."""
+        return float(self._packed[kn.P_MASS])
+
+    @property
+    def carries_payload(self) -> bool:
+        """The axis holds its handover's payload now (False without a handover)."""
+        return self._carrying
+
+    def update_payload(self) -> None:
+        """Reports the load position to the payload handover and takes the payload on or
+        off as it says (nothing without a handover); the advances call it first."""
+        payload = self._payload
+        if payload is None:
+            return
+        carrying = payload.report(float(self._state[kn.S_X]))
+        if carrying is not self._carrying:
+            self._carry(carrying)
+
+    def _carry(self, carrying: bool) -> None:
+        """Sets the moving mass and weight of the kernel to the axis with or without its
+        payload."""
+        self._carrying = carrying
+        payload = self._payload
+        if payload is None:
+            return
+        params = self._params
+        mass = params.moving_mass_kg + (payload.handover.mass_kg if carrying else 0.0)
+        self._packed[kn.P_MASS] = mass
+        self._packed[kn.P_WEIGHT] = mass * params.gravity_m_s2
+
     @property
     def state(self) -> FloatArray:
         """Copy of the state vector (layout: ``kernel.S_*``)."""
@@ -239,6 +291,8 @@ class AxisModel:
             raise PlantParameterError(
                 "torque_command_nm", f"torque_command_nm must be finite, got {torque_command_nm!r}"
             )
+        if self._payload is not None:
+            self.update_payload()
         cutting = self._cutting
         extra = 0.0 if cutting is None else cutting.extra_force_n
         kn.advance_kernel(
@@ -253,6 +307,8 @@ class AxisModel:
         Same as :meth:`advance` over ``substeps * substep_s``, without its argument checks:
         the caller passes a finite torque and a positive substep count.
         """
+        if self._payload is not None:
+            self.update_payload()
         cutting = self._cutting
         extra = 0.0 if cutting is None else cutting.extra_force_n
         kn.advance_kernel(

@@ -2,7 +2,9 @@
 
 Per tooth, the full-engagement force is ``Kw · kc(h) · b · h`` with ``kc(h) = kc1.1 · h^(−mc)``
 (h and b in mm, kc in N/mm²), times a seeded per-tooth scatter factor. The position and
-velocity dependence lives in the numba kernel :func:`cutting_force_n`.
+velocity dependence lives in the numba kernel :func:`cutting_force_n`; how steeply a tooth's
+force builds up is the calibration parameter ``BroachParams.engage_ramp_m`` (the tooth
+engagement ramp, its sensitivity in docs/plant.md).
 """
 
 from __future__ import annotations

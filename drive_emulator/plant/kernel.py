@@ -7,6 +7,10 @@ with ``numba.njit(cache=True)`` and no fastmath, so results are bit-reproducible
 Integration over one substep ``dt``, as two half steps of kick–drift–kick (velocity Verlet,
 second order in the positions):
 
+* screw stiffness ``K(x)`` follows the nut: ``1/K = 1/K_chain + |x_fixed − x|/(E·A)``,
+  evaluated at the positions of each kick (docs/plant.md);
+* I²t is filtered ``(Tm / T_S1(θ'))²``, the S1 envelope flat at the rated torque up to the
+  rated speed and at the rated power above;
 * current loop, every half step: the command is clamped to the torque–speed envelope at the
   present speed and the first-order lag is integrated exactly (``exp(−h/τ)``); the kick uses
   the lag's exact mean torque over the half step;
@@ -89,7 +93,12 @@ P_CUT_PITCH = 29  # tooth pitch, m
 P_CUT_LENGTH = 30  # length of cut, m
 P_CUT_RAMP = 31  # engagement ramp, m
 P_CUT_ONSET = 32  # onset speed, m/s
-PARAM_SIZE = 33
+P_INV_K = 33  # compliance of the axial chain without the shaft, 1/P_K, m/N
+P_SHAFT_COMPLIANCE = 34  # shaft compliance per metre of free length, 1/(E·A), 1/N (0: none)
+P_FIXED_X = 35  # load position of the screw's fixed bearing, m
+P_W_RATED = 36  # S1 envelope: rated speed, rad/s (inf: the rated torque at every speed)
+P_P_RATED = 37  # S1 envelope: rated power above the rated speed, W
+PARAM_SIZE = 38
 
 
 @jit
@@ -177,6 +186,27 @@ def torque_limit_nm(
 
 
 @jit
+def stiffness_n_m(
+    x_m: float, k_n_m: float, inv_k_m_n: float, shaft_compliance: float, fixed_x_m: float
+) -> float:
+    """Returns the axial stiffness with the nut at ``x_m`` (``k_n_m`` without a shaft term)."""
+    if shaft_compliance <= 0.0:
+        return k_n_m
+    return 1.0 / (inv_k_m_n + abs(fixed_x_m - x_m) * shaft_compliance)
+
+
+@jit
+def continuous_torque_nm(
+    speed_rad_s: float, rated_nm: float, rated_rad_s: float, rated_w: float
+) -> float:
+    """Returns the S1 (continuous) torque at ``speed_rad_s``: the I²t reference."""
+    speed = abs(speed_rad_s)
+    if speed <= rated_rad_s:
+        return rated_nm
+    return rated_w / speed
+
+
+@jit
 def screw_force_n(
     theta_rad: float,
     omega_rad_s: float,
@@ -220,8 +250,11 @@ def refresh_outputs(
     omega = state[S_OMEGA]
     x = state[S_X]
     v = state[S_V]
+    k = stiffness_n_m(
+        x, params[P_K], params[P_INV_K], params[P_SHAFT_COMPLIANCE], params[P_FIXED_X]
+    )
     state[S_FS] = screw_force_n(
-        theta, omega, x, v, params[P_R], params[P_K], params[P_C], params[P_HALF_BACKLASH]
+        theta, omega, x, v, params[P_R], k, params[P_C], params[P_HALF_BACKLASH]
     )
     full = extra_force_n + engaged_force_n(
         x,
@@ -306,7 +339,10 @@ def advance_kernel(
     r = params[P_R]
     eta_mean = params[P_ETA_MEAN]
     eta_delta = params[P_ETA_DELTA]
-    k = params[P_K]
+    k_chain = params[P_K]
+    inv_k = params[P_INV_K]
+    shaft_compliance = params[P_SHAFT_COMPLIANCE]
+    fixed_x = params[P_FIXED_X]
     c = params[P_C]
     half_backlash = params[P_HALF_BACKLASH]
     weight = params[P_WEIGHT]
@@ -326,6 +362,8 @@ def advance_kernel(
     lag_mean = params[P_LAG_MEAN]
     t_brake = params[P_BRAKE] if brake_engaged else 0.0
     t_rated = params[P_T_RATED]
+    w_rated = params[P_W_RATED]
+    p_rated = params[P_P_RATED]
     i2t_decay = params[P_I2T_DECAY]
     cut_x0 = params[P_CUT_X0]
     cut_pitch = params[P_CUT_PITCH]
@@ -339,6 +377,7 @@ def advance_kernel(
     v = state[S_V]
     tm = state[S_TM]
     i2t = state[S_I2T]
+    k = stiffness_n_m(x, k_chain, inv_k, shaft_compliance, fixed_x)
     peak = 0.0
     for half_step in range(2 * substeps):
         # Half step: the current loop first (exact lag, mean torque over the half step) ...
@@ -367,8 +406,11 @@ def advance_kernel(
         if half_step % 2 == 0:
             theta += dt * omega
             x += dt * v
+            if shaft_compliance > 0.0:
+                k = 1.0 / (inv_k + abs(fixed_x - x) * shaft_compliance)
         else:
-            load = tm / t_rated
+            speed = abs(omega)
+            load = tm / t_rated if speed <= w_rated else tm * speed / p_rated
             load *= load
             i2t = load + (i2t - load) * i2t_decay
 

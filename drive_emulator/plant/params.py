@@ -8,8 +8,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from drive_emulator.plant.handover import PayloadSide
 
 MAX_BACKLASH_M = 20e-6  # E: DESIGN §5 allows a dead-zone of at most 20 µm
+ENGAGE_RAMP_M = 0.001  # E, calibration: tooth engagement ramp (BroachParams.engage_ramp_m)
+RAM_BODY_KG = 897.2  # P
+BROACH_KG = 35.4  # P: the cutting tool, handed over between the lift and the ram
+WORKPIECE_KG = 4.0  # P
+STEEL_E_PA = 206e9  # V: Young's modulus of the screw steel
+MAIN_AXIAL_CHAIN_N_M = 1.0e9  # E: nut, thrust bearings and housing of the main screw
 
 
 class PlantError(Exception):
@@ -57,11 +67,15 @@ def _check(
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MotorParams:
-    """Servo motor: inertia, torque–speed envelope, current loop, brake and heating.
+    """Servo motor: inertia, torque–speed envelopes, current loop, brake and heating.
 
-    The envelope gives the full peak torque up to ``corner_speed_rad_s``, falls linearly to
-    ``torque_at_max_speed_nm`` at ``max_speed_rad_s`` and is zero beyond it (both quadrants).
-    The I²t state is the first-order filtered ``(T / rated_torque_nm)²``.
+    Two envelopes, both quadrants. The peak (intermittent) envelope gives the full peak torque
+    up to ``corner_speed_rad_s``, falls linearly to ``torque_at_max_speed_nm`` at
+    ``max_speed_rad_s`` and is zero beyond it: it limits the torque. The continuous (S1)
+    envelope gives ``rated_torque_nm`` (0x6076) up to the rated speed
+    ``rated_power_w / rated_torque_nm`` and the rated power above it (``rated_power_w`` 0: the
+    rated torque at every speed): the I²t state is the first-order filtered
+    ``(T / T_S1(ω))²``, 1.0 in steady state on the S1 curve.
     """
 
     rotor_inertia_kgm2: float
@@ -73,6 +87,7 @@ class MotorParams:
     current_loop_tau_s: float = 0.16e-3  # E: DESIGN §5 current-loop lag
     brake_torque_nm: float = 0.0
     thermal_time_constant_s: float = 1800.0
+    rated_power_w: float = 0.0
 
     def __post_init__(self) -> None:
         owner = "MotorParams"
@@ -93,6 +108,23 @@ class MotorParams:
         _check(owner, "current_loop_tau_s", self.current_loop_tau_s, 0.0, low_open=True)
         _check(owner, "brake_torque_nm", self.brake_torque_nm, 0.0)
         _check(owner, "thermal_time_constant_s", self.thermal_time_constant_s, 0.0, low_open=True)
+        _check(owner, "rated_power_w", self.rated_power_w, 0.0)
+
+    @property
+    def rated_speed_rad_s(self) -> float:
+        """Corner of the S1 envelope: the rated torque up to here, the rated power above
+        (infinite without a rated power)."""
+        if self.rated_power_w <= 0.0:
+            return math.inf
+        return self.rated_power_w / self.rated_torque_nm
+
+    def continuous_torque_nm(self, speed_rad_s: float) -> float:
+        """Returns the continuous (S1) torque at ``speed_rad_s``: the I²t reference."""
+        speed = abs(speed_rad_s)
+        if speed <= self.rated_speed_rad_s:
+            return self.rated_torque_nm
+        # same operation as kernel.continuous_torque_nm, so both agree bit for bit
+        return self.rated_power_w / speed
 
     def torque_limit_nm(self, speed_rad_s: float) -> float:
         """Returns the envelope torque magnitude available at ``speed_rad_s``."""
@@ -116,6 +148,16 @@ class AxisParams:
     The transmission efficiency seen by the motor is ``gear_efficiency`` times the screw's:
     ``efficiency_driving`` when the motor does work on the load, ``efficiency_backdriven``
     when the load drives the motor.
+
+    Axial stiffness (docs/plant.md): the screw shaft's free length between its fixed (thrust)
+    bearing at load position ``fixed_bearing_m`` and the nut at ``x`` is in series with the
+    rest of the axial chain (nut, thrust bearings, housing) of stiffness ``stiffness_n_m``::
+
+        1 / K(x) = 1 / stiffness_n_m + |fixed_bearing_m − x| / shaft_rigidity_n
+
+    ``shaft_rigidity_n`` is E·A of the shaft's core; 0 leaves the shaft out (K constant).
+    ``payload`` is a mass handed over to and from the axis (:class:`PayloadHandover`); the
+    axis carries ``moving_mass_kg`` plus the payload while it holds it.
     """
 
     name: str
@@ -130,6 +172,8 @@ class AxisParams:
     screw_efficiency_driving: float = 0.9  # E: 0.9 × 0.95 = 0.855 overall (DESIGN §5)
     screw_efficiency_backdriven: float = 0.8 / 0.95  # E: 0.8 overall back-driven (DESIGN §5)
     stiffness_n_m: float = 5.0e8  # E: DESIGN §5, first axial mode near 118 Hz
+    shaft_rigidity_n: float = 0.0  # 0: stiffness_n_m at every position
+    fixed_bearing_m: float = 0.0
     damping_n_s_m: float = 4.1e4  # E: DESIGN §5, ζ ≈ 0.03
     backlash_m: float = 0.0
     gravity_m_s2: float = 9.81
@@ -143,6 +187,7 @@ class AxisParams:
     end_stop_stiffness_n_m: float = 1.0e9
     end_stop_damping_n_s_m: float = 3.9e5
     encoder_increments_per_rev: int = 1_000_000  # E: DESIGN §5
+    payload: PayloadSide | None = None
 
     def __post_init__(self) -> None:
         owner = "AxisParams"
@@ -176,8 +221,14 @@ class AxisParams:
             "guide_normal_load_n",
             "guide_friction_offset_n",
             "end_stop_damping_n_s_m",
+            "shaft_rigidity_n",
         ):
             _check(owner, name, getattr(self, name), 0.0)
+        _number(owner, "fixed_bearing_m", self.fixed_bearing_m)
+        from drive_emulator.plant.handover import PayloadSide  # here: it imports this module
+
+        if self.payload is not None and not isinstance(self.payload, PayloadSide):
+            raise PlantParameterError("payload", f"{owner}.payload must be a PayloadSide")
         _check(owner, "static_torque_nm", self.static_torque_nm, self.coulomb_torque_nm)
         _check(owner, "backlash_m", self.backlash_m, 0.0, MAX_BACKLASH_M)
         _number(owner, "travel_min_m", self.travel_min_m)
@@ -221,10 +272,32 @@ class AxisParams:
         """Motor torque that balances gravity in the driving direction, m·g·r/η."""
         return self.weight_n * self.screw_ratio_m_rad / self.efficiency_driving
 
-    @property
-    def locked_mode_hz(self) -> float:
-        """Axial mode of the moving mass on the screw with the motor shaft locked."""
-        return math.sqrt(self.stiffness_n_m / self.moving_mass_kg) / (2.0 * math.pi)
+    def free_length_m(self, position_m: float) -> float:
+        """Screw shaft length between the fixed bearing and the nut at ``position_m``."""
+        return abs(self.fixed_bearing_m - position_m)
+
+    def stiffness_at_n_m(self, position_m: float) -> float:
+        """Axial stiffness K(x) with the nut (load) at ``position_m``."""
+        if self.shaft_rigidity_n <= 0.0:
+            return self.stiffness_n_m
+        # same operations as kernel.stiffness_n_m, so both agree bit for bit
+        compliance = 1.0 / self.stiffness_n_m
+        return 1.0 / (compliance + self.free_length_m(position_m) * (1.0 / self.shaft_rigidity_n))
+
+    def locked_mode_hz(self, position_m: float, mass_kg: float | None = None) -> float:
+        """Axial mode of the moving mass (or ``mass_kg``) on the screw at ``position_m`` with
+        the motor shaft locked: sqrt(K(x)/m)/2π."""
+        mass = self.moving_mass_kg if mass_kg is None else mass_kg
+        return math.sqrt(self.stiffness_at_n_m(position_m) / mass) / (2.0 * math.pi)
+
+    def free_mode_hz(self, position_m: float, mass_kg: float | None = None) -> float:
+        """Axial mode with the motor free: the load against the motor-side inertia through
+        the mean transmission, sqrt(K(x)·(1/m + r²·η_mean/J1))/2π."""
+        mass = self.moving_mass_kg if mass_kg is None else mass_kg
+        r = self.screw_ratio_m_rad
+        eta_mean = 0.5 * (1.0 / self.efficiency_driving + self.efficiency_backdriven)
+        inverse_mass = 1.0 / mass + r * r * eta_mean / self.motor_side_inertia_kgm2
+        return math.sqrt(self.stiffness_at_n_m(position_m) * inverse_mass) / (2.0 * math.pi)
 
 
 def main_axis_params() -> AxisParams:
@@ -238,6 +311,10 @@ def main_axis_params() -> AxisParams:
         torque_at_max_speed_nm=110.0,  # V: check the intermittent curve
         brake_torque_nm=80.0,  # V: holding brake, check; gravity needs ≈ 5.9 N·m
         thermal_time_constant_s=1800.0,  # E: typical 20–40 min for this frame size
+        # P: 14 kW main servo. V: S1 flat at the rated (stall) torque up to 14 kW / 75 N·m =
+        # 186.7 rad/s (1783 rpm), constant power above: 44.6 N·m at 3000 rpm; check the
+        # motor's continuous curve.
+        rated_power_w=14_000.0,
     )
     return AxisParams(
         name="main",
@@ -247,7 +324,17 @@ def main_axis_params() -> AxisParams:
         # E (DESIGN §5): rotor 0.0145 + Ø100 × ~1.6 m screw (π/32·ρ·L·d⁴ ≈ 0.123 kg·m², /i²
         # ≈ 0.0049) + gear pair and coupling ≈ 0.0097, all seen at the motor.
         motor_side_inertia_kgm2=0.0291,
-        moving_mass_kg=897.2 + 35.4 + 4.0,  # P: ram body + cutting tool + workpiece
+        moving_mass_kg=RAM_BODY_KG + BROACH_KG + WORKPIECE_KG,  # P
+        # E (docs/plant.md): fixed (thrust) bearing at the top, on the gearbox, 0.2 m above
+        # the nut at the top of the stroke; supported (radial only) at the bottom, so the
+        # shaft carries the pull in tension over |x_fixed − x|. Core EA of the HBN10025
+        # shaft: root Ø84 mm less a Ø30 mm coolant bore, E 206 GPa: 9.96e8 N. Nut, the
+        # thrust bearing pair and the housing in series: 1.0e9 N/m. K runs from 4.10e8 N/m
+        # at the bottom (locked mode 105 Hz) to 8.33e8 N/m at the top (150 Hz); 5.0e8 N/m
+        # (DESIGN §5's 118 Hz) at x ≈ 0.44 m, mid-cut.
+        stiffness_n_m=MAIN_AXIAL_CHAIN_N_M,
+        shaft_rigidity_n=STEEL_E_PA * math.pi / 4.0 * (0.084**2 - 0.030**2),
+        fixed_bearing_m=1.235 + 0.200,
         travel_min_m=-0.005,  # E: stop blocks 5 mm outside the 0..1.235 m stroke (P)
         travel_max_m=1.240,
         # E: four SHS45LR blocks, preload ≈ 1.5 kN each; a vertical ram loads the guides
@@ -270,6 +357,7 @@ def lift_axis_params() -> AxisParams:
         torque_at_max_speed_nm=25.0,  # V: check the intermittent curve
         brake_torque_nm=35.0,  # V: holding brake, check; gravity needs ≈ 4.0 N·m
         thermal_time_constant_s=1200.0,  # E: typical for this frame size
+        rated_power_w=4_000.0,  # P: 4 kW lift servo; V: S1 corner 4 kW / 22 N·m = 1736 rpm
     )
     # E: screw stiffness. Shaft Ø40, root ≈ Ø34 mm, A = 9.1e-4 m², EA = 1.87e8 N; fixed–
     # supported with the nut up to 0.7 m away: 2.7e8 N/m. In series with a preloaded nut
@@ -308,8 +396,9 @@ class BroachParams:
     """Broach geometry and the cutting law ``kc(h) = kc1.1 · h^(−mc)`` (h in mm).
 
     Tooth ``k`` (0-based, counted over all stages) touches the part when the ram reaches
-    ``first_tooth_position_m + k · pitch_m``, builds its force over ``engage_ramp_m`` and
-    loses it over the same length as it breaks out of the part.
+    ``first_tooth_position_m + k · pitch_m``, builds its force linearly over
+    ``engage_ramp_m`` (the tooth engagement ramp, a calibration parameter) and loses it over
+    the same length as it breaks out of the part.
     """
 
     stage_names: tuple[str, ...] = ("rough", "semi", "finish", "sizing")
@@ -320,7 +409,11 @@ class BroachParams:
     kc_exponent: float = 0.25  # E: mc (DESIGN §5)
     width_m: float = 0.086  # E: width of cut b (DESIGN §5)
     first_tooth_position_m: float = 0.150  # E: ram at cutting speed before the first tooth
-    engage_ramp_m: float = 0.001  # E: force builds in (and breaks out) over ≈ 1 mm
+    # Calibration (E), not a measured value: the length over which a tooth's force builds up
+    # as it enters the part (and decays as it breaks out). It sets the steepness of every
+    # force step, so the cut's speed ripple and tracking error; docs/plant.md gives their
+    # sensitivity (`broach bench --seed 1` at 0.5, 1 and 2 mm).
+    engage_ramp_m: float = ENGAGE_RAMP_M
     onset_speed_m_s: float = 0.001  # E: force regularised from 0 to full over 0..1 mm/s
 
     def __post_init__(self) -> None:

@@ -14,7 +14,8 @@ class PlantVariation:
     Attributes:
         mass: moving mass of the ram, tool and workpiece.
         friction: every friction term (motor Coulomb, static, viscous; guide).
-        stiffness: axial stiffness of the screw (damping scaled to keep ζ).
+        stiffness: axial stiffness of the screw at every nut position (damping scaled to
+            keep ζ).
         tooth_scatter: relative standard deviation of the per-tooth force (absolute, not a
             factor; None keeps the workpiece default).
     """
@@ -37,6 +38,7 @@ class PlantVariation:
             axis,
             moving_mass_kg=axis.moving_mass_kg * self.mass,
             stiffness_n_m=axis.stiffness_n_m * self.stiffness,
+            shaft_rigidity_n=axis.shaft_rigidity_n * self.stiffness,
             damping_n_s_m=axis.damping_n_s_m * (self.stiffness * self.mass) ** 0.5,
             coulomb_torque_nm=axis.coulomb_torque_nm * f,
             static_torque_nm=axis.static_torque_nm * f,
