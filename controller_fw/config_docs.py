@@ -71,7 +71,7 @@ RANGES: dict[str, dict[str, str]] = {
         "following_error_cycles": _POSITIVE, "overspeed_cycles": _POSITIVE,
         **_words(SUPERVISION_RANGES),
     },
-    "ControllerConfig": {"type": '"asmpid", "pid" or "cascade"'},
+    "ControllerConfig": {"type": '"asmpid", "asmpid-paper", "pid" or "cascade"'},
     "AsmpidParams": {
         **_words(ASMPID_RANGES),
         "kp_bounds": "low <= kp0 <= high (±inf: unbounded)",

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from controller_fw.control.asmpid import Asmpid, AsmpidParams
+from controller_fw.control.asmpid import B_MAIN_AXIS_MM_S2_PER_PERMILLE, Asmpid, AsmpidParams
 from controller_fw.control.base import Setpoint
 from controller_fw.errors import ConfigError
 
@@ -41,8 +41,9 @@ def test_plain_law_only_ever_grows_kp() -> None:
 
 
 def test_adaptive_laws_match_equation_18() -> None:
-    params = AsmpidParams(gamma_p=2.0, gamma_i=50.0, gamma_d=0.1, derivative_filter_hz=None,
-                          boundary_layer_mm_s=None)
+    params = AsmpidParams(gamma_p=2.0, gamma_i=50.0, gamma_d=0.1, b_gain=1.5,
+                          derivative_filter_hz=None, boundary_layer_mm_s=None,
+                          kd_bounds=(0.0, 1.0))
     ctl = Asmpid(params)
     ctl.update(_hold(0.01), 0.0, 0.0, DT_S)
     s1, int1 = ctl.s_mm_s, ctl.s_integral_mm
@@ -50,14 +51,34 @@ def test_adaptive_laws_match_equation_18() -> None:
     ctl.update(_hold(0.02), 0.0, 0.0, DT_S)
     s2, int2, ds2 = ctl.s_mm_s, ctl.s_integral_mm, ctl.ds_dt_mm_s2
     assert ds2 == pytest.approx((s2 - s1) / DT_S)
-    assert ctl.kp - kp1 == pytest.approx(2.0 * s2 * s2 * DT_S)
-    assert ctl.ki - ki1 == pytest.approx(50.0 * s2 * int2 * DT_S)
-    assert ctl.kd - kd1 == pytest.approx(0.1 * s2 * ds2 * DT_S)
+    assert ctl.kp - kp1 == pytest.approx(2.0 * 1.5 * s2 * s2 * DT_S)
+    assert ctl.ki - ki1 == pytest.approx(50.0 * 1.5 * s2 * int2 * DT_S)
+    assert ctl.kd - kd1 == pytest.approx(0.1 * 1.5 * s2 * ds2 * DT_S)
     assert int2 == pytest.approx(int1 + s2 * DT_S)
 
 
+def test_b_is_the_model_value_and_gamma_times_b_keeps_the_adaptation() -> None:
+    """b(X) = 2.003 mm/s² per ‰ on the main axis; γ·b is what the law had with b = 1."""
+    params = AsmpidParams()
+    assert params.b_gain == B_MAIN_AXIS_MM_S2_PER_PERMILLE == pytest.approx(2.003)
+    products = (params.gamma_p * params.b_gain, params.gamma_i * params.b_gain,
+                params.gamma_d * params.b_gain)
+    assert products == pytest.approx((1.0, 100.0, 0.01), rel=1e-12)
+    plain = AsmpidParams.paper()
+    assert plain.gamma_p == plain.gamma_i == plain.gamma_d == params.gamma_p
+    # One update adapts K̂P by γ·b·s²·dt: the same as γ = 1 with b = 1.
+    ctl, old = Asmpid(params), Asmpid(AsmpidParams(gamma_p=1.0, gamma_i=100.0, gamma_d=0.01,
+                                                   b_gain=1.0))
+    for controller in (ctl, old):
+        controller.update(_hold(0.01), 0.0, 0.0, DT_S)
+        controller.update(_hold(0.02), 0.0, 0.0, DT_S)
+    assert (ctl.kp, ctl.ki, ctl.kd) == pytest.approx((old.kp, old.ki, old.kd), rel=1e-12)
+    assert ctl.kp > params.kp0
+
+
 def test_boundary_layer_replaces_sign_inside_phi() -> None:
-    inside = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0))
+    inside = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0,
+                                 boundary_layer_mm_s=1.6))
     out = inside.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s < Φ = 1.6
     assert out.torque_permille == pytest.approx(150.0 * 0.4 / 1.6)
     sign = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0,
@@ -72,7 +93,7 @@ def test_saturation_holds_the_integral_and_the_gains() -> None:
         assert out.saturated
         assert out.torque_permille == pytest.approx(100.0)
     assert ctl.s_integral_mm == 0.0
-    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 3000.0, 0.058)
+    assert (ctl.kp, ctl.ki, ctl.kd) == (ctl.params.kp0, ctl.params.ki0, ctl.params.kd0)
 
 
 def test_gain_bounds_project() -> None:
@@ -86,22 +107,24 @@ def test_dead_zone_stops_adaptation_for_small_s() -> None:
     ctl = Asmpid(AsmpidParams(adaptation_dead_zone_mm_s=1.0))
     for _ in range(100):
         ctl.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s
-    assert (ctl.kp, ctl.ki, ctl.kd) == (93.0, 3000.0, 0.058)
+    assert (ctl.kp, ctl.ki, ctl.kd) == (ctl.params.kp0, ctl.params.ki0, ctl.params.kd0)
 
 
 def test_sigma_modification_pulls_gains_back() -> None:
     ctl = Asmpid(AsmpidParams(sigma_1_s=5.0))
     ctl.kp = 200.0
     ctl.update(_hold(0.0), 0.0, 0.0, DT_S)  # s = 0: only the leak acts
-    assert ctl.kp == pytest.approx(200.0 - 5.0 * DT_S * (200.0 - 93.0))
+    assert ctl.kp == pytest.approx(200.0 - 5.0 * DT_S * (200.0 - ctl.params.kp0))
 
 
 def test_reset_restores_initial_gains() -> None:
     ctl = Asmpid()
     for _ in range(10):
         ctl.update(_hold(1.0), 0.0, 0.0, DT_S)
+    assert ctl.s_integral_mm != 0.0 and ctl.kp != ctl.params.kp0
     ctl.reset(0.0)
-    assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (93.0, 3000.0, 0.058, 0.0)
+    p = ctl.params
+    assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (p.kp0, p.ki0, p.kd0, 0.0)
 
 
 def test_closed_loop_holds_a_mass_against_a_constant_load() -> None:

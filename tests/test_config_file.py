@@ -152,7 +152,7 @@ BAD = [
     ("[controller.cascade]\nstatic_load_permille = 5000",
      r"^controller.cascade.static_load_permille: must be within"),
     ('[controller]\ntype = "lqr"',
-     r"^controller.type: must be one of asmpid, pid, cascade, got 'lqr'$"),
+     r"^controller.type: must be one of asmpid, pid, cascade, asmpid-paper, got 'lqr'$"),
     ("boot_timeout_cycles = 1.5",
      r"^boot_timeout_cycles: expected an integer, got the number 1.5$"),
     ("boot_timeout_cycles = true",

@@ -18,6 +18,7 @@ import pytest
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import dump_config, load_config, loads_config, type_hints
+from controller_fw.control import AsmpidParams
 from controller_fw.errors import ConfigError
 from dbc import DescriptionError, MachineDescription, load_machine
 from dbc.machine_file import MACHINE_PATH
@@ -69,7 +70,8 @@ def test_every_number_of_the_firmware_configuration_is_bounded_and_finite(
     ("[controller.pid]\ntorque_limit_permille = 40000",
      r"^controller.pid.torque_limit_permille: must be <= 32767, got 40000.0$"),
     ("[controller.asmpid]\nkp_bounds = [nan, 1000.0]",
-     r"^controller.asmpid.kp_bounds: \(nan, 1000.0\) must contain the initial gain 93.0$"),
+     r"^controller.asmpid.kp_bounds: \(nan, 1000.0\) must contain the initial gain "
+     rf"{AsmpidParams().kp0}$"),
 ])
 def test_an_out_of_range_number_names_its_key_and_the_bound(text: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):

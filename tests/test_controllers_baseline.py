@@ -195,9 +195,10 @@ def test_registry_passes_the_parameters_through() -> None:
 
 
 def test_registry_refuses_an_unknown_name_listing_the_valid_ones() -> None:
-    with pytest.raises(ConfigError, match="asmpid, pid, cascade, got 'lqr'"):
+    with pytest.raises(ConfigError, match="must be one of asmpid, pid, cascade") as raised:
         make_controller("lqr")
-    assert CONTROLLER_NAMES == ("asmpid", "pid", "cascade")
+    assert str(raised.value).endswith(f"{', '.join(CONTROLLER_NAMES)}, got 'lqr'")
+    assert CONTROLLER_NAMES[:3] == ("asmpid", "pid", "cascade")
 
 
 def test_registry_refuses_the_parameters_of_another_controller() -> None:

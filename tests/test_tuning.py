@@ -33,6 +33,9 @@ def _metrics(**changes: object) -> RunMetrics:
 
 
 # ----------------------------------------------------------------------------- spaces
+PID_KP = PidParams().kp_permille_per_mm
+
+
 def test_spaces_start_at_the_defaults_and_stay_valid_at_the_corners() -> None:
     for name, defaults in (("asmpid", AsmpidParams()), ("pid", PidParams()),
                            ("cascade", CascadeParams())):
@@ -45,7 +48,7 @@ def test_spaces_start_at_the_defaults_and_stay_valid_at_the_corners() -> None:
                             "boundary_layer_mm_s", "gamma_p", "gamma_i", "gamma_d")
     top = asmpid.params(np.ones(asmpid.size))
     assert isinstance(top, AsmpidParams)
-    assert top.kd0 == pytest.approx(0.058 * 4) and top.kd_bounds[1] >= top.kd0
+    assert top.kd0 == pytest.approx(AsmpidParams().kd0 * 4) and top.kd_bounds[1] >= top.kd0
 
 
 def test_wide_ranges_widen_asmpid_gain_bounds_and_apply_to_all() -> None:
@@ -55,17 +58,18 @@ def test_wide_ranges_widen_asmpid_gain_bounds_and_apply_to_all() -> None:
             space.params(corner)
     top = asmpid_space(gain=12.0).params(np.ones(9))
     assert isinstance(top, AsmpidParams)
-    assert top.ki0 == pytest.approx(36000.0) and top.ki_bounds[1] == pytest.approx(36000.0)
-    assert pid_space(gain=12.0).dimensions[0].high == pytest.approx(8500 * 12)
+    ki_top = AsmpidParams().ki0 * 12
+    assert top.ki0 == pytest.approx(ki_top) and top.ki_bounds[1] == pytest.approx(ki_top)
+    assert pid_space(gain=12.0).dimensions[0].high == pytest.approx(PID_KP * 12)
     with pytest.raises(SpaceError, match="range factors"):
         space_for("pid", gain=1.0)
 
 
 def test_log_dimension_maps_the_unit_interval_geometrically() -> None:
     kp = pid_space().dimensions[0]
-    assert kp.value(0.0) == pytest.approx(8500 / 4)
-    assert kp.value(0.5) == pytest.approx(8500)
-    assert kp.value(1.0) == pytest.approx(8500 * 4)
+    assert kp.value(0.0) == pytest.approx(PID_KP / 4)
+    assert kp.value(0.5) == pytest.approx(PID_KP)
+    assert kp.value(1.0) == pytest.approx(PID_KP * 4)
     assert kp.unit(kp.value(0.3)) == pytest.approx(0.3)
 
 

@@ -2,6 +2,11 @@
 
 ``make_controller("pid", PidParams(...))`` or ``ControllerConfig(type="pid").make()``; the
 configuration file's ``[controller]`` table is a :class:`ControllerConfig`.
+
+``"asmpid-paper"`` is the paper's plain law, eqs. (11)-(20) with nothing added
+(:meth:`AsmpidParams.paper`: sgn(s), one γ, no dead zone, no bounds, no leakage, raw ds/dt, no
+anti-windup). It is selectable for what it shows, not one of the laws compared by default
+(:data:`COMPARED_NAMES`): on the machine model it does not stay stable (docs/asmpid-paper.md).
 """
 
 from __future__ import annotations
@@ -18,13 +23,47 @@ from controller_fw.errors import ConfigError
 
 ControllerParams = AsmpidParams | PidParams | CascadeParams
 
+
+class AsmpidPaper(Asmpid):
+    """ASMPID under its own name: the paper's plain law (``"asmpid-paper"``) by default."""
+
+    name = "asmpid-paper"
+
+
+def _paper_params() -> AsmpidParams:
+    return AsmpidParams.paper()
+
+
 _REGISTRY: dict[str, tuple[type[Any], Callable[[Any], PositionController]]] = {
     "asmpid": (AsmpidParams, Asmpid),
     "pid": (PidParams, Pid),
     "cascade": (CascadeParams, Cascade),
+    "asmpid-paper": (AsmpidParams, AsmpidPaper),
 }
+_DEFAULTS: dict[str, Callable[[], Any]] = {"asmpid-paper": _paper_params}
+"""Default parameters of a controller that are not its parameter class's defaults."""
+
 CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 """Valid controller names, the default first."""
+
+COMPARED_NAMES: tuple[str, ...] = ("asmpid", "pid", "cascade")
+"""The laws ``broach compare`` and ``broach study`` compare by default (not the paper's plain
+law, which is selectable by name)."""
+
+
+def field_name(name: str) -> str:
+    """The :class:`ControllerConfig` field (and configuration table) of controller ``name``:
+    ``"asmpid-paper"`` is ``asmpid_paper``, the others their own name."""
+    return name.replace("-", "_")
+
+
+def default_params(name: str) -> ControllerParams:
+    """The default parameters of controller ``name`` (the paper's plain law for
+    ``"asmpid-paper"``)."""
+    _check_name(name, "controller type")
+    params_type = _REGISTRY[name][0]
+    params: ControllerParams = _DEFAULTS.get(name, params_type)()
+    return params
 
 
 def _check_name(name: str, key: str) -> None:
@@ -40,9 +79,10 @@ def make_controller(
     """Build the controller called ``name``.
 
     Args:
-        name: ``"asmpid"``, ``"pid"`` or ``"cascade"``.
+        name: ``"asmpid"``, ``"pid"``, ``"cascade"`` or ``"asmpid-paper"``.
         params_section: its parameter dataclass, a mapping of its fields (a TOML table,
-            checked like the configuration file), or None for the defaults.
+            checked like the configuration file, over the defaults), or None for the
+            defaults.
 
     Raises:
         ConfigError: unknown name, parameters of another controller, or a bad mapping.
@@ -50,11 +90,12 @@ def make_controller(
     _check_name(name, "controller type")
     params_type, factory = _REGISTRY[name]
     if params_section is None:
-        params: Any = params_type()
+        params: Any = default_params(name)
     elif isinstance(params_section, Mapping):
         from controller_fw.config_file import build_dataclass  # here: it imports config
 
-        params = build_dataclass(params_type, params_section, f"controller.{name}")
+        params = build_dataclass(params_type, params_section,
+                                 f"controller.{field_name(name)}", default_params(name))
     elif isinstance(params_section, params_type):
         params = params_section
     else:
@@ -70,23 +111,27 @@ class ControllerConfig:
     """The main axis's position controller: which one runs and the parameters of each.
 
     Attributes:
-        type: the controller that runs: ``"asmpid"``, ``"pid"`` or ``"cascade"``.
+        type: the controller that runs: ``"asmpid"``, ``"pid"``, ``"cascade"`` or
+            ``"asmpid-paper"`` (the paper's plain law, parameters in ``asmpid_paper``).
         asmpid: ASMPID parameters (controller_fw.control.asmpid).
         pid: fixed-gain PID parameters (controller_fw.control.pid).
         cascade: position-P / velocity-PI cascade parameters (controller_fw.control.cascade).
+        asmpid_paper: parameters of ``"asmpid-paper"``: by default the paper's plain law,
+            eqs. (11)-(20) with every practical option off (``AsmpidParams.paper()``).
     """
 
     type: str = "asmpid"
     asmpid: AsmpidParams = field(default_factory=AsmpidParams)
     pid: PidParams = field(default_factory=PidParams)
     cascade: CascadeParams = field(default_factory=CascadeParams)
+    asmpid_paper: AsmpidParams = field(default_factory=_paper_params)
 
     def __post_init__(self) -> None:
         _check_name(self.type, "controller.type")
 
     def params(self) -> ControllerParams:
         """The parameters of the selected controller."""
-        selected: ControllerParams = getattr(self, self.type)
+        selected: ControllerParams = getattr(self, field_name(self.type))
         return selected
 
     def make(self) -> PositionController:
@@ -95,8 +140,10 @@ class ControllerConfig:
 
 
 __all__ = [
+    "COMPARED_NAMES",
     "CONTROLLER_NAMES",
     "Asmpid",
+    "AsmpidPaper",
     "AsmpidParams",
     "Cascade",
     "CascadeParams",
@@ -107,5 +154,7 @@ __all__ = [
     "PidParams",
     "PositionController",
     "Setpoint",
+    "default_params",
+    "field_name",
     "make_controller",
 ]

@@ -7,6 +7,9 @@ Faithful core, per cycle of length dt (e in mm, u in per-mille of rated torque):
     u_h = η·sgn(s)                                                               (19)
     dK̂P/dt = γ·b·s·s,  dK̂I/dt = γ·b·s·∫s,  dK̂D/dt = γ·b·s·ds/dt                 (18)
 
+b is b(X) of the paper's plant ẍ = f(X) + b(X)·u (10): the ram's acceleration per ‰ of
+torque, from the axis model (:data:`B_MAIN_AXIS_MM_S2_PER_PERMILLE`, docs/control.md).
+
 The practical parts a real axis needs are explicit options, each off when set to its neutral
 value, so the plain law of the paper is ``AsmpidParams.paper()``:
 
@@ -15,9 +18,10 @@ value, so the plain law of the paper is ``AsmpidParams.paper()``:
 - ``adaptation_dead_zone_mm_s``: no adaptation while ``|s|`` is below it (noise does not pump
   K̂P, which can only grow under the plain law since s² ≥ 0);
 - ``kp_bounds/ki_bounds/kd_bounds``: projection onto the bounds; ``sigma_1_s``: σ-modification
-  leakage pulling each gain back towards its initial value. K̂D is bounded at 0.1 by default:
-  on the machine model γD·s·ds/dt pumps it from 0.058 to ≈ 0.9 over a stroke, and the loop
-  then rings at ≈ 166 Hz with torque peaks at the motor's limit;
+  leakage pulling each gain back towards its initial value. K̂D is bounded at 1.72·K̂D0
+  (0.1 for the design's 0.058) by default: on the machine model γD·s·ds/dt pumps it from
+  0.058 to ≈ 0.9 over a stroke, and the loop then rings at ≈ 166 Hz with torque peaks at
+  the motor's limit. At the bound the loop's Ms is 1.86 instead of 1.80;
 - ``derivative_filter_hz``: first-order low-pass on ds/dt (None = raw difference);
 - ``torque_limit_permille`` with conditional-integration anti-windup (``anti_windup``).
 """
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Final
 
 from controller_fw.control.base import (
     GAIN_MAX,
@@ -42,6 +46,20 @@ from controller_fw.control.base import (
 from controller_fw.errors import ConfigError
 
 Bounds = tuple[float, float]
+
+B_MAIN_AXIS_MM_S2_PER_PERMILLE: Final = 2.003
+"""b(X) of eqs. (10) and (18) on the main axis, mm/s² of ram per ‰ of rated torque.
+
+With the rigid screw, ẍ = b·u − f with b = (T_rated/1000)·r/(J1 + m·r²/η): T_rated 75 N·m,
+r = 0.025 m/(2π·5) = 7.958e-4 m/rad, J1 0.0291 kg·m², m 936.6 kg, η 0.855 in the cut:
+0.075·7.958e-4/(0.0291 + 6.94e-4) m/s² = 2.003 mm/s² per ‰. The screw is linear, so b does
+not depend on the state X here. ``tools.loop_analysis.LoopPlant.control_gain_mm_s2_per_permille``
+computes it from the emulator's plant parameters (a test holds the two together); the
+firmware does not import the emulator, so the number is restated here.
+"""
+
+_GAMMA_P: Final = 1.0 / B_MAIN_AXIS_MM_S2_PER_PERMILLE
+"""γP: the adaptation rate that was 1 with b folded in as 1, over b (γ·b unchanged)."""
 
 ASMPID_RANGES = {
     "lambda_1_s": Range(0.0, RATE_MAX, low_open=True),
@@ -61,28 +79,36 @@ number or ±inf, low <= the initial gain <= high)."""
 
 @dataclass(frozen=True)
 class AsmpidParams:
-    """ASMPID parameters: the design's starting point (DESIGN §6, tag E), K̂I0 raised.
+    """ASMPID parameters: the design's starting point (DESIGN §6), at the common robustness.
 
-    K̂I0 is 3000 instead of the design's 930: on the machine model the peak tracking error
-    in the cut falls from 0.047 mm to 0.018 mm (each tooth's 13 kN arrives as a step the
-    integral has to take up) with the same peak torque and speed ripple; 2000 gave 0.024 mm,
-    4000 gave 0.015 mm (``broach bench --stroke-only``, seed 1).
+    The shape is the design's (λ 40 s⁻¹; K̂P0 : K̂I0 : K̂D0 : η/Φ = 93 : 3000 : 0.058 : 93.75,
+    with K̂I0 at 3000 from an earlier bench tuning instead of the design's 930) and its size
+    is set on the model: every gain of the linear loop (K̂P0, K̂I0, K̂D0, the boundary layer's
+    η/Φ and the gain bounds) times 0.6825, the factor that puts the peak sensitivity at
+    Ms = 1.80 over the cut, as the PID and the cascade (``tools.loop_analysis``,
+    docs/control.md). η stays 150 ‰ (the paper's bound on the disturbance); Φ widens from
+    1.6 to 2.34 mm/s so that η/Φ scales. On the model: 42.6 Hz crossover, 49.7° phase margin,
+    8.0 dB gain margin, Ms 1.80 (at the axial mode, 114 Hz, the cut's start), Mt 1.24. At the
+    design's own size (factor 1) Ms was 2.76.
+
+    γ is per unit of b: b(X) = 2.003 mm/s² per ‰ from the model (``b_gain``), the rates the
+    old b = 1 gave over b, so that γ·b and the adaptation are as before.
     """
 
     lambda_1_s: float = 40.0
-    kp0: float = 93.0
-    ki0: float = 3000.0
-    kd0: float = 0.058
+    kp0: float = 63.5
+    ki0: float = 2050.0
+    kd0: float = 0.0396
     eta_permille: float = 150.0
-    boundary_layer_mm_s: float | None = 1.6
-    gamma_p: float = 1.0
-    gamma_i: float = 100.0
-    gamma_d: float = 0.01
-    b_gain: float = 1.0
+    boundary_layer_mm_s: float | None = 2.34
+    gamma_p: float = _GAMMA_P
+    gamma_i: float = 100.0 * _GAMMA_P
+    gamma_d: float = 0.01 * _GAMMA_P
+    b_gain: float = B_MAIN_AXIS_MM_S2_PER_PERMILLE
     adaptation_dead_zone_mm_s: float = 0.0
-    kp_bounds: Bounds = (0.0, 1000.0)
-    ki_bounds: Bounds = (0.0, 20000.0)
-    kd_bounds: Bounds = (0.0, 0.1)
+    kp_bounds: Bounds = (0.0, 680.0)
+    ki_bounds: Bounds = (0.0, 13600.0)
+    kd_bounds: Bounds = (0.0, 0.068)
     sigma_1_s: float = 0.0
     derivative_filter_hz: float | None = 200.0
     torque_limit_permille: float = 2800.0
@@ -100,11 +126,12 @@ class AsmpidParams:
 
     @classmethod
     def paper(cls, **overrides: Any) -> AsmpidParams:
-        """The plain law of the paper: sgn(s), one γ, no dead zone, no leakage, raw ds/dt."""
+        """The plain law of the paper: sgn(s), one γ (γP's), no dead zone, no leakage, raw
+        ds/dt, no gain bounds, no anti-windup."""
         plain = cls(
             boundary_layer_mm_s=None,
-            gamma_i=1.0,
-            gamma_d=1.0,
+            gamma_i=_GAMMA_P,
+            gamma_d=_GAMMA_P,
             derivative_filter_hz=None,
             kp_bounds=(-math.inf, math.inf),
             ki_bounds=(-math.inf, math.inf),

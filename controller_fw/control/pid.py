@@ -14,13 +14,15 @@ rather than differencing e keeps a jump of the position setpoint from kicking th
 through KD/dt. Anti-windup is conditional integration: while the command is saturated and e
 pushes further into the limit, u_I is held. The integral is kept as u_I itself (u_I += KI·e·dt).
 
-Default gains: on the discrete loop of the DESIGN §5 plant (1 ‰ → 2.05 mm/s² of ram, ZOH, one
-period of transport delay, the 0.16 ms current loop), the smallest peak and integrated error
-after a 160 ‰ step of load torque (one 13 kN tooth), subject to the robustness of ASMPID's
-linear part at its initial gains: sensitivity peak Ms ≤ 1.8 and complementary peak Mt ≤ 1.5.
-That gives a 39 Hz crossover, 42° phase margin, 9 dB gain margin. The derivative filter is off:
-the velocity of a 10⁶-increment encoder differenced at 1 kHz moves KD·ė by under 1 ‰, the
-resolution of 0x6071, and a filter only costs phase. See docs/configuration.md.
+Default gains: the shape (KP : KI : KD) comes from the discrete loop of the DESIGN §5 plant
+(ZOH, one period of transport delay, the 0.16 ms current loop): the smallest peak and
+integrated error after a 160 ‰ step of load torque (one 13 kN tooth) at Ms ≤ 1.8 and Mt ≤ 1.5.
+Its size is the common rule of the three laws (``tools.loop_analysis``, docs/control.md): the
+loop gain that puts the peak sensitivity at Ms = 1.80 over the cut, here 1.037 times the
+earlier 8500 / 430 000 / 118. On the model: 39.5 Hz crossover, 42.0° phase margin, 9.1 dB gain
+margin, Ms 1.80, Mt 1.49. The derivative filter is off: the velocity of a 10⁶-increment encoder
+differenced at 1 kHz moves KD·ė by under 1 ‰, the resolution of 0x6071, and a filter only
+costs phase. See docs/configuration.md.
 """
 
 from __future__ import annotations
@@ -67,9 +69,9 @@ class PidParams:
         anti_windup: hold u_I while saturated (conditional integration).
     """
 
-    kp_permille_per_mm: float = 8500.0
-    ki_permille_per_mm_per_s: float = 430_000.0
-    kd_permille_s_per_mm: float = 118.0
+    kp_permille_per_mm: float = 8810.0
+    ki_permille_per_mm_per_s: float = 446_000.0
+    kd_permille_s_per_mm: float = 122.0
     derivative_on: str = "error"
     derivative_filter_hz: float | None = None
     torque_limit_permille: float = 2800.0

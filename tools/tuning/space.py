@@ -219,5 +219,8 @@ def space_for(controller: str, base: ControllerParams | None = None,
     if controller not in CONTROLLER_NAMES:
         raise SpaceError(f"controller must be one of {', '.join(CONTROLLER_NAMES)}, "
                          f"got {controller!r}")
+    if controller == "asmpid-paper":
+        raise SpaceError("asmpid-paper: the paper's plain law runs as written and has no "
+                         "tuning space; tune asmpid (the same law with its practical parts)")
     raise SpaceError(f"{controller}: base parameters of the wrong type "
                      f"{type(base).__name__}")

@@ -1,0 +1,106 @@
+"""The paper's plain ASMPID law, selectable by name: the CLI, the TOML file and its outcome."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from controller_fw.config_file import dump_config, loads_config
+from controller_fw.control import (
+    COMPARED_NAMES,
+    CONTROLLER_NAMES,
+    Asmpid,
+    AsmpidPaper,
+    ControllerConfig,
+    default_params,
+    make_controller,
+)
+from controller_fw.control.asmpid import AsmpidParams
+from controller_fw.errors import ConfigError
+from tools.bench import CONTROLLERS, BenchOptions, run_bench
+from tools.cli import build_parser, main
+from tools.trace import load_columns
+from tools.tuning.study import StudySettings
+
+
+def test_the_plain_law_is_registered_with_every_practical_option_off() -> None:
+    assert "asmpid-paper" in CONTROLLER_NAMES and "asmpid-paper" in CONTROLLERS
+    assert "asmpid-paper" not in COMPARED_NAMES  # selectable, not compared by default
+    controller = make_controller("asmpid-paper")
+    assert isinstance(controller, AsmpidPaper) and controller.name == "asmpid-paper"
+    p = controller.params
+    assert p == AsmpidParams.paper() == default_params("asmpid-paper")
+    assert p.boundary_layer_mm_s is None and p.derivative_filter_hz is None
+    assert p.gamma_p == p.gamma_i == p.gamma_d
+    assert p.adaptation_dead_zone_mm_s == 0.0 and p.sigma_1_s == 0.0
+    assert p.kd_bounds == (-float("inf"), float("inf")) and not p.anti_windup
+    practical = make_controller("asmpid")
+    assert isinstance(practical, Asmpid) and practical.params != p  # another law
+
+
+def test_the_command_lines_accept_the_plain_law() -> None:
+    parser = build_parser()
+    assert parser.parse_args(["bench", "--controller", "asmpid-paper"]).controller == (
+        "asmpid-paper")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["bench", "--controller", "asmpid-plain"])
+    args = parser.parse_args(["study", "--controllers", "asmpid-paper,pid,cascade"])
+    assert args.controllers == "asmpid-paper,pid,cascade"
+    assert StudySettings(controllers=("asmpid-paper", "pid")).command().endswith(
+        "--controllers asmpid-paper,pid")
+
+
+def test_the_configuration_file_selects_the_plain_law_and_its_table() -> None:
+    config = loads_config('[controller]\ntype = "asmpid-paper"\n')
+    assert config.controller.type == "asmpid-paper"
+    assert config.controller.params() == AsmpidParams.paper()
+    assert config.controller.make().name == "asmpid-paper"
+    tuned = loads_config('[controller]\ntype = "asmpid-paper"\n'
+                         "[controller.asmpid_paper]\nkp0 = 100\n")
+    assert tuned.controller.params() == AsmpidParams.paper(kp0=100.0)  # over the plain law
+    assert tuned.controller.asmpid == AsmpidParams()  # the practical law's table untouched
+    assert loads_config(dump_config(tuned)) == tuned
+    with pytest.raises(ConfigError, match=r"^controller.asmpid_paper.gamma_d: must be >= 0"):
+        loads_config("[controller.asmpid_paper]\ngamma_d = -1\n")
+    with pytest.raises(ConfigError, match="asmpid-paper, got 'paper'"):
+        ControllerConfig(type="paper")
+
+
+# ---------------------------------------------------------------------- its outcome
+SHORT = ["--stroke-only", "--stroke-mm", "200", "--duration", "4"]
+
+
+def test_the_plain_law_stops_with_a_following_error_and_says_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "paper"
+    assert main(["bench", "--controller", "asmpid-paper", *SHORT, "--out", str(out)]) == 1
+    table = capsys.readouterr().out
+    assert "asmpid-paper" in table and "following error" in table
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["controller"] == "asmpid-paper"
+    assert len(summary["faults"]) == 1
+    assert "main) following error" in summary["faults"][0]
+    assert summary["cycles_completed"] == 0
+    trace = load_columns(out / "trace.npz")
+    run_s = trace["t_s"][-1] - trace["t_s"][0]
+    assert run_s < 0.5  # it stops within the first half second of the stroke
+    kd0 = AsmpidParams.paper().kd0
+    assert trace["kd"].max() > 1000 * kd0  # K̂D ran away: γ·b·s·ds/dt on the raw ds/dt
+
+
+def test_bounding_kd_alone_lets_the_plain_law_finish_the_stroke() -> None:
+    """The minimal option (docs/asmpid-paper.md): K̂D projected onto its bounds."""
+    bounds = AsmpidParams().kd_bounds
+    params = AsmpidParams.paper(kd_bounds=bounds)
+    base = BenchOptions(stroke_mm=200.0, machine_cycle=False)
+    config = replace(ControllerConfig(type="asmpid-paper"), asmpid_paper=params)
+    options = replace(base, controller="asmpid-paper",
+                      firmware=replace(base.firmware, controller=config))
+    result = run_bench(options)
+    assert result.summary["faults"] == []
+    kd = result.trace.column("kd")
+    assert bounds[0] <= kd.min() and kd.max() <= bounds[1]
+    assert kd.max() == pytest.approx(bounds[1])  # the adaptation rides the bound
