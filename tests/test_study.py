@@ -1,60 +1,285 @@
-"""The controller study: its statement, its statistics and a tiny end-to-end run."""
+"""The controller study: its registration, its statistics, its verdict and a tiny run."""
 
 from __future__ import annotations
 
 import json
 import math
+import zlib
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, TypeVar, cast
 
+import numpy as np
 import pytest
 
+from controller_fw.control import AsmpidParams
 from tools.cli import main
 from tools.tuning.engines import SerialEngine
-from tools.tuning.objective import RunMetrics
-from tools.tuning.study import Row, StudySettings, compare, run_study, summarise
+from tools.tuning.objective import RunMetrics, RunTask
+from tools.tuning.scenarios import HOLDOUT_RANGES, holdout_scenarios
+from tools.tuning.session import ResumeError
+from tools.tuning.study import (
+    VERDICT_FIGURES,
+    Interval,
+    Row,
+    StudySettings,
+    compare,
+    intervals,
+    outcomes,
+    register_study,
+    registration,
+    resample_indices,
+    run_study,
+    summarise,
+    table_rows,
+    verdict,
+)
 
+T = TypeVar("T")
+R = TypeVar("R")
 STROKE_MM = 200.0
+BASE = RunMetrics(0.01, 0.004, 0.002, 0.0, 30.0, 90.0, 40.0, 0, 1.0)
 
 
-def _row(name: str, peak_um: float, rms_um: float, faulted: int = 0) -> Row:
-    values = {"tracking_error_peak_mm_median": peak_um / 2e3,
+def _row(name: str, peak_um: float, rms_um: float, spread: float = 0.1,
+         infeasible: int = 0) -> Row:
+    """A tuned row whose four verdict figures have intervals ±spread around them."""
+    centre = {"tracking_error_peak_mm_median": peak_um / 2e3,
               "tracking_error_peak_mm_worst": peak_um / 1e3,
               "tracking_error_rms_mm_median": rms_um / 2e3,
               "tracking_error_rms_mm_worst": rms_um / 1e3}
-    return Row(name, "tuned", values, fault_runs=faulted, limit_runs=0,
-               infeasible_runs=faulted, runs=10)
+    spans = {k: Interval(v, v * (1 - spread), v * (1 + spread)) for k, v in centre.items()}
+    return Row(name, "tuned", centre, fault_runs=infeasible, limit_runs=0,
+               infeasible_runs=infeasible, runs=10, intervals=spans)
 
 
-def test_statement_says_whether_asmpid_beat_each_baseline() -> None:
-    rows = [_row("asmpid", 10, 4), _row("pid", 20, 5), _row("cascade", 15, 6)]
-    assert compare(rows).startswith("Tuned ASMPID beat every tuned baseline")
-    rows = [_row("asmpid", 10, 4), _row("pid", 20, 5), _row("cascade", 8, 3)]
-    text = compare(rows)
-    assert text.startswith("Tuned ASMPID beat pid but not cascade")
-    assert "lower on 0 of 4 error figures (worst-case peak 10.0 µm vs 8.0 µm): lost to" in text
-    mixed = [_row("asmpid", 10, 4), _row("pid", 12, 3)]
-    assert compare(mixed).endswith("lower on 2 of 4 error figures "
-                                   "(worst-case peak 10.0 µm vs 12.0 µm): mixed).")
+def _runs(peaks_um: Sequence[float]) -> list[RunMetrics]:
+    return [replace(BASE, tracking_error_peak_mm=p / 1e3, tracking_error_rms_mm=p / 3e3)
+            for p in peaks_um]
 
 
-def test_fewer_infeasible_draws_decide_before_the_error_figures() -> None:
-    rows = [_row("asmpid", 10, 4, faulted=1), _row("pid", 20, 5), _row("cascade", 20, 5)]
-    assert compare(rows).startswith("Tuned ASMPID did not beat the tuned baselines")
-    rows = [_row("asmpid", 10, 4), _row("pid", 5, 2, faulted=2)]
-    text = compare(rows)
-    assert text.startswith("Tuned ASMPID beat every tuned baseline")
-    assert "0 vs 2 draws infeasible" in text
+# ---------------------------------------------------------------------- the verdict
+def test_overlapping_intervals_are_not_distinguishable_whatever_the_estimates() -> None:
+    mine, other = _row("asmpid", 10, 4, spread=0.2), _row("pid", 11, 4.4, spread=0.2)
+    assert mine.values["tracking_error_peak_mm_worst"] < other.values[
+        "tracking_error_peak_mm_worst"]  # lower on every estimate, yet the intervals overlap
+    assert verdict(mine, other) == ("not distinguishable", [], [])
+    text = compare([mine, other])
+    assert text.startswith("Tuned ASMPID is not distinguishable from the tuned baselines")
+    assert "against pid: not distinguishable (every interval overlaps" in text
 
 
+def test_the_better_law_is_named_only_where_the_intervals_are_disjoint() -> None:
+    rows = [_row("asmpid", 10, 4), _row("pid", 20, 8), _row("cascade", 10.5, 4.2)]
+    assert outcomes(rows) == {"pid": "better", "cascade": "not distinguishable"}
+    outcome, lower, higher = verdict(rows[0], rows[1])
+    assert (outcome, lower, higher) == ("better", list(VERDICT_FIGURES), [])
+    assert compare(rows).startswith("Tuned ASMPID: better than pid, not distinguishable "
+                                    "from cascade on the held-out set")
+    split = [_row("asmpid", 10, 4), _row("pid", 5, 2), _row("cascade", 20, 8)]
+    assert compare(split).startswith("Tuned ASMPID: worse than pid, better than cascade")
+    worse = [_row("asmpid", 20, 8), _row("pid", 10, 4), _row("cascade", 9, 3)]
+    assert outcomes(worse) == {"pid": "worse", "cascade": "worse"}
+    assert compare(worse).startswith("Every tuned baseline is better than tuned ASMPID")
+    best = [_row("asmpid", 5, 2), _row("pid", 10, 4), _row("cascade", 9, 4)]
+    assert compare(best).startswith("Tuned ASMPID is better than every tuned baseline")
+
+
+def test_touching_intervals_overlap_and_opposite_wins_are_mixed() -> None:
+    mine, other = _row("asmpid", 10, 4, spread=0.0), _row("pid", 10, 4, spread=0.0)
+    assert verdict(mine, other)[0] == "not distinguishable"  # equal points touch
+    low_peak = replace(mine, intervals={**mine.intervals,
+                                        "tracking_error_peak_mm_worst": Interval(5e-3, 4e-3,
+                                                                                 6e-3)})
+    assert verdict(low_peak, other)[0] == "better"
+    mixed = replace(low_peak, intervals={**low_peak.intervals,
+                                         "tracking_error_rms_mm_median": Interval(9e-3, 9e-3,
+                                                                                  9e-3)})
+    outcome, lower, higher = verdict(mixed, other)
+    assert (outcome, lower, higher) == ("mixed", ["tracking_error_peak_mm_worst"],
+                                        ["tracking_error_rms_mm_median"])
+
+
+def test_the_verdict_needs_intervals() -> None:
+    bare = Row("asmpid", "tuned", {}, 0, 0, 0, 10)
+    with pytest.raises(ValueError, match="bootstrap intervals"):
+        verdict(bare, _row("pid", 10, 4))
+
+
+# ---------------------------------------------------------------------- the statistics
 def test_summary_takes_median_and_worst_over_finite_figures() -> None:
-    base = RunMetrics(0.01, 0.004, 0.002, 0.0, 30.0, 90.0, 40.0, 0, 1.0)
-    runs = [base, replace(base, tracking_error_peak_mm=0.03),
-            replace(base, tracking_error_peak_mm=math.nan, faults=("f",))]
+    runs = [BASE, replace(BASE, tracking_error_peak_mm=0.03),
+            replace(BASE, tracking_error_peak_mm=math.nan, faults=("f",))]
     row = summarise("pid", "tuned", runs)
     assert row.values["tracking_error_peak_mm_median"] == pytest.approx(0.02)
     assert row.values["tracking_error_peak_mm_worst"] == pytest.approx(0.03)
     assert (row.fault_runs, row.limit_runs, row.infeasible_runs, row.runs) == (1, 0, 1, 3)
+    assert row.intervals == {}
+
+
+def test_bootstrap_intervals_hold_the_estimate_and_the_spread_of_the_draws() -> None:
+    peaks = [10.0, 11.0, 12.0, 13.0, 14.0, 15.0, 16.0, 17.0, 18.0, 30.0]
+    resamples = resample_indices(len(peaks), 2000, seed=7)
+    spans = intervals(_runs(peaks), resamples)
+    assert set(spans) == set(VERDICT_FIGURES)
+    worst = spans["tracking_error_peak_mm_worst"]
+    assert worst.estimate == pytest.approx(0.030)
+    assert worst.high == pytest.approx(0.030)  # no resample exceeds the largest draw
+    # The largest resampled draw is <= 16 in 0.7**10 = 2.8 % of the resamples, <= 15 in 0.6 %.
+    assert 0.015 <= worst.low <= 0.016
+    median = spans["tracking_error_peak_mm_median"]
+    assert median.estimate == pytest.approx(0.0145)
+    assert 0.010 <= median.low < 0.0145 < median.high <= 0.030
+    narrow = intervals(_runs(peaks), resamples, confidence=50.0)["tracking_error_peak_mm_median"]
+    assert median.low <= narrow.low and narrow.high <= median.high
+    assert narrow.high - narrow.low < median.high - median.low
+
+
+def test_infeasible_draws_count_as_infinite_and_stay_infinite() -> None:
+    runs = _runs([10.0] * 6) + [replace(BASE, saturated_cycles=3)] * 4
+    spans = intervals(runs, resample_indices(len(runs), 2000, seed=1))
+    worst = spans["tracking_error_peak_mm_worst"]
+    assert worst.estimate == math.inf and worst.high == math.inf
+    assert worst.low == math.inf  # 0.6**10 of the resamples miss all four: fewer than 2.5 %
+    median = spans["tracking_error_peak_mm_median"]
+    assert median.estimate == pytest.approx(0.010) and median.high == math.inf
+    feasible = _row("pid", 30, 12)
+    mine = Row("asmpid", "tuned", {}, 0, 4, 4, 10, spans)
+    assert verdict(mine, feasible)[0] == "worse"  # its worst case is wholly above pid's
+
+
+def test_resamples_depend_on_the_master_seed_only() -> None:
+    first, again = resample_indices(10, 100, seed=3), resample_indices(10, 100, seed=3)
+    assert np.array_equal(first, again)
+    assert not np.array_equal(first, resample_indices(10, 100, seed=4))
+    assert first.shape == (100, 10) and first.min() >= 0 and first.max() <= 9
+
+
+# ---------------------------------------------------------------------- registration
+class _InterruptedEngine(SerialEngine):
+    """An engine whose first batch of runs is interrupted (as Ctrl-C would)."""
+
+    calls = 0
+
+    def map(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[R]:
+        self.calls += 1
+        raise KeyboardInterrupt
+
+
+def test_study_json_holds_the_rule_seeds_ranges_and_budget_before_any_run(
+        tmp_path: Path) -> None:
+    settings = StudySettings(budget=7, tuning_count=2, tuning_stroke_mm=STROKE_MM,
+                             holdout_count=4, holdout_stroke_mm=STROKE_MM, seed=11)
+    engine = _InterruptedEngine()
+    with pytest.raises(KeyboardInterrupt):
+        run_study(settings, tmp_path, engine)
+    assert engine.calls == 1  # interrupted at its first runs: none finished
+    record = json.loads((tmp_path / "study.json").read_text())
+    assert record["status"] == "registered"
+    registered = record["registration"]
+    assert registered["verdict_rule"] == settings.rule()
+    assert "not distinguishable" in registered["verdict_rule"]
+    assert "95 % percentile bootstrap interval from 2000 resamples" in registered[
+        "verdict_rule"]
+    assert registered["master_seed"] == 11 and registered["budget"] == 7
+    assert registered["challenger"] == "asmpid"
+    assert registered["baselines"] == ["pid", "cascade"]
+    holdout = holdout_scenarios(4, 11, STROKE_MM)
+    assert registered["scenario_seeds"]["holdout"] == [sc.seed for sc in holdout]
+    assert len(registered["scenario_seeds"]["tuning"]) == 2
+    assert registered["scenario_ranges"]["holdout"]["friction"] == list(
+        HOLDOUT_RANGES.friction)
+    assert registered["command"].startswith("broach study --budget 7 --scenarios 2")
+
+
+def test_a_resumed_study_keeps_its_registration_and_refuses_another(tmp_path: Path) -> None:
+    settings = StudySettings(budget=5, tuning_count=1, holdout_count=3, seed=2)
+    record = registration(settings, (), holdout_scenarios(3, 2))
+    first = register_study(tmp_path, record)
+    again = register_study(tmp_path, record, resume=True)
+    assert again["registered_utc"] == first["registered_utc"]
+    other = registration(replace(settings, confidence=90.0), (), holdout_scenarios(3, 2))
+    with pytest.raises(ResumeError, match="differs in command, verdict_rule"):
+        register_study(tmp_path, other, resume=True)
+    with pytest.raises(ResumeError, match="nothing to resume"):
+        register_study(tmp_path / "empty", record, resume=True)
+
+
+# ---------------------------------------------------------------------- whole studies
+def _fake_figures(task: RunTask) -> RunMetrics:
+    """Deterministic figures: pid 10 µm above the others, each draw its own scatter (the
+    cascade's mirrors ASMPID's: the same spread, another order)."""
+    level = 20.0 if task.controller == "pid" else 10.0
+    scatter = zlib.crc32(task.scenario.key().encode()) % 1000 / 1000.0
+    peak = (level + (1.0 - scatter if task.controller == "cascade" else scatter)) / 1e3
+    return replace(BASE, tracking_error_peak_mm=peak, tracking_error_rms_mm=peak / 3)
+
+
+class _FakeEngine(SerialEngine):
+    """Figures made up from the task instead of bench runs."""
+
+    def map(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[R]:
+        for task in tasks:
+            assert isinstance(task, RunTask)
+            yield cast(R, _fake_figures(task))
+
+
+def test_a_study_on_stubbed_runs_follows_its_registered_rule(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def no_rerun(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]) -> Any:
+        return tasks[0].scenario, None, runs[0]
+
+    monkeypatch.setattr("tools.tuning.study.worst_case", no_rerun)
+    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
+                        lambda path, worst: path)
+    settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
+                             holdout_count=8, holdout_stroke_mm=STROKE_MM, seed=5)
+    result = run_study(settings, tmp_path, _FakeEngine())
+    assert result.outcomes == {"pid": "better", "cascade": "not distinguishable"}
+    record = json.loads((tmp_path / "study.json").read_text())
+    assert record["status"] == "complete"
+    assert record["registration"]["verdict_rule"] == settings.rule()
+    assert record["outcomes"] == result.outcomes
+    assert record["statement"] == result.statement
+    tuned = next(r for r in record["rows"] if r["controller"] == "pid" and
+                 r["variant"] == "tuned")
+    low, high = tuned["intervals"]["tracking_error_peak_mm_worst"][1:]
+    assert 0.020 <= low <= high < 0.021
+    markdown = (tmp_path / "study.md").read_text()
+    assert "Verdict rule (registered in study.json before the runs)" in markdown
+    assert result.statement in markdown
+
+
+def test_the_paper_law_enters_a_study_untuned_with_its_own_parameters(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[RunTask] = []
+
+    class Recording(_FakeEngine):
+        def map(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[R]:
+            seen.extend(t for t in tasks if isinstance(t, RunTask))
+            return super().map(fn, tasks)
+
+    monkeypatch.setattr("tools.tuning.study.worst_case",
+                        lambda tasks, runs: (tasks[0].scenario, None, runs[0]))
+    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
+                        lambda path, worst: path)
+    settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
+                             holdout_count=4, holdout_stroke_mm=STROKE_MM,
+                             controllers=("asmpid-paper", "pid"))
+    result = run_study(settings, tmp_path, Recording())
+    assert set(result.tuning) == {"pid"}
+    assert not (tmp_path / "tune-asmpid-paper").exists()
+    paper = [t.params for t in seen if t.params == AsmpidParams.paper()]
+    assert len(paper) == 4  # default and "tuned" rows share their runs: each draw once
+    assert result.runs[("asmpid-paper", "default")] == result.runs[("asmpid-paper", "tuned")]
+    assert result.statement.startswith("ASMPID-PAPER (not tuned: no parameter space)")
+    record = json.loads((tmp_path / "study.json").read_text())
+    assert record["registration"]["untuned"] == ["asmpid-paper"]
+    assert record["command"].endswith("--controllers asmpid-paper,pid")
+    cells = table_rows(result)
+    assert cells[1][:2] == ["asmpid-paper", "tuned (= default)"]
+    assert cells[1][-1] == "— (not tuned)"
 
 
 def test_tiny_study_writes_table_plots_and_statement(tmp_path: Path) -> None:
@@ -67,8 +292,9 @@ def test_tiny_study_writes_table_plots_and_statement(tmp_path: Path) -> None:
         assert (tmp_path / name).stat().st_size > 0
     record = json.loads((tmp_path / "study.json").read_text())
     assert record["statement"] == result.statement
-    assert "as measured on 2 draws" in result.statement
+    assert "bootstrap intervals over 2 draws" in result.statement
     assert record["command"].startswith("broach study --budget 5 --scenarios 1 --stroke-mm 200")
+    assert set(result.outcomes) == {"pid", "cascade"}
     for name, tuning in result.tuning.items():
         assert tuning.best_cost <= tuning.start_cost
         assert (tmp_path / f"tune-{name}" / f"{name}.toml").is_file()
@@ -79,3 +305,11 @@ def test_study_command_refuses_bad_options(capsys: pytest.CaptureFixture[str]) -
     assert "--resume needs --out" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["study", "--budget", "3"])
+    with pytest.raises(SystemExit):
+        main(["study", "--resamples", "10"])
+    with pytest.raises(SystemExit):
+        main(["study", "--confidence", "100"])
+    assert main(["study", "--controllers", "asmpid,lqr"]) == 2
+    assert "unknown controller(s) lqr" in capsys.readouterr().err
+    assert main(["study", "--controllers", "pid"]) == 2
+    assert "two or more controllers" in capsys.readouterr().err

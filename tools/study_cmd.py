@@ -8,10 +8,12 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from controller_fw.control import COMPARED_NAMES, CONTROLLER_NAMES
 from tools.args import (
     STROKE_MAX_MM,
     CommandError,
     UsageError,
+    number_in_range,
     positive_float,
     sigterm_as_interrupt,
 )
@@ -26,7 +28,14 @@ from tools.tuning.engines import EngineError
 from tools.tuning.scenarios import FULL_STROKE_MM
 from tools.tuning.session import ResumeError
 from tools.tuning.space import SpaceError
-from tools.tuning.study import TABLE_HEADER, StudyResult, StudySettings, run_study, table_rows
+from tools.tuning.study import (
+    DEFAULT_BUDGET,
+    TABLE_HEADER,
+    StudyResult,
+    StudySettings,
+    run_study,
+    table_rows,
+)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -35,19 +44,42 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "study", help="tune every controller alike and compare them on held-out draws",
         description="Tune ASMPID, PID and the cascade with the same budget on the same "
         "tuning scenarios, then run the defaults and the tuned parameters of each on a "
-        "held-out set (other seeds, wider ranges, full stroke); print and write the table, "
-        "PNG plots and whether ASMPID beat the baselines.",
+        "held-out set (other seeds, wider ranges, full stroke); print and write the table "
+        "with bootstrap intervals, PNG plots and the verdict. The verdict rule, the seeds, "
+        "the scenario ranges and the budget are written into study.json before any run; "
+        "a law is named better only when its intervals and the other's do not overlap.",
     )
-    add_sweep_options(parser, budget=60)
+    add_sweep_options(parser, budget=DEFAULT_BUDGET)
     parser.add_argument("--holdout", type=integer("holdout"), default=10, metavar="N",
                         help="held-out draws (default 10)")
     parser.add_argument("--holdout-stroke-mm", type=positive_float("holdout-stroke-mm",
                                                                    STROKE_MAX_MM),
                         default=FULL_STROKE_MM, help="stroke of the held-out runs, mm "
                         f"(default {FULL_STROKE_MM:g})")
+    parser.add_argument("--confidence", type=number_in_range("confidence", 50.0, 99.9),
+                        default=95.0, metavar="PCT",
+                        help="coverage of the bootstrap intervals, %% (default 95)")
+    parser.add_argument("--resamples", type=integer("resamples", 100), default=2000,
+                        metavar="N", help="bootstrap resamples of the held-out draws "
+                        "(default 2000)")
+    parser.add_argument("--controllers", default=",".join(COMPARED_NAMES), metavar="LIST",
+                        help="comma-separated controllers, the challenger first (default "
+                        f"{','.join(COMPARED_NAMES)}; one of {', '.join(CONTROLLER_NAMES)}; "
+                        "asmpid-paper, the paper's plain law, is run as given, not tuned)")
     parser.add_argument("--out", type=Path, default=None,
                         help="folder of the study (default runs/study-<date>-<time>)")
     parser.set_defaults(handler=run)
+
+
+def _controllers(text: str) -> tuple[str, ...]:
+    names = tuple(c.strip() for c in text.split(",") if c.strip())
+    unknown = [c for c in names if c not in CONTROLLER_NAMES]
+    if unknown:
+        raise ValueError(f"--controllers: unknown controller(s) {', '.join(unknown)}; "
+                         f"choose from {', '.join(CONTROLLER_NAMES)}")
+    if len(names) < 2 or len(set(names)) != len(names):
+        raise ValueError(f"--controllers: two or more controllers, each once, got {text!r}")
+    return names
 
 
 def print_study(console: Console, result: StudyResult) -> None:
@@ -55,7 +87,8 @@ def print_study(console: Console, result: StudyResult) -> None:
     s = result.settings
     table = Table(title=f"Held-out set: {s.holdout_count} draws, {s.holdout_stroke_mm:g} mm "
                   f"stroke (tuned: {s.budget} evaluations on {s.tuning_count} scenario(s), "
-                  f"{s.tuning_stroke_mm:g} mm)")
+                  f"{s.tuning_stroke_mm:g} mm; master seed {s.seed}); error figures: "
+                  f"estimate [{s.confidence:g} % bootstrap interval]")
     for index, header in enumerate(TABLE_HEADER):
         table.add_column(header, justify="left" if index < 2 else "right")
     for cells in table_rows(result):
@@ -74,7 +107,9 @@ def run(args: argparse.Namespace, console: Console) -> int:
                                  tuning_stroke_mm=args.stroke_mm, holdout_count=args.holdout,
                                  holdout_stroke_mm=args.holdout_stroke_mm, seed=args.seed,
                                  polish=args.polish, gain_range=args.gain_range,
-                                 rate_range=args.rate_range)
+                                 rate_range=args.rate_range, confidence=args.confidence,
+                                 resamples=args.resamples,
+                                 controllers=_controllers(args.controllers))
         engine = engine_from_args(args)
     except (ResumeError, EngineError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
