@@ -1,22 +1,66 @@
-"""The firmware's own frames: machine status and controller internals for the dashboard."""
+"""The firmware's own frames: machine status and controller internals for the dashboard.
+
+CTRL_STATUS carries the CycleStep code of :meth:`Telemetry.cycle_step` (the trace's ``phase``
+column records the same code) and the MachineFlags bits of :meth:`Telemetry.machine_flags`.
+CTRL_ASMPID carries the cutting axis's sliding surface and adapted gains in the units of the
+law ``u[‰] = K̂P·s + K̂I·∫s + K̂D·ds/dt`` with s in mm/s: K̂P ‰·s/mm, K̂I ‰/mm, K̂D ‰·s²/mm.
+Every value is limited to its signal's DBC range (read from the contract, not repeated here),
+so a gain outside it shows at the range's end instead of stopping the frame.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import math
+from typing import TYPE_CHECKING, Final
 
+from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import clamp
+from controller_fw.master import Step
 from controller_fw.status import Phase
 from dbc import Contract
+from dbc.cia402 import SW_WARNING, PowerState, state_from_statusword
 from dbc.machine import STEP_ESTOP, STEP_FAULT, STEP_HOMING, STEP_IDLE, STEP_PAUSED
 from transports.frames import data_frame
 
 if TYPE_CHECKING:
     from controller_fw.firmware import Firmware
 
+FLAG_HOMED: Final = 0x01
+"""MachineFlags bit 0: bring-up has homed every axis that homes."""
+FLAG_CLAMPED: Final = 0x02
+"""MachineFlags bit 1: the workpiece clamp is closed (its sensor; the valve without one)."""
+FLAG_ENABLED: Final = 0x04
+"""MachineFlags bit 2: every drive is in operation enabled."""
+FLAG_WARNING: Final = 0x08
+"""MachineFlags bit 3: a drive's statusword shows its warning bit."""
+FLAG_FAULT: Final = 0x10
+"""MachineFlags bit 4: the firmware stopped on a fault, or a drive is in fault."""
+
+_HOMED_STEPS: Final = frozenset({Step.SET_MODE, Step.READY})
+"""Bring-up steps after homing finished."""
+_DRIVE_FAULT: Final = frozenset({PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE})
+
 
 def every_cycles(cycle_time_ms: int, period_s: float) -> int:
     """How many control periods a frame of ``cycle_time_ms`` waits between sends (>= 1)."""
     return max(round(cycle_time_ms / 1e3 / period_s), 1)
+
+
+def signal_ranges(contract: Contract, frame: str) -> tuple[tuple[float, float], ...]:
+    """The DBC range ``(minimum, maximum)`` of each signal of ``frame``, in start-bit order
+    (the order its codec takes the values)."""
+    message = contract.db.get_message_by_name(frame)
+    ranges = []
+    for signal in sorted(message.signals, key=lambda s: s.start):
+        low = -math.inf if signal.minimum is None else float(signal.minimum)
+        high = math.inf if signal.maximum is None else float(signal.maximum)
+        ranges.append((low, high))
+    return tuple(ranges)
+
+
+def _fit(value: float, limits: tuple[float, float]) -> float:
+    """``value`` limited to ``limits``; NaN (nothing to show) as 0."""
+    return 0.0 if math.isnan(value) else clamp(value, *limits)
 
 
 class Telemetry:
@@ -28,6 +72,14 @@ class Telemetry:
         self.asmpid_codec = contract.codec("CTRL_ASMPID")
         self.status_every = every_cycles(contract.cycle_time_ms("CTRL_STATUS"), period_s)
         self.asmpid_every = every_cycles(contract.cycle_time_ms("CTRL_ASMPID"), period_s)
+        status = dict(zip(self.status_codec.signal_names,
+                          signal_ranges(contract, "CTRL_STATUS"), strict=True))
+        self._error_range = status["TrackingError"]
+        self._force_range = status["CuttingForceEstimate"]
+        self._asmpid_ranges = signal_ranges(contract, "CTRL_ASMPID")
+        axes = firmware.axes
+        self._sensor = next((a for a in axes if a.spec.io.clamp_sensor_bit is not None), None)
+        self._valve = next((a for a in axes if a.spec.io.clamp_valve_bit is not None), None)
 
     def publish(self, cycle: int) -> None:
         """Send the frames due in this cycle."""
@@ -37,24 +89,23 @@ class Telemetry:
             error_mm = loop.output.error_mm if loop is not None else 0.0
             data = self.status_codec.encode((
                 self.cycle_step(), fw.sequencer.cycles_completed % 65536,
-                clamp(round(error_mm, 4), -3.2768, 3.2767),
-                clamp(round(fw.cutting_force_estimate_kn(), 2), -327.68, 327.67), 0,
+                _fit(error_mm, self._error_range),
+                _fit(fw.cutting_force_estimate_kn(), self._force_range),
+                self.machine_flags(),
             ))
             self._send(self.status_codec.frame_id, data)
         controller = loop.controller if loop is not None else None
-        if cycle % self.asmpid_every == 0 and controller is not None and (
-                controller.name == "asmpid"):
+        if cycle % self.asmpid_every == 0 and isinstance(controller, Asmpid):  # plain law too
             internals = controller.internals()
-            data = self.asmpid_codec.encode((
-                clamp(round(internals.get("s_mm_s", 0.0), 2), -327.68, 327.67),
-                clamp(round(internals.get("kp", 0.0), 2), 0.0, 655.35),
-                clamp(round(internals.get("ki", 0.0), 1), 0.0, 6553.5),
-                clamp(round(internals.get("kd", 0.0), 4), 0.0, 6.5535),
-            ))
+            values = (internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
+                      internals.get("ki", 0.0), internals.get("kd", 0.0))
+            data = self.asmpid_codec.encode(tuple(
+                _fit(value, limits)
+                for value, limits in zip(values, self._asmpid_ranges, strict=True)))
             self._send(self.asmpid_codec.frame_id, data)
 
     def cycle_step(self) -> int:
-        """The CTRL_STATUS CycleStep code of the present state."""
+        """The CTRL_STATUS CycleStep code of the present state (the trace's ``phase``)."""
         fw = self.firmware
         phase = fw.status.phase
         if phase is Phase.FAULT:
@@ -68,6 +119,30 @@ class Telemetry:
         if fw.sequencer.feed_rate == 0.0:
             return STEP_PAUSED
         return fw.sequencer.step.code
+
+    def machine_flags(self) -> int:
+        """The CTRL_STATUS MachineFlags of the present state (``FLAG_*`` bits)."""
+        fw = self.firmware
+        flags = FLAG_HOMED if fw.bringup.step in _HOMED_STEPS else 0
+        if self.clamped():
+            flags |= FLAG_CLAMPED
+        states = [state_from_statusword(drive.feedback.statusword) for drive in fw.drives]
+        if states and all(state is PowerState.OPERATION_ENABLED for state in states):
+            flags |= FLAG_ENABLED
+        if any(drive.feedback.statusword & SW_WARNING for drive in fw.drives):
+            flags |= FLAG_WARNING
+        if fw.status.phase is Phase.FAULT or any(state in _DRIVE_FAULT for state in states):
+            flags |= FLAG_FAULT
+        return flags
+
+    def clamped(self) -> bool:
+        """The clamp is closed: its sensor says so, or without a sensor its valve is
+        commanded closed; False for a machine without a clamp."""
+        sensor = self._sensor
+        if sensor is not None and sensor.spec.io.clamp_sensor_bit is not None:
+            return bool(sensor.drive.feedback.digital_inputs
+                        & (1 << sensor.spec.io.clamp_sensor_bit))
+        return self._valve is not None and self.firmware.sequencer.clamp_output
 
     def _send(self, cob_id: int, data: bytes) -> None:
         self.firmware.bus.send(data_frame(cob_id, data))

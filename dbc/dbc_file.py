@@ -89,7 +89,8 @@ CONTROLLER_FRAMES: Final = (
     _ControllerFrame("CTRL_STATUS", FunctionCode.TPDO1, 10,
                      "Controller status (controller TPDO1), every 10 ms.", (
         _sig("CycleStep", 0, 8, False, "step",
-             "Machine-cycle sequencer step (see value table). No SI scaling."),
+             "Machine-cycle sequencer step (see value table); the phase column of a bench "
+             "trace holds the same codes. No SI scaling."),
         _sig("CycleCount", 8, 16, False, "cycles",
              "Completed machine cycles since power-up, wraps at 65535. No SI scaling."),
         _sig("TrackingError", 24, 16, True, "mm", "Cutting-axis position tracking error x_d - "
@@ -97,20 +98,26 @@ CONTROLLER_FRAMES: Final = (
         _sig("CuttingForceEstimate", 40, 16, True, "kN",
              "Estimated broaching force, 0.01 kN per bit = 10 N per bit.", "0.01", "-327.68",
              "327.67"),
-        _sig("MachineFlags", 56, 8, False, "bitfield", "Controller status flags: bit0 homed, "
-             "bit1 clamped, bit2 drives enabled, bit3 warning, bit4 fault. No SI scaling."),
+        _sig("MachineFlags", 56, 8, False, "bitfield", "Controller status flags: bit0 homed "
+             "(bring-up homed every axis that homes), bit1 clamped (clamp sensor closed; the "
+             "valve commanded closed without a sensor), bit2 drives enabled (every drive in "
+             "operation enabled), bit3 warning (a drive statusword warning bit), bit4 fault "
+             "(the controller stopped on a fault, or a drive is in fault). No SI scaling."),
     )),
     _ControllerFrame("CTRL_ASMPID", FunctionCode.TPDO2, 20,
                      "ASMPID adaptation state of the cutting axis (controller TPDO2), every "
                      "20 ms.", (
         _sig("SlidingSurface", 0, 16, True, "mm/s", "ASMPID sliding surface s = de/dt + "
              "lambda*e, 0.01 mm/s per bit = 1e-5 m/s per bit.", "0.01", "-327.68", "327.67"),
-        _sig("GainKP", 16, 16, False, "permille/mm", "Adapted proportional gain KP, 0.01 "
-             "permille/mm per bit = 10 permille/m per bit.", "0.01", "0", "655.35"),
-        _sig("GainKI", 32, 16, False, "permille/(mm*s)", "Adapted integral gain KI, 0.1 "
-             "permille/(mm*s) per bit = 100 permille/(m*s) per bit.", "0.1", "0", "6553.5"),
-        _sig("GainKD", 48, 16, False, "permille*s/mm", "Adapted derivative gain KD, 0.0001 "
-             "permille*s/mm per bit = 0.1 permille*s/m per bit.", "0.0001", "0", "6.5535"),
+        _sig("GainKP", 16, 16, False, "permille*s/mm", "Adapted proportional gain KP of "
+             "u = KP*s + KI*int(s) + KD*ds/dt (u in permille of rated torque, s in mm/s), "
+             "0.02 permille*s/mm per bit = 20 permille*s/m per bit.", "0.02", "0", "1310.7"),
+        _sig("GainKI", 32, 16, True, "permille/mm", "Adapted integral gain KI (int(s) in mm), "
+             "1 permille/mm per bit = 1000 permille/m per bit; signed, as the plain law can "
+             "drive it below 0.", "1", "-32768", "32767"),
+        _sig("GainKD", 48, 16, True, "permille*s^2/mm", "Adapted derivative gain KD (ds/dt in "
+             "mm/s^2), 5e-06 permille*s^2/mm per bit = 0.005 permille*s^2/m per bit; signed, "
+             "as the plain law can drive it below 0.", "5e-06", "-0.16384", "0.163835"),
     )),
     _ControllerFrame("CTRL_TIMING", FunctionCode.TPDO3, 100,
                      "Controller timing statistics (controller TPDO3), every 100 ms.", (

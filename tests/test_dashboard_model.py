@@ -134,10 +134,12 @@ def test_machine_fields_from_the_log(frames: list[can.Message],
     assert machine.force_kn is not None and 50.0 < machine.force_kn < 90.0
     asmpid = _last(frames, CTRL_ASMPID_ID, cut_s)
     at_asmpid = _row_at(trace, asmpid.timestamp)
-    assert machine.kp == pytest.approx(trace["kp"][at_asmpid], abs=0.01)
-    assert machine.ki == pytest.approx(trace["ki"][at_asmpid], abs=0.1)
-    assert machine.kd == pytest.approx(trace["kd"][at_asmpid], abs=1e-4)
-    assert machine.sliding_surface_mm_s == pytest.approx(trace["s_mm_s"][at_asmpid], abs=0.01)
+    signals = {s.name: s for s in load_contract().db.get_message_by_name("CTRL_ASMPID").signals}
+    for field, column, signal in (("kp", "kp", "GainKP"), ("ki", "ki", "GainKI"),
+                                  ("kd", "kd", "GainKD"), ("sliding_surface_mm_s", "s_mm_s",
+                                                           "SlidingSurface")):
+        half_bit = signals[signal].scale / 2 * (1 + 1e-9)  # the encoding's rounding, no more
+        assert getattr(machine, field) == pytest.approx(trace[column][at_asmpid], abs=half_bit)
     assert machine.controller_nmt == NmtState.OPERATIONAL
 
 

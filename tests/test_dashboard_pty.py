@@ -262,7 +262,7 @@ def _replay_into_dashboard(log: Path, env: dict[str, str], channel: str) -> str 
         assert 10.0 < _force_kn(live) < 90.0
         assert re.search(r"pos\s+\d+\.\d{3} mm", live)
         assert re.search(r"trq\s+-?\d+\.\d{2} N·m", live)
-        assert re.search(r"KP \d+\.\d{2} KI \d+\.\d KD \d\.\d{4}", live)
+        assert re.search(r"KP \d+\.\d{2} KI -?\d+ KD -?\d\.\d{5}", live)
         assert re.search(r"\b1000 frames|\d{4} frames/s", live)
         assert "181 TPDO1_N1" in live and "080 SYNC" in live
         done = term.wait_for(lambda s: "BUS SILENT: no frame for" in s, 30, "the silence")

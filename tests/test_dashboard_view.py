@@ -47,8 +47,8 @@ def snapshot() -> Snapshot:
                               + (7500).to_bytes(2, "little") + b"\x07"))
         if cycle % 20 == 0:
             model.feed(_frame(t, CTRL_ASMPID_ID, (12).to_bytes(2, "little", signed=True)
-                              + (9300).to_bytes(2, "little") + (9300).to_bytes(2, "little")
-                              + (580).to_bytes(2, "little")))
+                              + (4650).to_bytes(2, "little") + (930).to_bytes(2, "little")
+                              + (11600).to_bytes(2, "little")))
         if cycle % 100 == 0:
             model.feed(_frame(t, cob_id(FunctionCode.TPDO3, 1),
                               bytes(2) + (40).to_bytes(4, "little") + b"\x0a\x0c"))
@@ -102,7 +102,7 @@ def test_the_screen_fits_and_shows_every_part(snapshot: Snapshot, width: int,
                      "NMT operational", "CST", "operation enabled", "pos    199.900 mm",
                      "vel   100.0 mm/s", "trq   60.00 N·m", "f.err 0.0002 mm", "I²t 12 %",
                      "EMCY 8611h following error", "step 5 cut", "force 75.00 kN",
-                     "track 0.0120 mm", "KP 93.00 KI 930.0 KD 0.0580", "s 0.12 mm/s",
+                     "track 0.0120 mm", "KP 93.00 KI 930 KD 0.05800", "s 0.12 mm/s",
                      "flags homed clamped", "load ", "% worst",
                      "SYNC 1000.0 µs", "missing 0 · late 0", "err frames 0",
                      "track err", "force", "speed", "· live"):

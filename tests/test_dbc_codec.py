@@ -221,10 +221,11 @@ def test_out_of_range_values_raise_naming_frame_and_signal(name: str, data: st.D
         ("RPDO1_N1", (65535.4, -32768.4)),
         ("RPDO1_N1", (65535.5, 32767.5)),
         ("RPDO1_N1", (-0.5, 0.0)),
-        ("CTRL_ASMPID", (0.005, 0.015, 0.05, 0.00005)),
-        ("CTRL_ASMPID", (-327.685, 655.354, 6553.54, 6.55354)),
-        ("CTRL_ASMPID", (-327.68, 655.35, 6553.5, 6.5535)),
-        ("CTRL_ASMPID", (-327.6800001, 655.3500001, 6553.5000001, 6.5535000001)),
+        ("CTRL_ASMPID", (0.005, 0.01, 0.5, 0.0000025)),
+        ("CTRL_ASMPID", (-327.685, 1310.704, -32768.4, -0.163842)),
+        ("CTRL_ASMPID", (-327.68, 1310.7, 32767, 0.163835)),
+        ("CTRL_ASMPID", (327.67, 0.0, -32768, -0.16384)),
+        ("CTRL_ASMPID", (-327.6800001, 1310.7000001, 32767.0000001, 0.1638350000001)),
         ("CTRL_STATUS", (2.5, 3.5, -0.00005, 0.125, 254.5)),
     ],
 )
@@ -246,7 +247,7 @@ def test_struct_path_covers_every_byte_aligned_frame() -> None:
     bit_path = {codec.name for codec in contract.codecs if codec.struct_format is None}
     assert bit_path == {"EMCY_N1", "EMCY_N2"}  # the 40-bit ManufacturerError
     assert contract.codec("TPDO1_N1").struct_format == "<Hih"
-    assert contract.codec("CTRL_ASMPID").struct_format == "<hHHH"
+    assert contract.codec("CTRL_ASMPID").struct_format == "<hHhh"
 
 
 def test_signal_names_are_sorted_by_start_bit() -> None:

@@ -106,7 +106,7 @@ def test_an_all_nan_trace_is_no_evidence_not_a_pass(
     assert main(["report", str(run_copy)]) == 1
     out = capsys.readouterr().out
     assert "overall: pass" not in out
-    assert "overall: no evidence: the run gives none for ram stress at the hot spot (nan)" in out
+    assert "overall: no evidence: the run gives none for ram stress, section model (nan)" in out
     assert "RMS torque, main (nan)" in out
     data = json.loads((run_copy / "prototype-report.json").read_text())
     assert data["passed"] is False and data["verdict"] == "no evidence"

@@ -13,6 +13,7 @@ import pytest
 from dbc import load_machine
 from tools.bench import BenchOptions, LockstepBench, run_bench
 from tools.cli import main
+from tools.ram_stress import paper_ram_section
 from tools.trace import Trace
 from tools.tuning.report import (
     NO_LIFT,
@@ -61,9 +62,10 @@ def test_report_matches_a_hand_computation_from_the_run(tmp_path: Path) -> None:
     force_kn = report.item("screw force, peak").value
     assert force_kn is not None
     assert force_kn == pytest.approx(true_force.max() / 1e3, rel=0.01)
-    assert report.item("ram stress at the hot spot").value == pytest.approx(
-        103.5 * force_kn / 80.0)
-    assert report.item("ram stress at the hot spot").limit == pytest.approx(235 / 1.5)
+    stress = report.item("ram stress, section model")
+    assert stress.value == pytest.approx(paper_ram_section().stress(force_kn * 1e3).total_mpa)
+    assert stress.limit == pytest.approx(235 / 1.5)
+    assert "103.5 MPa" in stress.basis  # set beside the paper's figure, not scaled from it
 
     power_w = torque * speed
     energy_kj = sum(max(p, 0.0) for p in power_w) * 1e-3 / 1e3
@@ -97,8 +99,12 @@ def test_lift_items_and_a_failing_item_from_columns() -> None:
     assert report.item("RMS torque, lift").value == pytest.approx(10.0)
     assert report.item("energy per cycle").value == pytest.approx((8000 + lift_w) * 1.0 / 1e3)
     force_n = 936.6 * 9.81 + 80e3 + 58.0
-    assert report.item("ram stress at the hot spot").value == pytest.approx(
-        103.5 * force_n / 80e3)
+    assert report.item("ram stress, section model").value == pytest.approx(
+        paper_ram_section().stress(force_n).total_mpa)
+    thin = prototype_report({"cycles_completed": 1, "cycle_time_s": 1.0}, columns,
+                            section=paper_ram_section(wall_m=0.010))
+    value, thin_value = (r.item("ram stress, section model").value for r in (report, thin))
+    assert value is not None and thin_value is not None and thin_value > value
     assert report.item("RMS torque, main").passed is False
     assert not report.passed
 
@@ -109,17 +115,18 @@ def test_report_command_writes_files_and_exit_codes(tmp_path: Path) -> None:
     data = json.loads((tmp_path / "prototype-report.json").read_text())
     assert data["passed"] is True and len(data["items"]) == 7
     assert (tmp_path / "prototype-report.md").read_text().startswith("# Virtual-prototype")
-    assert main(["report", str(tmp_path), "--yield-mpa", "100"]) == 1
+    assert main(["report", str(tmp_path), "--yield-mpa", "5"]) == 1  # below the ≈ 7 MPa
+    assert main(["report", str(tmp_path), "--ram-wall-mm", "300"]) == 2  # wider than the box
     assert main(["report", str(tmp_path / "missing")]) == 2
 
 
 def test_a_report_with_a_figure_missing_or_nan_does_not_pass_as_a_library_either() -> None:
-    judged = Item("ram stress at the hot spot", math.nan, "MPa", 117.5, None, "trace")
+    judged = Item("ram stress, section model", math.nan, "MPa", 117.5, None, "trace")
     fine = Item("RMS torque, main", 20.0, "N·m", 30.0, True, "trace")
     not_applicable = Item("peak power, lift", None, "kW", 4.0, None, f"trace; {NO_LIFT}")
     report = PrototypeReport("run", (fine, judged, not_applicable))
     assert report.verdict == "no evidence" and not report.passed
-    assert report.no_evidence == ["ram stress at the hot spot (nan)"]
+    assert report.no_evidence == ["ram stress, section model (nan)"]
     assert to_json(report)["passed"] is False
     assert "Overall: no evidence" in markdown(report)
     assert PrototypeReport("run", (fine, not_applicable)).passed

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -125,15 +126,32 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     bench.set_defaults(handler=run)
 
 
+def _seconds(value: float | None) -> str:
+    """A settling time, or why there is none."""
+    if value is None or math.isnan(value):
+        return "not settled"
+    return f"{value:.3f} s"
+
+
 def _rows(s: dict[str, Any]) -> list[tuple[str, str]]:
     rows = [
         ("cut speed mean (cutting plateau)", f"{s['cut_speed_mean_mm_s']:.2f} mm/s"),
-        ("cut speed ripple (peak-to-peak)", f"{s['cut_speed_ripple_pct']:.2f} %"),
+        ("cut speed ripple p-p, true ram (axial mode incl., no sensor sees it)",
+         f"{s.get('cut_speed_ripple_ram_pct', s['cut_speed_ripple_pct']):.2f} %"),
+        ("cut speed ripple p-p, motor encoder",
+         f"{s.get('cut_speed_ripple_encoder_pct', math.nan):.2f} %"),
+        ("cut speed ripple p-p, true ram 20 ms averaged (the paper's step)",
+         f"{s.get('cut_speed_ripple_20ms_pct', math.nan):.2f} %"),
         ("return speed mean", f"{s['return_speed_mean_mm_s']:.2f} mm/s"),
         ("peak cutting force", f"{s['cutting_force_peak_kn']:.1f} kN"),
         ("tracking error in the cut, peak", f"{s['tracking_error_peak_mm']:.4f} mm"),
         ("tracking error in the cut, RMS", f"{s['tracking_error_rms_mm']:.4f} mm"),
         ("ram deviation in the cut, peak (screw compression)", f"{s['ram_error_peak_mm']:.4f} mm"),
+        ("overshoot at the top / bottom (to the next move)",
+         f"{s.get('overshoot_top_mm', math.nan) * 1e3:.1f} / "
+         f"{s.get('overshoot_bottom_mm', math.nan) * 1e3:.1f} µm"),
+        ("settling at the top / bottom (±10 µm, to the next move)",
+         f"{_seconds(s.get('settling_top_s'))} / {_seconds(s.get('settling_bottom_s'))}"),
         ("peak motor torque", f"{s['motor_torque_peak_nm']:.1f} N·m"),
         ("peak motor power", f"{s['motor_power_peak_kw']:.2f} kW"),
     ]

@@ -66,9 +66,9 @@ class MachineView:
     force_kn: float | None
     flags: tuple[str, ...]
     sliding_surface_mm_s: float | None
-    kp: float | None
-    ki: float | None
-    kd: float | None
+    kp: float | None  # K̂P, ‰·s/mm (u in ‰ of rated torque, s in mm/s)
+    ki: float | None  # K̂I, ‰/mm
+    kd: float | None  # K̂D, ‰·s²/mm
     controller_timing: tuple[int, int, int, int] | None  # p99 us, max us, overruns, missed
     controller_nmt: int | None
 

@@ -183,7 +183,7 @@ def machine_panel(m: MachineView) -> Panel:
               "bold red" if m.step_name == "fault" else ""),
         _line(f"force {_num(m.force_kn, '.2f', 'kN')} · track {_num(m.tracking_error_mm, '.4f')}"
               " mm"),
-        _line(f"ASMPID KP {_num(m.kp, '.2f')} KI {_num(m.ki, '.1f')} KD {_num(m.kd, '.4f')}"),
+        _line(f"ASMPID KP {_num(m.kp, '.2f')} KI {_num(m.ki, '.0f')} KD {_num(m.kd, '.5f')}"),
         _line(f"s {_num(m.sliding_surface_mm_s, '.2f', 'mm/s')}"),
         _line(f"flags {flags}"),
         _line("ctrl timing —" if timing is None else

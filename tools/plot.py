@@ -191,9 +191,9 @@ def asmpid_gains(c: Columns) -> Figure:
     fig, axes = _figure("ASMPID: sliding surface and adapted gains", 4)
     for ax, (column, title, label, unit) in zip(axes, (
             ("s_mm_s", "a) sliding surface", "s", "s [mm/s]"),
-            ("kp", "b) proportional gain", "K̂P", "K̂P [‰/mm]"),
-            ("ki", "c) integral gain", "K̂I", "K̂I [‰/(mm·s)]"),
-            ("kd", "d) derivative gain", "K̂D", "K̂D [‰·s/mm]")), strict=True):
+            ("kp", "b) proportional gain", "K̂P", "K̂P [‰·s/mm]"),
+            ("ki", "c) integral gain", "K̂I", "K̂I [‰/mm]"),
+            ("kd", "d) derivative gain", "K̂D", "K̂D [‰·s²/mm]")), strict=True):
         _lines(ax, c, [(label, c.get(column))], title, unit)
     return fig
 

@@ -9,7 +9,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from tools.args import CommandError, positive_float
+from tools.args import CommandError, UsageError, positive_float
+from tools.ram_stress import PULL_OFFSET_M, WALL_M, RamSection, paper_ram_section
 from tools.summary import SummaryError, load_summary
 from tools.trace import TraceError, load_columns
 from tools.tuning.report import (
@@ -27,10 +28,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser(
         "report", help="virtual-prototype report of a run: stress, energy, power, RMS torque",
         description="Check a bench run folder (summary.json, trace.npz) against the "
-        "machine: ram stress at the FEA hot spot scaled by the peak screw force, peak screw "
-        "force, energy per cycle, peak power per axis, RMS torque against each motor's "
-        "continuous rating; pass/fail per item. Writes prototype-report.md/.json into the "
-        "folder; exits 1 if an item fails.",
+        "machine: the ram's stress computed from the peak screw force on a section model of "
+        "the ram body (axial + bending of the pull offset, a nominal stress set beside the "
+        "paper's FEA figure of Table 3), peak screw force, energy per cycle, peak power per "
+        "axis, RMS torque against each motor's continuous rating; pass/fail per item. Writes "
+        "prototype-report.md/.json into the folder; exits 1 if an item fails.",
     )
     parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="run folder to check")
     parser.add_argument("--yield-mpa", type=positive_float("yield-mpa"), default=RAM_YIELD_MPA,
@@ -39,6 +41,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument("--safety-factor", type=positive_float("safety-factor"),
                         default=SAFETY_FACTOR,
                         help=f"safety factor on yield (default {SAFETY_FACTOR:g})")
+    parser.add_argument("--ram-wall-mm", type=positive_float("ram-wall-mm"),
+                        default=WALL_M * 1e3,
+                        help="plate thickness of the ram body's box section, mm (default "
+                        f"{WALL_M * 1e3:g}, an estimate)")
+    parser.add_argument("--pull-offset-mm", type=positive_float("pull-offset-mm"),
+                        default=PULL_OFFSET_M * 1e3,
+                        help="screw axis to broach axis, mm (default "
+                        f"{PULL_OFFSET_M * 1e3:g}, an estimate)")
     parser.set_defaults(handler=run)
 
 
@@ -62,8 +72,10 @@ def print_report(console: Console, report: PrototypeReport) -> None:
     console.print(f"overall: {report.overall}")
 
 
-def load_report(run_dir: Path, yield_mpa: float, safety_factor: float) -> PrototypeReport:
-    """The report of a run folder: its ``summary.json`` and ``trace.npz`` checked.
+def load_report(run_dir: Path, yield_mpa: float, safety_factor: float,
+                section: RamSection | None = None) -> PrototypeReport:
+    """The report of a run folder: its ``summary.json`` and ``trace.npz`` checked;
+    ``section``: the ram body's section model (default: the paper machine's).
 
     Raises:
         CommandError: the folder is not a run, or a file of it is malformed (named).
@@ -81,7 +93,7 @@ def load_report(run_dir: Path, yield_mpa: float, safety_factor: float) -> Protot
         raise CommandError(f"cannot read {exc.filename or run_dir}: {exc.strerror or exc}") from exc
     try:
         return prototype_report(summary, columns, str(run_dir), yield_mpa=yield_mpa,
-                                safety_factor=safety_factor)
+                                safety_factor=safety_factor, section=section)
     except (TypeError, ValueError, KeyError) as exc:  # a figure of the wrong kind
         raise CommandError(f"{summary_path}: malformed: {exc!r}") from exc
 
@@ -89,7 +101,11 @@ def load_report(run_dir: Path, yield_mpa: float, safety_factor: float) -> Protot
 def run(args: argparse.Namespace, console: Console) -> int:
     """Write and print the report; 1 if an item fails or has no evidence, 2 if the folder is
     not a run."""
-    report = load_report(args.run_dir, args.yield_mpa, args.safety_factor)
+    try:
+        section = paper_ram_section(args.ram_wall_mm / 1e3, args.pull_offset_mm / 1e3)
+    except ValueError as exc:  # a wall too thick for the box
+        raise UsageError(f"--ram-wall-mm: {exc}") from exc
+    report = load_report(args.run_dir, args.yield_mpa, args.safety_factor, section)
     try:
         (args.run_dir / "prototype-report.md").write_text(markdown(report), encoding="utf-8")
         (args.run_dir / "prototype-report.json").write_text(

@@ -3,8 +3,17 @@
 The columns are those of the cutting axis's loop (reference, measured and true ram position
 and velocity, cutting force, motor torque and speed, controller internals) and, for every axis
 of the machine description, ``<axis>_ref_position_mm``, ``<axis>_position_mm`` (the plant's),
-``<axis>_velocity_mm_s`` and ``<axis>_motor_torque_nm``. The ``phase`` column holds the step's
-CycleStep code from the description; ``trace.npz`` carries the step names and codes with it.
+``<axis>_velocity_mm_s`` and ``<axis>_motor_torque_nm``.
+
+Measured and true are apart: ``position_mm`` and ``velocity_mm_s`` are the firmware's (the
+motor encoder in ram millimetres, and its difference over the cycle), ``ram_position_mm`` and
+``ram_velocity_mm_s`` the plant's ram at the cycle's SYNC (screw compression and the axial
+mode included, which no sensor on the bus sees).
+
+The ``phase`` column holds the CTRL_STATUS CycleStep code the firmware sends in that cycle
+(:meth:`controller_fw.telemetry.Telemetry.cycle_step`): the step's code from the description
+while it runs, ``paused`` (11) in a feed hold at rest, ``idle`` (0) before the first step
+and once the run is done. ``trace.npz`` carries the step names and codes with it.
 """
 
 from __future__ import annotations
@@ -22,12 +31,20 @@ from drive_emulator.drive import ServoDrive
 
 Array = npt.NDArray[np.float64]
 
+REQUIRED_COLUMNS = (
+    "t_s", "phase", "ref_position_mm", "ref_velocity_mm_s", "position_mm", "error_mm",
+    "torque_command_permille", "torque_command_nm", "ram_position_mm", "ram_velocity_mm_s",
+    "cutting_force_n", "motor_torque_nm", "motor_speed_rad_s", "s_mm_s", "kp", "ki", "kd",
+)
+"""The loop columns a trace must have to be read (one written before ``velocity_mm_s`` was
+recorded still is)."""
 LOOP_COLUMNS = (
     "t_s",
     "phase",
     "ref_position_mm",
     "ref_velocity_mm_s",
     "position_mm",
+    "velocity_mm_s",
     "error_mm",
     "torque_command_permille",
     "torque_command_nm",
@@ -112,6 +129,7 @@ class Trace:
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
+        step = firmware.telemetry.cycle_step()
         references = seq.references
         loop = firmware.cutting
         if loop is not None:
@@ -119,13 +137,13 @@ class Trace:
             internals = loop.controller.internals() if loop.controller is not None else {}
             command = loop.output.torque_permille
             values = [
-                t_s, seq.step.code, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
-                loop.position_mm, loop.output.error_mm, command,
+                t_s, step, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
+                loop.position_mm, loop.velocity_mm_s, loop.output.error_mm, command,
                 loop.drive.scaling.permille_to_nm(command), *self._ram,
                 internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
                 internals.get("ki", 0.0), internals.get("kd", 0.0)]
         else:
-            values = [t_s, seq.step.code, *self._no_loop]
+            values = [t_s, step, *self._no_loop]
         plants = self._plants
         for i, name in enumerate(self._axis_names):
             values.append(references[name].position_m * 1e3)
@@ -188,12 +206,12 @@ def load_columns(path: Path) -> dict[str, Array]:
                     columns[name] = np.asarray(values, dtype=float)
     except Exception as exc:  # zipfile, zlib and format errors of a member cut short
         raise TraceError(f"{path}: malformed (truncated or corrupt?): {exc}") from exc
-    missing = [name for name in LOOP_COLUMNS if name not in columns]
+    missing = [name for name in REQUIRED_COLUMNS if name not in columns]
     if missing:
         raise TraceError(f"{path}: not a bench trace: no column {', '.join(missing[:3])}"
                          f"{' …' if len(missing) > 3 else ''}")
     rows = columns["t_s"].shape
-    uneven = [name for name in LOOP_COLUMNS if columns[name].shape != rows]
+    uneven = [name for name in LOOP_COLUMNS if name in columns and columns[name].shape != rows]
     if len(rows) != 1 or uneven:
         raise TraceError(f"{path}: not a bench trace: columns of unequal lengths "
                          f"({', '.join(uneven[:3]) or 't_s'})")

@@ -4,12 +4,13 @@ Every figure comes from the run's trace (one row per 1 ms cycle) and summary:
 
 - screw force ``F_s = m·(a + g) + F_c + F_g·sgn(v)`` on the ram (a: the gradient of the ram
   velocity; m = 936.6 kg (P); guide friction F_g = 0.003·6000 N + 40 N = 58 N (E));
-- ram stress at the hot spot, the paper's FEA scaled linearly (E):
-  ``σ = 103.5 MPa (P, Table 3) × F_s,peak / 80 kN (P, design load)``. The FEA case carried
-  the 80 kN cut and the ram's weight, so taking 80 kN as its screw force overstates σ by up
-  to ≈ 11 %: conservative. Allowable: yield of SS400 plate 16–40 mm, 235 MPa (JIS G3101;
-  the paper gives the ram as "steel"), over a safety factor of 1.5 (E). Fatigue is not
-  assessed;
+- ram stress, computed from the peak screw force on a section model of the ram body
+  (:mod:`tools.ram_stress`, E): ``σ = F_s,peak/A + F_s,peak·e/W``, axial plus the bending
+  of the pull offset e on a closed box section sized from the paper's mass and inertias
+  (Table 2), wall and offset estimated; a nominal stress. It is set beside the paper's FEA
+  peak (103.5 MPa, Table 3, P) under the FEA's load case, as a ratio, not scaled from it.
+  Allowable: yield of SS400 plate 16–40 mm, 235 MPa (JIS G3101; the paper gives the ram as
+  "steel"), over a safety factor of 1.5 (E). Fatigue is not assessed;
 - energy per cycle: motoring shaft power ``max(T·ω, 0)`` summed over the run, per cycle, main
   and lift; mean power over the cycle against the two servos' 14 + 4 kW (P);
 - peak shaft power ``max |T·ω|`` per axis against its servo (14 kW main, 4 kW lift, P); the
@@ -32,12 +33,11 @@ import numpy as np
 import numpy.typing as npt
 
 from tools.bench import BenchResult
+from tools.ram_stress import PAPER_STRESS_MPA, RamSection, compare, describe, paper_ram_section
 from tools.trace import load_columns
 
 Array = npt.NDArray[np.float64]
 
-PAPER_STRESS_MPA = 103.5  # P: Table 3, hot spot 1 at t = 1.8 s
-DESIGN_LOAD_N = 80e3  # P: design broaching force
 RAM_YIELD_MPA = 235.0  # E: SS400 (JIS G3101), plate 16–40 mm
 SAFETY_FACTOR = 1.5  # E: static strength check
 MOVING_MASS_KG = 936.6  # P
@@ -172,8 +172,11 @@ def _check(name: str, value: float | None, unit: str, limit: float | None,
 
 def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
                      source: str = "", yield_mpa: float = RAM_YIELD_MPA,
-                     safety_factor: float = SAFETY_FACTOR) -> PrototypeReport:
-    """Check a run against the machine's ratings (see the module docstring)."""
+                     safety_factor: float = SAFETY_FACTOR,
+                     section: RamSection | None = None) -> PrototypeReport:
+    """Check a run against the machine's ratings (see the module docstring); ``section``:
+    the ram body's section model (default :func:`tools.ram_stress.paper_ram_section`)."""
+    section = section or paper_ram_section()
     dt = _period_s(columns)
     incomplete = incomplete_cycle(summary)
     cycles = max(int(summary.get("cycles_completed", 1) or 1), 1)
@@ -186,7 +189,7 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
     has_lift = bool(np.any(lift_torque))
     force = screw_force_n(columns)
     force_peak = float(np.max(force)) if force.size else math.nan
-    stress = PAPER_STRESS_MPA * force_peak / DESIGN_LOAD_N
+    stress = section.stress(force_peak)
     allowable = yield_mpa / safety_factor
     main_kj = float(np.sum(np.clip(power_w, 0, None))) * dt / 1e3 / cycles
     lift_kj = float(np.sum(np.clip(lift_power_w, 0, None))) * dt / 1e3 / cycles
@@ -204,9 +207,12 @@ def prototype_report(summary: Mapping[str, Any], columns: Mapping[str, Array],
 
     lift_note = "" if has_lift else f"; {NO_LIFT}"
     items = (
-        _check("ram stress at the hot spot", stress, "MPa", allowable,
-               f"E: 103.5 MPa (P, Table 3) × F_s,peak {force_peak / 1e3:.1f} kN / 80 kN (P); "
-               f"allowable {yield_mpa:g} MPa yield / {safety_factor:g} (E)"),
+        _check("ram stress, section model", stress.total_mpa, "MPa", allowable,
+               f"F_s,peak {force_peak / 1e3:.1f} kN: axial {stress.axial_mpa:.2f} + bending "
+               f"{stress.bending_mpa:.2f} MPa; {describe(section)}; the paper's FEA peak "
+               f"{PAPER_STRESS_MPA:g} MPa (P, Table 3, 80 kN + ram weight) is "
+               f"{compare(section):.1f}× this model under that load; allowable "
+               f"{yield_mpa:g} MPa yield / {safety_factor:g} (E)"),
         _check("screw force, peak", force_peak / 1e3, "kN", SCREW_PERMISSIBLE_N / 1e3,
                "m·(a + g) + F_c + F_g on the ram; HBN10025 permissible 179 kN (P/V)"),
         _check("energy per cycle", None if incomplete else main_kj + lift_kj, "kJ",
@@ -241,10 +247,13 @@ def report_of_result(result: BenchResult, source: str = "") -> PrototypeReport:
     return prototype_report(result.summary, columns_of(result), source)
 
 
-def report_of_run_dir(run_dir: Path, **limits: float) -> PrototypeReport:
+def report_of_run_dir(run_dir: Path, yield_mpa: float = RAM_YIELD_MPA,
+                      safety_factor: float = SAFETY_FACTOR,
+                      section: RamSection | None = None) -> PrototypeReport:
     """The report of a run folder written by ``broach bench``."""
     summary, columns = load_run(run_dir)
-    return prototype_report(summary, columns, str(run_dir), **limits)
+    return prototype_report(summary, columns, str(run_dir), yield_mpa=yield_mpa,
+                            safety_factor=safety_factor, section=section)
 
 
 def _verdict(item: Item) -> str:
