@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Final
 
 QLEN_PATH: Final = Path("/proc/sys/net/unix/max_dgram_qlen")
-SESSION_QLEN: Final = 256
+SESSION_QLEN: Final = 4096
 """Queue depth every session asks for on ``unixcan``, frames per receiving socket."""
 RUNTIME_SUBDIR: Final = "broach"
 FALLBACK_RUNTIME_PARENT: Final = Path("/tmp")
