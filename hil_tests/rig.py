@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from abc import abstractmethod
 from collections import deque
 from collections.abc import Callable
@@ -38,6 +39,7 @@ from drive_emulator.faults import Fault, FaultInjector
 from tools.bench import BenchOptions, LockstepBench
 from tools.dashboard_model import BusModel
 from tools.dashboard_types import DriveView, Snapshot
+from tools.realtime_summary import host_starved
 from transports.frames import data_frame
 
 TARGETS = ("lockstep", "realtime", "external")
@@ -74,6 +76,37 @@ def session_faults(session: dict[str, Any]) -> str:
     stalls = session.get("host_stalls") or {}
     shown = ", ".join(f"{name} {ms:.1f}" for name, ms in stalls.items() if ms is not None)
     return f"{faults}; {shown}" if shown else faults
+
+
+@dataclass(frozen=True)
+class Unfinished:
+    """A closed session that did not get where its test waited: why, and its last frames."""
+
+    starved: bool
+    """The session's own figures say the host held it up."""
+    why: str
+    """Its faults and longest stalls (:func:`session_faults`)."""
+    report: str
+    """The last frames and drive states (:meth:`Rig.describe`)."""
+
+    @property
+    def prefix(self) -> str:
+        """:data:`STARVED` when the host starved it, else nothing."""
+        return STARVED if self.starved else ""
+
+
+def close_unfinished(rig: Rig, attempt: int, attempts: int) -> Unfinished | None:
+    """Close ``rig``, whose session did not get where the test waited. None when the host
+    starved it and an attempt is left (a warning says so: run it again); else what to report."""
+    report = rig.describe()
+    session = rig.close()
+    starved = rig.target != "lockstep" and host_starved(session)
+    why = session_faults(session)
+    if starved and attempt < attempts:
+        warnings.warn(f"attempt {attempt} of {attempts}: the host starved the real-time "
+                      f"session ({why}); running it again", stacklevel=2)
+        return None
+    return Unfinished(starved, why, report)
 
 
 class RigUnsupported(Exception):  # noqa: N818 - a reason to skip, not an error

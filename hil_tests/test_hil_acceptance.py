@@ -8,7 +8,7 @@ from collections.abc import Callable
 import pytest
 
 from hil_tests.measure import CycleMeter
-from hil_tests.rig import STARVED, Rig, RigSpec, bring_up_s, session_faults
+from hil_tests.rig import STARVED, Rig, RigSpec, bring_up_s, close_unfinished, session_faults
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
 from tools.realtime_summary import host_starved
@@ -78,17 +78,12 @@ def meter(open_rig: Callable[..., Rig]) -> CycleMeter:
             if rig.target != "lockstep" and host_starved(session := rig.close()):
                 _STARVED_BY["run"] = session_faults(session)
             break
-        report = rig.describe()
-        session = rig.close()
-        starved = rig.target != "lockstep" and host_starved(session)
-        why = session_faults(session)
-        if starved and attempt < ATTEMPTS:
-            warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
-                          f"session ({why}); running it again", stacklevel=1)
+        unfinished = close_unfinished(rig, attempt, ATTEMPTS)
+        if unfinished is None:
             continue
-        prefix = STARVED if starved else ""
-        _RUN["run"] = (f"{prefix}the machine cycles did not complete ({why}; steps seen "
-                       f"{meter.step_counts()})\n{report}")
+        _RUN["run"] = (f"{unfinished.prefix}the machine cycles did not complete "
+                       f"({unfinished.why}; steps seen {meter.step_counts()})\n"
+                       f"{unfinished.report}")
     run = _RUN["run"]
     if isinstance(run, str) and run.startswith(STARVED):
         pytest.skip(f"the host did not let the real-time session run in {ATTEMPTS} attempts "

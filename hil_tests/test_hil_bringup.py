@@ -26,10 +26,9 @@ from dbc.cia301 import (
 )
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
-from hil_tests.rig import STARVED, Rig, bring_up_s, session_faults
+from hil_tests.rig import STARVED, Rig, bring_up_s, close_unfinished
 from tools.bench import BenchOptions
 from tools.dashboard_types import DriveView
-from tools.realtime_summary import host_starved
 
 
 def _running(rig: Rig) -> bool:
@@ -80,16 +79,11 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
             break
         rig = open_rig(BenchOptions(machine_cycle=True, cycles=1))
         if not rig.run_until(_running, timeout_s=rig.bring_up_s()):
-            report = rig.describe()
-            session = rig.close()
-            starved = rig.target != "lockstep" and host_starved(session)
-            why = session_faults(session)
-            if starved and attempt < ATTEMPTS:
-                warnings.warn(f"attempt {attempt} of {ATTEMPTS}: the host starved the real-time "
-                              f"session ({why}); running it again", stacklevel=1)
+            unfinished = close_unfinished(rig, attempt, ATTEMPTS)
+            if unfinished is None:
                 continue
-            _BOOT["boot"] = (f"{STARVED if starved else ''}the machine cycle never started "
-                             f"({why})\n{report}")
+            _BOOT["boot"] = (f"{unfinished.prefix}the machine cycle never started "
+                             f"({unfinished.why})\n{unfinished.report}")
             break
         lost = rig.lost_frames()
         if lost:  # every test here reads the whole bring-up: a gap would fail it wrongly

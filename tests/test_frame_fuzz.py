@@ -25,7 +25,7 @@ from test_drive_fuzz import ABSURD_TIMESTAMPS_S, node_ids, random_frame, silence
 
 import drive_emulator
 from controller_fw.node import EMCY_KEPT
-from controller_fw.status import MESSAGES_KEPT, Phase
+from controller_fw.status import MESSAGES_KEPT, Phase, Status
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, SdoClientCommand, cob_id
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.attach import EmulatedDrives
@@ -269,6 +269,17 @@ FIRMWARE_FUZZ_CYCLES: Final = 1_000
 FIRMWARE_FRAMES_PER_CYCLE: Final = 20
 
 
+def _run_up(bench: LockstepBench) -> Status:
+    """Step ``bench`` until its machine cycle runs; the firmware's status."""
+    status = bench.firmware.status
+    for _ in range(3_000):
+        bench.step()
+        if status.phase in (Phase.RUN, Phase.FAULT):
+            break
+    assert status.phase is Phase.RUN, status.messages
+    return status
+
+
 def test_random_frames_never_stop_the_firmware_loop() -> None:
     """20,000 random frames, many at the drives' COB-IDs (TPDOs, SDO answers, heartbeats,
     EMCYs), while the machine runs: the firmware's cycle never raises, it sends its SYNC
@@ -276,12 +287,7 @@ def test_random_frames_never_stop_the_firmware_loop() -> None:
     bench = LockstepBench(BenchOptions(seed=1, trace=False))
     attacker = LockstepBus(channel=bench.channel)
     try:
-        status = bench.firmware.status
-        for _ in range(3_000):
-            bench.step()
-            if status.phase in (Phase.RUN, Phase.FAULT):
-                break
-        assert status.phase is Phase.RUN, status.messages
+        _run_up(bench)
         while attacker.recv(0.0) is not None:
             pass
         rng = random.Random(3)
@@ -312,12 +318,7 @@ def test_a_flood_of_commands_and_emcys_keeps_the_firmware_bounded() -> None:
     commands = 3 * MESSAGES_KEPT
     emcys = 4 * EMCY_KEPT
     try:
-        status = bench.firmware.status
-        for _ in range(3_000):
-            bench.step()
-            if status.phase in (Phase.RUN, Phase.FAULT):
-                break
-        assert status.phase is Phase.RUN, status.messages
+        status = _run_up(bench)
         codec = bench.firmware.contract.codec("CTRL_COMMAND")
         none = dict((name, value) for value, name in CONTROLLER_COMMANDS)["none"]
         for k in range(commands):
