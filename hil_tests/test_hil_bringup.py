@@ -28,6 +28,7 @@ from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
 from hil_tests.rig import STARVED, Rig, bring_up_s, close_unfinished
 from tools.bench import BenchOptions
+from tools.dashboard_model import BusModel
 from tools.dashboard_types import DriveView
 
 
@@ -102,7 +103,10 @@ def booted(open_rig: Callable[..., Rig]) -> Boot:
         reset = next((i for i, m in enumerate(frames) if m.arbitration_id == FunctionCode.NMT
                       and m.data[:1] == bytes([NmtCommand.RESET_NODE])), None)
         assert reset is not None, "the firmware sent no NMT reset node"
-        _BOOT["boot"] = Boot(rig.machine, frames[reset:], {n: rig.drive(n) for n in nodes})
+        at_start = BusModel(rig.contract)  # the drives as the cycle started, not as the
+        at_start.feed_all(frames)  # test sees them later (a busy host may stop them meanwhile)
+        snapshot = at_start.snapshot()
+        _BOOT["boot"] = Boot(rig.machine, frames[reset:], {n: snapshot.drive(n) for n in nodes})
     boot = _BOOT["boot"]
     if isinstance(boot, str) and boot.startswith(STARVED):
         pytest.skip(boot.splitlines()[0])
