@@ -31,6 +31,7 @@ from drive_emulator.machine import drive_configs, workpiece
 from hil_tests.rig import RigSpec
 from tools.bench import BenchOptions
 from tools.host_state import session_queue_depth
+from tools.log_io import transport_lost
 from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
 from transports.lockstep import LockstepBus, free_channel
 
@@ -225,9 +226,7 @@ class LiveMaster(DriveMaster):
 
     def lost_frames(self) -> int | None:
         """Sequence gaps the bus counted (``unixcan``); None on a bus that does not count."""
-        stats = getattr(self.bus, "stats", None)  # unixcan: UnixCanStats
-        gaps = getattr(stats, "receive_gaps", None)
-        return None if gaps is None else int(gaps)
+        return transport_lost(self.bus)
 
     def close(self) -> None:
         """Stop the heartbeat, release the bus, stop the emulator the session started."""

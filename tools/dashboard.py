@@ -44,6 +44,7 @@ from tools.log_io import (
     describe_bus,
     open_bus,
     read_log,
+    transport_lost,
 )
 from transports.clock import LISTENER_PRIORITY, enter_realtime
 
@@ -169,13 +170,6 @@ def _quit_pressed(fd: int | None, timeout_s: float) -> bool:
 
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
-
-
-def transport_lost(bus: can.BusABC | None) -> int | None:
-    """Frames the transport dropped before this receiver (``unixcan`` counts them), or None."""
-    stats = getattr(bus, "stats", None)
-    lost = getattr(stats, "receive_gaps", None)
-    return lost if isinstance(lost, int) else None
 
 
 def show(listener: ModelListener, console: Console, source: str, refresh_hz: float,

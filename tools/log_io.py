@@ -178,6 +178,14 @@ def bitrate_bit_s(args: argparse.Namespace) -> int:
         return DEFAULT_BITRATE_BIT_S
 
 
+def transport_lost(bus: can.BusABC | None) -> int | None:
+    """Frames the transport dropped before this receiver (``unixcan`` counts them as sequence
+    gaps in ``bus.stats``), or None on a bus that does not count."""
+    stats = getattr(bus, "stats", None)
+    lost = getattr(stats, "receive_gaps", None)
+    return lost if isinstance(lost, int) else None
+
+
 def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
     """Open the bus the options describe.
 

@@ -56,7 +56,7 @@ from tools.host_state import (
     RuntimeDirError,
     raise_unix_dgram_qlen,
 )
-from tools.log_io import OutputError, remove_run_files, write_json_atomic
+from tools.log_io import OutputError, remove_run_files, transport_lost, write_json_atomic
 from tools.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
 from tools.realtime_log import BusRecorder, Predicate
 from tools.realtime_summary import print_summary, session_summary
@@ -293,9 +293,7 @@ class RealtimeSession:
     def lost_frames(self) -> int | None:
         """Frames of the bus the recorder did not receive (its socket's queue overflowed),
         where the bus counts them (``unixcan``); None where it cannot tell."""
-        stats = getattr(self.bus, "stats", None)  # unixcan: UnixCanStats, a property
-        gaps = getattr(stats, "receive_gaps", None)
-        return None if gaps is None else int(gaps)
+        return transport_lost(self.bus)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         """Signal child ``name`` (``emulator``, ``firmware``, ``dashboard``)."""
