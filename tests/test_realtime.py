@@ -444,6 +444,35 @@ def test_bench_realtime_refuses_each_forwarded_option_before_anything_starts(
     assert f"broach bench: error: argument {option}: {message}" in err
 
 
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--plot", None, "--plot draws from a lockstep run's trace.npz"),
+    ("--start-time", "2026-01-01T08:00:00Z", "--start-time dates a lockstep run's logs"),
+])
+def test_bench_realtime_refuses_lockstep_only_options(
+        option: str, value: str | None, message: str, no_session: None,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "--realtime", option] + ([] if value is None else [value])
+    assert _exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert f"broach bench: error: {message}" in err and "leave it out with --realtime" in err
+
+
+def test_bench_realtime_runs_the_controller_it_is_given(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--controller`` reaches the session's firmware configuration, as in lockstep."""
+    seen: list[realtime_bench.SessionOptions] = []
+
+    def capture(options: realtime_bench.SessionOptions) -> None:
+        seen.append(options)
+        raise realtime_bench.SessionError("captured")
+
+    monkeypatch.setattr(realtime_bench, "run_session", capture)
+    monkeypatch.setattr("tools.bench_cmd.open_bus", lambda args: can.Bus(interface="virtual"))
+    code = _exit_code(["bench", "--realtime", "--controller", "pid", "--out",
+                       str(tmp_path / "run"), "--interface", "virtual", "--channel", "x"])
+    assert code == 1 and [o.firmware.controller.type for o in seen] == ["pid"]
+
+
 @pytest.mark.parametrize("extreme", [0, -1], ids=["smallest", "largest"])
 def test_what_bench_realtime_accepts_its_children_accept(extreme: int, tmp_path: Path) -> None:
     """The forwarded values at the ends of the bench's ranges parse in ``control`` and

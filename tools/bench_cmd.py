@@ -39,6 +39,15 @@ from tools.log_io import (
 from tools.progress import bench_progress
 from tools.realtime_bench import add_realtime_arguments, choose_bus, run_from_args
 
+LOCKSTEP_ONLY = {"--plot": "plot", "--start-time": "start_time"}
+"""Options of a lockstep run that a real-time session cannot honour (option: attribute)."""
+LOCKSTEP_ONLY_WHY = {
+    "--plot": "draws from a lockstep run's trace.npz, which a real-time session does not "
+              "write (decode its can.log with `broach decode`)",
+    "--start-time": "dates a lockstep run's logs; a real-time session's logs carry the wall "
+                    "clock",
+}
+
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """Options every lockstep run takes (``bench``, ``compare``)."""
@@ -180,6 +189,10 @@ def run(args: argparse.Namespace, console: Console) -> int:
     if args.realtime:
         if args.cycles < 0:
             raise UsageError(f"--cycles must be >= 0, got {args.cycles}")
+        for option, given in LOCKSTEP_ONLY.items():
+            if getattr(args, given):
+                raise UsageError(f"{option} {LOCKSTEP_ONLY_WHY[option]}; leave it out with "
+                                 "--realtime")
         try:
             machine_from_args(args)
             config_from_args(args)

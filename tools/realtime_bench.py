@@ -446,6 +446,9 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
     try:
         machine = machine_from_args(args)
         firmware = replace(config_from_args(args), cycles=args.cycles)
+        if getattr(args, "controller", None) is not None:  # as in lockstep: the option wins
+            firmware = replace(firmware, controller=replace(firmware.controller,
+                                                            type=args.controller))
     except (ValueError, FirmwareError) as exc:  # DescriptionError, ConfigError: named
         console.print(f"[red]{exc}")
         return 2
