@@ -2,7 +2,9 @@
 
 Runs a real-time bench session (``broach emulate`` and ``broach control`` as separate
 processes, the machine cycling without end) for ``--seconds`` and prints the firmware's timing
-figures against the goals of DESIGN §8: SYNC jitter p99 ≤ 100 µs, missed deadlines ≤ 0.1 %.
+figures against the goals of DESIGN §8: SYNC jitter p99 ≤ 100 µs, missed deadlines ≤ 0.01 %,
+SYNC to all TPDOs p99 ≤ 250 µs (the drives' answer) and ``firmware cycle()`` p99 ≤ 100 µs;
+and how many SYNCs the drives sampled late (after the SYNC's time on the bus).
 The loop keeps running through a fault (the axes then stand quick-stopped), so that the
 figures always cover the whole time; the faults are printed at the end.
 
@@ -25,7 +27,9 @@ from controller_fw.config import FirmwareConfig
 from tools.realtime_bench import SessionOptions, run_session
 
 GOAL_P99_US: Final = 100
-GOAL_MISS_RATE: Final = 0.001
+GOAL_MISS_RATE: Final = 0.0001
+GOAL_TPDO_P99_US: Final = 250
+GOAL_CYCLE_P99_US: Final = 100
 
 
 def _distribution(figures: dict[str, Any], name: str) -> str:
@@ -59,6 +63,7 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
     ]
     if emulator:
         lines.append(f"emulator SYNC read   {_distribution(emulator, 'sync_receive')}")
+        lines.append(f"emulator samples     {_late_samples(emulator)}")
     missed = timing["overruns"]
     rate = timing["missed_deadline_rate"]
     lines += [
@@ -75,10 +80,22 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
         f"{_verdict(timing['sync_jitter_p99_us'] <= GOAL_P99_US)}",
         f"goal misses <= {100 * GOAL_MISS_RATE:g} %: {100 * rate:.3f} %, "
         f"{_verdict(rate <= GOAL_MISS_RATE)}",
+        f"goal SYNC to all TPDOs p99 <= {GOAL_TPDO_P99_US} µs: {timing['tpdo_wait_p99_us']} µs, "
+        f"{_verdict(timing['tpdo_wait_p99_us'] <= GOAL_TPDO_P99_US)}",
+        f"goal firmware cycle() p99 <= {GOAL_CYCLE_P99_US} µs: {timing['compute_p99_us']} µs, "
+        f"{_verdict(timing['compute_p99_us'] <= GOAL_CYCLE_P99_US)}",
         f"machine cycles completed {summary['machine_cycles_completed']}, faults: "
         f"{', '.join(summary['faults']) or 'none'}",
     ]
     return lines
+
+
+def _late_samples(emulator: dict[str, Any]) -> str:
+    late = emulator.get("late_samples")
+    if late is None:  # an emulator that does not count them
+        return "late samples not counted"
+    return (f"{late} SYNCs sampled late (a plant already past the SYNC's time), "
+            f"latest by {emulator.get('max_sample_late_us', 0)} µs")
 
 
 def _grant(grant: dict[str, Any] | None) -> str:

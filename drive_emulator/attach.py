@@ -17,9 +17,19 @@ heartbeat-loss supervision keeps running when the master falls silent.
 
 A SYNC is handled as of its time on the bus (the frame's timestamp), so the drives sample
 their plants at the SYNC as real drives do, whatever the thread's wake-up latency; only their
-answer comes that much later. When the thread was held up and several SYNCs wait, only the
-latest is passed on: answering the others would put samples on the bus that are already
-stale, and a TPDO that would go out more than 0.8 ms after its SYNC is dropped.
+answer comes that much later. Each plant is brought to the substep nearest the SYNC's time,
+even when the drives' clock, which runs their timers and never goes back, has read a later
+time already. When the thread was held up and several SYNCs wait, only the latest is passed
+on: answering the others would put samples on the bus that are already stale, and a TPDO
+that would go out more than 0.8 ms after its SYNC is dropped.
+
+So that no plant runs past a SYNC the thread has not read yet, each round reads the time
+once, right after its receive returns, reads the bus once more after it, and services every
+drive to that one moment: a thread held up anywhere in a round still services the drives
+only to a moment by which it had read every SYNC already in the socket. What remains is a
+SYNC that reaches the socket later than its timestamp says (the sender stamped it, then took
+a while to send it) and after a round's moment: its samples are taken where the plants
+already stand, late by at most its time on the way, and counted in ``late_samples``.
 """
 
 from __future__ import annotations
@@ -133,6 +143,7 @@ class EmulatedDrives:
         self._drive_clock = ServiceClock(self.clock)
         self._last_sync_ns: int | None = None
         self._sync_period_ns = 0
+        self._round_ns = 0
         self._views: list[DriveView] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -147,6 +158,13 @@ class EmulatedDrives:
         """Power the drives on (each sends its boot-up message) and start servicing them."""
         if self._thread is not None:
             raise RuntimeError("the emulated drives were started already")
+        self._power_on()
+        self._thread = threading.Thread(target=self._serve, name="drive-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def _power_on(self) -> None:
+        """Build the drives on their views of the bus; each sends its boot-up message."""
         for cfg in self.config.drives:  # before real time: no compiler stall at a first move
             compile_drive_kernels(cfg)
         self._views = [DriveView(self.bus, cfg.node_id, self.clock) for cfg in self.config.drives]
@@ -168,9 +186,6 @@ class EmulatedDrives:
             raise
         self.injectors = tuple(injectors)
         self.peak_cutting_force_n = [0.0] * len(self.drives)
-        self._thread = threading.Thread(target=self._serve, name="drive-emulator", daemon=True)
-        self._thread.start()
-        return self
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
         """Stop servicing (the drives fall silent, as if powered off); safe to call twice."""
@@ -234,42 +249,58 @@ class EmulatedDrives:
                     gc.enable()
 
     def _loop(self) -> None:
-        bus, clock, views = self.bus, self.clock, self._views
-        period_ns = self.config.service_period_ns
-        stats, stop = self.stats, self._stop
-        last_ns = clock.now_ns()
-        next_ns = last_ns
+        stop = self._stop
+        wake_ns = self._round_ns = self.clock.now_ns()
         while not stop.is_set():
-            remaining_ns = next_ns - clock.now_ns()
-            msg = bus.recv(remaining_ns / 1e9 if remaining_ns > 0 else 0.0)
-            now_ns = clock.now_ns()
-            batch: list[can.Message] = []
-            while msg is not None:
-                batch.append(msg)
-                if len(batch) >= MAX_DRAIN_FRAMES:
-                    break
-                msg = bus.recv(0.0)
-            syncs = [i for i, frame in enumerate(batch) if frame.arbitration_id == SYNC_COB_ID
-                     and is_classical_data_frame(frame)]
-            last_sync = syncs[-1] if syncs else -1
-            for index, frame in enumerate(batch):
-                if index != last_sync and index in syncs:
-                    stats.stale_syncs += 1  # answering it now would only send stale samples
-                    continue
-                for view in views:
-                    view.put(frame)
-                if index == last_sync:
-                    self._service_at_sync(frame.timestamp, now_ns)
-            self._service(None)
-            gap_ns = now_ns - last_ns
-            if gap_ns > stats.max_gap_ns:
-                stats.max_gap_ns = gap_ns
-            if gap_ns > LONG_GAP_NS:
-                stats.gaps_over_1ms += 1
-            stats.services += 1
-            stats.frames += len(batch)
-            last_ns = now_ns
-            next_ns = self._next_service_ns(now_ns + period_ns)
+            wake_ns = self._round(wake_ns)
+
+    def _round(self, wake_ns: int) -> int:
+        """One round of the thread: wait for a frame until ``wake_ns``, read the bus, service
+        the drives at its latest SYNC and then all to the round's moment; when to wake next."""
+        clock = self.clock
+        remaining_ns = wake_ns - clock.now_ns()
+        first = self.bus.recv(remaining_ns / 1e9 if remaining_ns > 0 else 0.0)
+        now_ns = clock.now_ns()  # the round's moment: the bus is read again after it
+        batch = self._drain(first)
+        self._pass_on(batch, now_ns)
+        self._service(now_ns)
+        self._count_round(now_ns, len(batch))
+        return self._next_service_ns(now_ns + self.config.service_period_ns)
+
+    def _drain(self, first: can.Message | None) -> list[can.Message]:
+        """``first`` and the frames waiting behind it, up to ``MAX_DRAIN_FRAMES``; the bus is
+        read at least once, so that every frame it held at the round's moment is in."""
+        batch = [] if first is None else [first]
+        recv = self.bus.recv
+        while len(batch) < MAX_DRAIN_FRAMES and (msg := recv(0.0)) is not None:
+            batch.append(msg)
+        return batch
+
+    def _pass_on(self, batch: list[can.Message], received_ns: int) -> None:
+        """Hand ``batch`` to every drive's view, servicing the drives at its latest SYNC."""
+        stats, views = self.stats, self._views
+        syncs = [i for i, frame in enumerate(batch) if frame.arbitration_id == SYNC_COB_ID
+                 and is_classical_data_frame(frame)]
+        last_sync = syncs[-1] if syncs else -1
+        for index, frame in enumerate(batch):
+            if index != last_sync and index in syncs:
+                stats.stale_syncs += 1  # answering it now would only send stale samples
+                continue
+            for view in views:
+                view.put(frame)
+            if index == last_sync:
+                self._service_at_sync(frame.timestamp, received_ns)
+
+    def _count_round(self, now_ns: int, frames: int) -> None:
+        stats = self.stats
+        gap_ns = now_ns - self._round_ns
+        if gap_ns > stats.max_gap_ns:
+            stats.max_gap_ns = gap_ns
+        if gap_ns > LONG_GAP_NS:
+            stats.gaps_over_1ms += 1
+        stats.services += 1
+        stats.frames += frames
+        self._round_ns = now_ns
 
     def _next_service_ns(self, due_ns: int) -> int:
         """``due_ns``, unless it falls next to the SYNC expected then: wait for that instead.
@@ -304,22 +335,33 @@ class EmulatedDrives:
         self._last_sync_ns = sync_ns
         for view in self._views:
             view.answer_by_ns = sync_ns + ANSWER_WITHIN_NS
-        self._service(sync_ns)
+        self._service(sync_ns, sample_ns=sync_ns)
         for view in self._views:
             view.answer_by_ns = None
         self.stats.sync_answer.add((clock.now_ns() - received_ns) // 1000)
+        self._count_late_samples()
 
-    def _service(self, at_ns: int | None) -> None:
-        """Service every drive with its clock at ``at_ns`` (None: the wall clock's present)."""
+    def _service(self, at_ns: int, sample_ns: int | None = None) -> None:
+        """Service every drive with its clock pinned at ``at_ns`` (it never goes back: a
+        drive's clock that read a later time stays there) and, at a SYNC, its plant brought to
+        ``sample_ns`` (:meth:`ServoDrive.service`)."""
         self._drive_clock.pinned_ns = at_ns
         peaks = self.peak_cutting_force_n
         with self._lock:
             for index, drive in enumerate(self.drives):
-                drive.service()
+                drive.service(sample_ns)
                 force_n = drive.model.peak_cutting_force_n
                 if force_n > peaks[index]:
                     peaks[index] = force_n
         self._drive_clock.pinned_ns = None
+
+    def _count_late_samples(self) -> None:
+        """Count the SYNC just answered if a plant had already run past its time."""
+        late_ns = max(drive.sample_late_ns for drive in self.drives)
+        if late_ns > 0:
+            stats = self.stats
+            stats.late_samples += 1
+            stats.max_sample_late_ns = max(stats.max_sample_late_ns, late_ns)
 
     # --------------------------------------------------------------------------- report
     def summary(self) -> dict[str, Any]:
@@ -338,6 +380,8 @@ class EmulatedDrives:
             "service_gaps_over_1ms": stats.gaps_over_1ms,
             "stale_syncs_dropped": stats.stale_syncs,
             "late_answers_dropped": sum(view.late_answers for view in self._views),
+            "late_samples": stats.late_samples,
+            "max_sample_late_us": stats.max_sample_late_ns // 1000,
             **stats.sync_receive.figures("sync_receive"),
             **stats.sync_answer.figures("sync_answer"),
             "scheduling": self.grant.as_dict() if self.grant is not None else None,

@@ -2,8 +2,8 @@
 
 :class:`DriveView` is one drive's bus: the frames the service thread read for it, and sends
 that the other drives see too (as on a shared bus); :class:`ServiceClock` is the drives' clock,
-which the thread pins to a SYNC's time on the bus while they answer it; :class:`ServiceStats`
-says how regularly the drives were serviced.
+which the thread pins to the moment it services them to (a round's, or a SYNC's time on the
+bus while they answer it); :class:`ServiceStats` says how regularly the drives were serviced.
 """
 
 from __future__ import annotations
@@ -98,6 +98,10 @@ class ServiceStats:
         stale_syncs: SYNCs not passed on because a later one was already waiting (the thread
             was held up): the drives answer the latest SYNC only, as they would have missed
             the others.
+        late_samples: SYNCs at which a drive's plant had already run more than half a substep
+            past the SYNC's time (the SYNC reached the socket only after a round had serviced
+            the drives to a later moment), so that its TPDOs carry samples that much late.
+        max_sample_late_ns: the latest of those samples, after its SYNC's time.
     """
 
     services: int = 0
@@ -105,5 +109,7 @@ class ServiceStats:
     max_gap_ns: int = 0
     gaps_over_1ms: int = 0
     stale_syncs: int = 0
+    late_samples: int = 0
+    max_sample_late_ns: int = 0
     sync_receive: Histogram = field(default_factory=Histogram)
     sync_answer: Histogram = field(default_factory=Histogram)

@@ -1,10 +1,11 @@
 """One emulated CANopen CiA 402 servo drive: NMT slave, SYNC-driven PDOs, SDO, EMCY, plant.
 
 The drive is serviced, not threaded: :meth:`ServoDrive.service` first brings the plant up to
-the clock's present (in whole integration substeps), then answers every frame waiting on its
-bus in arrival order, then runs its timers. A SYNC latches the synchronous RPDOs, runs one
-control cycle (power state machine, protections, the command until the next cycle) and sends
-the TPDOs with the values sampled at the SYNC; without SYNC the control cycle free-runs every
+the clock's present (in whole integration substeps; to the substep nearest a SYNC's time for a
+caller that reads SYNCs late), then answers every frame waiting on its bus in arrival order,
+then runs its timers. A SYNC latches the synchronous RPDOs, runs one control cycle (power
+state machine, protections, the command until the next cycle) and sends the TPDOs with the
+values sampled at the SYNC; without SYNC the control cycle free-runs every
 ``control_cycle_us``. The same code runs in lockstep (virtual clock) and real time (wall clock).
 """
 
@@ -87,6 +88,7 @@ class ServoDrive:
         self.model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
                                position_m=config.start_position_m)
         self._substep_ns = round(config.substep_s * 1e9)
+        self.sample_late_ns = 0
         self.control_cycle_ns = config.control_cycle_us * 1000
         self.store = store = ObjectStore(eds_path(config.product_code), config.node_id)
         store.defaults.update(config.object_values())
@@ -248,15 +250,30 @@ class ServoDrive:
             self.bus.set_filters(standard_id_filters(accepted))
 
     # -------------------------------------------------------------------------------- service
-    def service(self) -> None:
-        """Advance the plant to now, answer every frame waiting on the bus, run the timers."""
+    def service(self, sample_ns: int | None = None) -> None:
+        """Advance the plant, answer every frame waiting on the bus, run the timers.
+
+        The plant comes up to the clock's present in whole substeps, or, given ``sample_ns``
+        (the time on the bus of a SYNC waiting for the drive, read after it), to the substep
+        nearest that moment, so that the SYNC's samples are the plant's state then; the frames
+        and the timers run at the clock's present either way. A plant already more than half
+        a substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says how far
+        past it was (0 when it was not).
+        """
         now_ns = self.service_ns = self.clock.now_ns()
         if self.injector is not None:
             self.injector.on_service(now_ns)
-        substeps = (now_ns - self._plant_ns) // self._substep_ns
+        plant_ns, substep_ns = self._plant_ns, self._substep_ns
+        if sample_ns is None:
+            substeps = (now_ns - plant_ns) // substep_ns
+        else:
+            substeps = (sample_ns + substep_ns // 2 - plant_ns) // substep_ns
         if substeps > 0:
             self.loops.advance(substeps, self.brake_engaged)
-            self._plant_ns += substeps * self._substep_ns
+            self._plant_ns = plant_ns = plant_ns + substeps * substep_ns
+        if sample_ns is not None:
+            late_ns = plant_ns - sample_ns
+            self.sample_late_ns = late_ns if late_ns > substep_ns // 2 else 0
         recv = self.bus.recv
         while (msg := recv(0.0)) is not None:
             if (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd
