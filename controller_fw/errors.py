@@ -1,4 +1,9 @@
-"""The firmware's error root."""
+"""The firmware's error root, and its tree::
+
+    FirmwareError      root of every error the controller firmware raises
+     ├── ConfigError   a configuration value is missing, of the wrong type or out of range
+     └── BootError     a drive could not be brought up (missing node, wrong identity, SDO abort)
+"""
 
 
 class FirmwareError(Exception):

@@ -1,4 +1,9 @@
-"""Exceptions of the bus contract package."""
+"""Exceptions of the bus contract package, and their tree::
+
+    ContractError, ValueError   root of every error raised by the `dbc` package
+     ├── CodecError             a frame could not be encoded or decoded
+     └── DescriptionError       a machine description is missing a key, wrong or inconsistent
+"""
 
 __all__ = ["CodecError", "ContractError", "DescriptionError"]
 

@@ -16,7 +16,7 @@ import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 
 from dbc.cia301 import SdoAbortCode
-from drive_emulator.errors import DriveConfigError
+from drive_emulator.errors import DriveConfigError, EmulatorError
 
 Key = tuple[int, int]
 Value = int | float | str | bytes | bytearray
@@ -30,7 +30,7 @@ def as_int(value: Value) -> int:
     raise SdoAbort(SdoAbortCode.VALUE_RANGE, f"expected an integer, got {value!r}")
 
 
-class SdoAbort(Exception):  # noqa: N818 - named after the protocol's own term
+class SdoAbort(EmulatorError):  # noqa: N818 - named after the protocol's own term
     """An SDO request is refused with a CiA 301 abort code."""
 
     def __init__(self, code: int, reason: str) -> None:

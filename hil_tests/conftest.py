@@ -18,7 +18,8 @@ from typing import Any
 import pytest
 
 from dbc import load_machine
-from hil_tests.rig import TARGETS, Rig, RigSpec, RigUnsupported, make_rig
+from hil_tests.rig import TARGETS, Rig, RigSpec, RigUnsupported
+from hil_tests.rigs import make_rig
 from hil_tests.summary import HilSummary
 from tools.bench import BenchOptions
 

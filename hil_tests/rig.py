@@ -29,7 +29,6 @@ from typing import Any
 import can
 
 from controller_fw.config import FirmwareConfig
-from controller_fw.config_file import load_config
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 from dbc import MachineDescription, contract_for, load_machine
@@ -411,22 +410,6 @@ class ListeningRig(Rig):
                 if remaining <= 0:
                     return False
                 self._changed.wait(min(remaining, 0.1))
-
-
-def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:
-    """The rig of ``spec.target`` running ``options`` (on the spec's machine and
-    configuration, when it names them)."""
-    if spec.machine is not None:
-        options = replace(options, machine=load_machine(spec.machine))
-    if spec.config is not None:
-        options = replace(options, firmware=load_config(spec.config))
-    if spec.target == "lockstep":
-        return LockstepRig(options)
-    from hil_tests.rig_live import ExternalRig, RealtimeRig
-
-    if spec.target == "realtime":
-        return RealtimeRig(options, spec)
-    return ExternalRig(options, spec)
 
 
 def phase_is(*phases: Phase) -> Callable[[Rig], bool]:

@@ -31,6 +31,7 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import load_config
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import variant
+from tools.errors import ToolError
 
 LOG_FORMATS: Final = {"log": (".log",), "blf": (".blf",), "asc": (".asc",),
                       "both": (".log", ".blf"), "all": (".log", ".blf", ".asc")}
@@ -42,7 +43,7 @@ EXIT_USAGE: Final = 2
 EXIT_INTERRUPTED: Final = 130
 
 
-class CommandError(Exception):
+class CommandError(ToolError):
     """The command cannot run as asked (a file, a key, a bus): it exits 2 naming why."""
 
 

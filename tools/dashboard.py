@@ -36,7 +36,6 @@ from tools.host_state import session_queue_depth
 from tools.log_io import (
     BusOpenError,
     LogError,
-    ToolError,
     add_bus_options,
     bitrate_bit_s,
     bus_config,
@@ -123,7 +122,7 @@ class LogFeeder(threading.Thread):
         super().__init__(name="dashboard-replay", daemon=True)
         self.log, self.listener, self.realtime = log, listener, realtime
         self.stopping = threading.Event()
-        self.log_error: ToolError | None = None
+        self.log_error: LogError | None = None
         """Why the log could not be read to its end (None: it could)."""
 
     def run(self) -> None:
@@ -136,7 +135,7 @@ class LogFeeder(threading.Thread):
                     return
                 self.listener.on_message_received(msg)
             self.listener.on_log_end()
-        except ToolError as exc:
+        except LogError as exc:
             self.log_error = exc
             self.listener.on_error(exc)
 

@@ -5,16 +5,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from dbc import Contract, frame_bits_worst_case
 from tools.busload_cmd import sync_multiple
 from tools.dashboard_types import FrameRow, SyncView
-
-if TYPE_CHECKING:
-    from tools.dashboard_model import BusModel
 
 SYNC_PERIODS_KEPT = 5000
 
@@ -156,7 +153,19 @@ def expected_frames(contract: Contract, sync_period_s: float) -> dict[int, Expec
     return expected
 
 
-def frame_rows(model: BusModel, rates: dict[int, float], now_s: float | None
+class FrameCounts(Protocol):
+    """What :func:`frame_rows` reads of a bus model (the dashboard's ``BusModel``)."""
+
+    contract: Contract
+    bitrate_bit_s: int
+    totals: dict[int, int]
+    dlc: dict[int, int]
+    malformed: dict[int, int]
+    expected: dict[int, Expected]
+    sync: SyncStats
+
+
+def frame_rows(model: FrameCounts, rates: dict[int, float], now_s: float | None
                ) -> tuple[FrameRow, ...]:
     """One row per COB-ID seen or expected, by ID."""
     contract, bitrate = model.contract, model.bitrate_bit_s

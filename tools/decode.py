@@ -38,7 +38,8 @@ from rich.console import Console
 from dbc import CodecError, Contract, ContractError, Number, contract_for, load_contract
 from dbc.objects import OBJECTS
 from tools.args import add_machine_options
-from tools.log_io import ToolError, read_log
+from tools.errors import ToolError
+from tools.log_io import read_log
 
 _CONTROLLER_SI: Final[dict[tuple[str, str], tuple[float, str]]] = {
     ("CTRL_STATUS", "TrackingError"): (1e-3, "m"),

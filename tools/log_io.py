@@ -34,11 +34,9 @@ from can.io.asc import ASCWriter
 from can.io.blf import BLFWriter
 from can.io.canutils import CanutilsLogWriter
 
+from tools.errors import ToolError
+
 DEFAULT_BITRATE_BIT_S = 1_000_000  # the contract's bitrate (DBC comment, DESIGN §4)
-
-
-class ToolError(Exception):
-    """Root of the errors of the log, replay and dashboard tools; the message names the input."""
 
 
 class LogError(ToolError):

@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.console import Console
 
+from tools.errors import ToolError
 from tools.summary import SummaryError, load_summary
 from tools.trace import AXIS_COLUMNS, TraceError, load_columns
 
@@ -50,7 +51,7 @@ AXIS_LABELS = {"ref_position_mm": "reference", "position_mm": "measured",
 SHADED_PHASES = (("cut", "cut_step", "#fde2c8"), ("return", "return_step", "#d6e6f5"))
 
 
-class PlotError(Exception):
+class PlotError(ToolError):
     """A run folder cannot be plotted; the message names it."""
 
 

@@ -14,16 +14,14 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from rich.console import Console
 from rich.live import Live
 from rich.text import Text
 
+from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
-
-if TYPE_CHECKING:
-    from tools.bench import LockstepBench
 
 CHECK_EVERY_CYCLES = 256
 """How often the loop calls the progress (a power of two: the loop tests a mask)."""
@@ -68,7 +66,18 @@ def progress_text(state: ProgressState) -> str:
             f"{state.realtime_factor:.1f} × real time")
 
 
-def state_of(bench: LockstepBench, wall_s: float) -> ProgressState:
+class RunningBench(Protocol):
+    """What the progress reads of a lockstep bench (``tools.bench.LockstepBench``)."""
+
+    @property
+    def firmware(self) -> Firmware: ...
+    @property
+    def cycles(self) -> int: ...
+    @property
+    def period_ns(self) -> int: ...
+
+
+def state_of(bench: RunningBench, wall_s: float) -> ProgressState:
     """The progress state of a bench now."""
     firmware = bench.firmware
     sequencer = firmware.sequencer
@@ -98,7 +107,7 @@ class BenchProgress:
         self.live: Live | None = None
         self.updates = 0
 
-    def on_cycles(self, bench: LockstepBench) -> None:
+    def on_cycles(self, bench: RunningBench) -> None:
         """Called by the loop every :data:`CHECK_EVERY_CYCLES` cycles; redraws when due."""
         now_s = self.clock_s()
         if now_s < self.next_update_s:

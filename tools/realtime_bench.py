@@ -49,6 +49,7 @@ from tools.args import (
     rpdo_deadline_ms,
     sync_loss_factor,
 )
+from tools.errors import ToolError
 from tools.host_state import (
     SESSION_QLEN,
     MachineLock,
@@ -59,7 +60,7 @@ from tools.host_state import (
 from tools.log_io import OutputError, remove_run_files, transport_lost, write_json_atomic
 from tools.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
 from tools.realtime_log import BusRecorder, Predicate
-from tools.realtime_summary import print_summary, session_summary
+from tools.realtime_summary import SessionFacts, print_summary, session_summary
 from transports.unixcan import default_directory
 
 MACHINE_FILE: Final = "machine.toml"
@@ -73,7 +74,7 @@ CHILD_STOP_TIMEOUT_S: Final = 5.0
 POLL_S: Final = 0.05
 
 
-class SessionError(RuntimeError):
+class SessionError(ToolError, RuntimeError):
     """A bench session could not be started; the message says which part and why."""
 
 
@@ -345,7 +346,14 @@ class RealtimeSession:
             if self.qlen is not None:
                 self.qlen.restore()
             self.lock.release()
-        summary = session_summary(self, recorder_info)
+        options = self.options
+        facts = SessionFacts(
+            out_dir=self.out_dir, interface=self.interface, channel=self.channel,
+            machine=options.machine, cycles_requested=options.firmware.cycles,
+            external_drives=options.external_drives,
+            qlen=self.qlen.as_dict() if self.qlen else None, exit_codes=group.exit_codes(),
+            pids=group.pids(), process_group=group.pgid, notes=self.notes)
+        summary = session_summary(facts, recorder_info)
         error = None if self.recorder is None else self.recorder.error
         if error is not None:  # the log stopped short: a full disk, a read-only folder
             logs = ", ".join(str(self._path(f"can{suffix}")) for suffix in self.options.log_formats)

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import Any, Final
 
 from rich.console import Console
 from rich.table import Table
@@ -21,12 +22,9 @@ from rich.table import Table
 from dbc import MachineDescription, contract_for
 from dbc.cia301 import SYNC_COB_ID
 from dbc.emcy import emcy_meaning
-from tools.log_io import ToolError, read_log
+from tools.log_io import LogError, read_log
 from tools.procs import vcan0_present
 from tools.realtime_log import axis_moves_from_log
-
-if TYPE_CHECKING:
-    from tools.realtime_bench import RealtimeSession
 
 TIMING_KEYS: Final = (
     "cycles", "deadlines", "overruns", "missed_deadline_rate", "missed_tpdo_cycles",
@@ -72,7 +70,7 @@ def _emcy_from_log(log_path: Path, machine: MachineDescription,
     first_sync_s: float | None = None
     try:
         frames = list(read_log(log_path))
-    except ToolError:
+    except LogError:
         return during, after
     for msg in frames:
         if msg.arbitration_id == SYNC_COB_ID and first_sync_s is None:
@@ -91,24 +89,53 @@ def _emcy_from_log(log_path: Path, machine: MachineDescription,
     return during, after
 
 
-def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[str, Any]:
+@dataclass(frozen=True)
+class SessionFacts:
+    """What a session knows of itself when it ends, for its summary.
+
+    Attributes:
+        out_dir: the run folder, holding the children's files and the CAN log.
+        interface, channel: the bus.
+        machine: the machine the session ran.
+        cycles_requested: machine cycles asked for (0: until stopped).
+        external_drives: the drives were not the session's own emulator.
+        qlen: the queue-depth change on the host (as its ``as_dict()``), None if none.
+        exit_codes, pids: the children's, by name.
+        process_group: the children's process group.
+        notes: what the session noted (refused requests, stale sockets removed).
+    """
+
+    out_dir: Path
+    interface: str
+    channel: str
+    machine: MachineDescription
+    cycles_requested: int
+    external_drives: bool
+    qlen: dict[str, object] | None
+    exit_codes: dict[str, int | None]
+    pids: dict[str, int]
+    process_group: int | None
+    notes: list[str]
+
+
+def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str, Any]:
     """The session's summary from its children's files and its own observations."""
     out = session.out_dir
     firmware_file = _load(out / "firmware.json")
     emulator = _load(out / "emulator.json")
     firmware = firmware_file["firmware"] if firmware_file else None
     timing = firmware_file["realtime"] if firmware_file else None
-    exit_codes = session.group.exit_codes()
+    exit_codes = session.exit_codes
     faults: list[str] = []
     if firmware is None:
         faults.append("the firmware wrote no summary (it did not end by itself)")
     elif firmware["phase"] == "fault":
         faults.append(f"firmware: {firmware['fault']}")
-    external = session.options.external_drives
+    external = session.external_drives
     if emulator is None and not external:
         faults.append("the emulator wrote no summary (it did not end by itself)")
     if external:
-        during, after = _emcy_from_log(out / "can.log", session.options.machine,
+        during, after = _emcy_from_log(out / "can.log", session.machine,
                                        timing["wall_s"] if timing else None)
     else:
         during, after = _emcy(emulator, timing["end_monotonic_ns"] if timing else None)
@@ -118,13 +145,13 @@ def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[
             faults.append(f"{name} ended with exit code {code}")
     summary: dict[str, Any] = {
         "mode": "realtime", "interface": session.interface, "channel": session.channel,
-        "cycles_requested": session.options.firmware.cycles,
+        "cycles_requested": session.cycles_requested,
         "drives": "external" if external else "emulated",
         "phase": firmware["phase"] if firmware else None,
         "machine_cycles_completed": firmware["machine_cycles_completed"] if firmware else 0,
         "stopped_by": timing["stopped_by"] if timing else None,
     }
-    summary |= _speeds(out / "can.log", session.options.machine)
+    summary |= _speeds(out / "can.log", session.machine)
     summary |= {key: timing[key] for key in TIMING_KEYS} if timing else {}
     summary |= {
         "faults": faults,
@@ -132,14 +159,14 @@ def session_summary(session: RealtimeSession, recorder: dict[str, Any]) -> dict[
         "host_stalls": host_stalls(timing, emulator),
         "system": {
             "cpus": os.cpu_count(), "vcan0_present": vcan0_present(),
-            "unix_max_dgram_qlen": session.qlen.as_dict() if session.qlen else None,
+            "unix_max_dgram_qlen": session.qlen,
             "firmware_scheduling": timing["scheduling"] if timing else None,
             "emulator_scheduling": emulator["scheduling"] if emulator else None,
         },
         "log": recorder | {"files": sorted(p.name for p in out.glob("can.*"))},
         "exit_codes": exit_codes,
-        "pids": session.group.pids(),
-        "process_group": session.group.pgid,
+        "pids": session.pids,
+        "process_group": session.process_group,
         "notes": session.notes,
         "timing": timing,
         "firmware": firmware,
@@ -157,7 +184,7 @@ def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
         return figures
     try:
         moves = axis_moves_from_log(log_path, machine, axis)
-    except (ToolError, ValueError) as exc:
+    except (LogError, ValueError) as exc:
         figures["main_moves_error"] = str(exc)
         return figures
     if "up" in moves:

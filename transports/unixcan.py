@@ -66,13 +66,13 @@ from can.bus import BusState, CanProtocol
 from can.typechecking import AutoDetectedConfig, CanFilters
 
 from transports import unixcan_wire as wire
-from transports.unixcan_wire import (
-    ENV_DIRECTORY,
+from transports.errors import (
     UnixCanChannelError,
+    UnixCanDirectoryError,
     UnixCanError,
     UnixCanFrameError,
-    default_directory,
 )
+from transports.unixcan_wire import ENV_DIRECTORY, default_directory
 
 __all__ = [
     "ENV_DIRECTORY",
@@ -97,11 +97,6 @@ _FD_SETSIZE: Final = 1024
 ENV_SHARED_GROUP: Final = "UNIXCAN_SHARED_GROUP"
 _YES: Final = frozenset({"1", "true", "yes", "on"})
 _NO: Final = frozenset({"", "0", "false", "no", "off"})
-
-
-class UnixCanDirectoryError(UnixCanError, can.CanInitializationError):
-    """A channel directory is not safe to use (owner, mode, kind) or a sharing setting is bad;
-    the text names the path or setting and what to do."""
 
 
 @dataclass(frozen=True, slots=True)

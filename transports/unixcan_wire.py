@@ -39,6 +39,8 @@ from typing import Final
 
 import can
 
+from transports.errors import UnixCanChannelError, UnixCanFrameError
+
 MAGIC: Final = b"UC"
 VERSION: Final = 1
 
@@ -61,18 +63,6 @@ MAX_EXTENDED_ID: Final = 0x1FFF_FFFF
 _HEADER: Final = struct.Struct("<2sBBQIdIBB")
 HEADER_BYTES: Final = _HEADER.size
 MAX_DATAGRAM_BYTES: Final = HEADER_BYTES + MAX_FD_DATA_BYTES
-
-
-class UnixCanError(can.CanError):
-    """Root of every error raised by the `unixcan` transport."""
-
-
-class UnixCanFrameError(UnixCanError, can.CanOperationError, ValueError):
-    """A message cannot be put on the bus; the text names the offending field."""
-
-
-class UnixCanChannelError(UnixCanError, can.CanInitializationError, ValueError):
-    """The channel name cannot be used; the text names it."""
 
 
 def encode(msg: can.Message, sender_id: int, sequence: int, timestamp_s: float) -> bytes:

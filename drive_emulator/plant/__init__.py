@@ -5,6 +5,7 @@ mechanical state out.
 """
 
 from drive_emulator.plant.axis import MAX_SUBSTEP_S, AxisModel
+from drive_emulator.plant.checks import PlantError, PlantParameterError
 from drive_emulator.plant.cutting import (
     CuttingLoad,
     cutting_force_n,
@@ -17,8 +18,6 @@ from drive_emulator.plant.params import (
     AxisParams,
     BroachParams,
     MotorParams,
-    PlantError,
-    PlantParameterError,
     WorkpieceParams,
     lift_axis_params,
     main_axis_params,

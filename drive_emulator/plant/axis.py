@@ -14,9 +14,10 @@ import math
 import numpy as np
 
 from drive_emulator.plant import kernel as kn
+from drive_emulator.plant.checks import PlantParameterError
 from drive_emulator.plant.cutting import CuttingLoad
 from drive_emulator.plant.kernel import FloatArray
-from drive_emulator.plant.params import AxisParams, PlantParameterError
+from drive_emulator.plant.params import AxisParams
 
 __all__ = ["MAX_SUBSTEP_S", "AxisModel", "pack_params"]
 

@@ -13,8 +13,9 @@ import math
 
 import numpy as np
 
+from drive_emulator.plant.checks import PlantParameterError
 from drive_emulator.plant.kernel import FloatArray, cutting_force_n
-from drive_emulator.plant.params import BroachParams, PlantParameterError, WorkpieceParams
+from drive_emulator.plant.params import BroachParams, WorkpieceParams
 
 __all__ = ["CuttingLoad", "cutting_force_n", "nominal_tooth_forces_n", "tooth_forces_n"]
 

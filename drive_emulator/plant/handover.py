@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from drive_emulator.plant.params import PlantParameterError, _check, _number
+from drive_emulator.plant.checks import PlantParameterError, finite, in_range
 
 __all__ = ["PayloadHandover", "PayloadSide"]
 
@@ -38,13 +38,13 @@ class PayloadHandover:
                  retrieve_m: tuple[float, float], tolerance_m: float = 0.001,
                  on_puller: bool = False) -> None:
         owner = "PayloadHandover"
-        _check(owner, "mass_kg", mass_kg, 0.0)
-        _check(owner, "tolerance_m", tolerance_m, 0.0, low_open=True)
+        in_range(owner, "mass_kg", mass_kg, 0.0)
+        in_range(owner, "tolerance_m", tolerance_m, 0.0, low_open=True)
         for name, pair in (("engage_m", engage_m), ("retrieve_m", retrieve_m)):
             if len(pair) != 2:
                 raise PlantParameterError(name, f"{owner}.{name} must be (puller, retriever)")
             for value in pair:
-                _number(owner, name, value)
+                finite(owner, name, value)
         self.mass_kg = float(mass_kg)
         self.engage_m = (float(engage_m[0]), float(engage_m[1]))
         self.retrieve_m = (float(retrieve_m[0]), float(retrieve_m[1]))

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from drive_emulator.plant.handover import PayloadSide
+from drive_emulator.plant.checks import PlantParameterError, finite, in_range
+from drive_emulator.plant.handover import PayloadSide
 
 MAX_BACKLASH_M = 20e-6  # E: DESIGN §5 allows a dead-zone of at most 20 µm
 ENGAGE_RAMP_M = 0.001  # E, calibration: tooth engagement ramp (BroachParams.engage_ramp_m)
@@ -20,49 +19,6 @@ BROACH_KG = 35.4  # P: the cutting tool, handed over between the lift and the ra
 WORKPIECE_KG = 4.0  # P
 STEEL_E_PA = 206e9  # V: Young's modulus of the screw steel
 MAIN_AXIAL_CHAIN_N_M = 1.0e9  # E: nut, thrust bearings and housing of the main screw
-
-
-class PlantError(Exception):
-    """Root of the errors raised by the plant."""
-
-
-class PlantParameterError(PlantError, ValueError):
-    """A parameter or argument has an invalid value.
-
-    Attributes:
-        field_name: Name of the offending field or argument.
-    """
-
-    def __init__(self, field_name: str, message: str) -> None:
-        super().__init__(message)
-        self.field_name = field_name
-
-
-def _number(owner: str, name: str, value: object) -> float:
-    """Returns ``value`` as a finite float or raises naming ``owner.name``."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise PlantParameterError(name, f"{owner}.{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _check(
-    owner: str,
-    name: str,
-    value: object,
-    low: float,
-    high: float = math.inf,
-    *,
-    low_open: bool = False,
-) -> None:
-    """Raises unless ``low <= value <= high`` (``low < value`` when ``low_open``)."""
-    number = _number(owner, name, value)
-    too_low = number <= low if low_open else number < low
-    if too_low or number > high:
-        left = "(" if low_open else "["
-        right = "]" if math.isfinite(high) else ")"
-        raise PlantParameterError(
-            name, f"{owner}.{name} must be in {left}{low:g}, {high:g}{right}, got {value!r}"
-        )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -91,24 +47,24 @@ class MotorParams:
 
     def __post_init__(self) -> None:
         owner = "MotorParams"
-        _check(owner, "rotor_inertia_kgm2", self.rotor_inertia_kgm2, 0.0, low_open=True)
-        _check(owner, "rated_torque_nm", self.rated_torque_nm, 0.0, low_open=True)
-        _check(owner, "peak_torque_nm", self.peak_torque_nm, self.rated_torque_nm)
-        _check(owner, "max_speed_rad_s", self.max_speed_rad_s, 0.0, low_open=True)
-        _check(owner, "corner_speed_rad_s", self.corner_speed_rad_s, 0.0, self.max_speed_rad_s)
+        in_range(owner, "rotor_inertia_kgm2", self.rotor_inertia_kgm2, 0.0, low_open=True)
+        in_range(owner, "rated_torque_nm", self.rated_torque_nm, 0.0, low_open=True)
+        in_range(owner, "peak_torque_nm", self.peak_torque_nm, self.rated_torque_nm)
+        in_range(owner, "max_speed_rad_s", self.max_speed_rad_s, 0.0, low_open=True)
+        in_range(owner, "corner_speed_rad_s", self.corner_speed_rad_s, 0.0, self.max_speed_rad_s)
         if self.corner_speed_rad_s >= self.max_speed_rad_s:
             raise PlantParameterError(
                 "corner_speed_rad_s",
                 f"{owner}.corner_speed_rad_s must be below max_speed_rad_s "
                 f"({self.max_speed_rad_s:g}), got {self.corner_speed_rad_s!r}",
             )
-        _check(
+        in_range(
             owner, "torque_at_max_speed_nm", self.torque_at_max_speed_nm, 0.0, self.peak_torque_nm
         )
-        _check(owner, "current_loop_tau_s", self.current_loop_tau_s, 0.0, low_open=True)
-        _check(owner, "brake_torque_nm", self.brake_torque_nm, 0.0)
-        _check(owner, "thermal_time_constant_s", self.thermal_time_constant_s, 0.0, low_open=True)
-        _check(owner, "rated_power_w", self.rated_power_w, 0.0)
+        in_range(owner, "current_loop_tau_s", self.current_loop_tau_s, 0.0, low_open=True)
+        in_range(owner, "brake_torque_nm", self.brake_torque_nm, 0.0)
+        in_range(owner, "thermal_time_constant_s", self.thermal_time_constant_s, 0.0, low_open=True)
+        in_range(owner, "rated_power_w", self.rated_power_w, 0.0)
 
     @property
     def rated_speed_rad_s(self) -> float:
@@ -203,10 +159,10 @@ class AxisParams:
             "stribeck_speed_rad_s",
             "end_stop_stiffness_n_m",
         ):
-            _check(owner, name, getattr(self, name), 0.0, low_open=True)
+            in_range(owner, name, getattr(self, name), 0.0, low_open=True)
         for name in ("gear_efficiency", "screw_efficiency_driving", "screw_efficiency_backdriven"):
-            _check(owner, name, getattr(self, name), 0.0, 1.0, low_open=True)
-        _check(
+            in_range(owner, name, getattr(self, name), 0.0, 1.0, low_open=True)
+        in_range(
             owner,
             "motor_side_inertia_kgm2",
             self.motor_side_inertia_kgm2,
@@ -223,16 +179,15 @@ class AxisParams:
             "end_stop_damping_n_s_m",
             "shaft_rigidity_n",
         ):
-            _check(owner, name, getattr(self, name), 0.0)
-        _number(owner, "fixed_bearing_m", self.fixed_bearing_m)
-        from drive_emulator.plant.handover import PayloadSide  # here: it imports this module
+            in_range(owner, name, getattr(self, name), 0.0)
+        finite(owner, "fixed_bearing_m", self.fixed_bearing_m)
 
         if self.payload is not None and not isinstance(self.payload, PayloadSide):
             raise PlantParameterError("payload", f"{owner}.payload must be a PayloadSide")
-        _check(owner, "static_torque_nm", self.static_torque_nm, self.coulomb_torque_nm)
-        _check(owner, "backlash_m", self.backlash_m, 0.0, MAX_BACKLASH_M)
-        _number(owner, "travel_min_m", self.travel_min_m)
-        _check(owner, "travel_max_m", self.travel_max_m, self.travel_min_m, low_open=True)
+        in_range(owner, "static_torque_nm", self.static_torque_nm, self.coulomb_torque_nm)
+        in_range(owner, "backlash_m", self.backlash_m, 0.0, MAX_BACKLASH_M)
+        finite(owner, "travel_min_m", self.travel_min_m)
+        in_range(owner, "travel_max_m", self.travel_max_m, self.travel_min_m, low_open=True)
         increments = self.encoder_increments_per_rev
         if isinstance(increments, bool) or not isinstance(increments, int) or increments <= 0:
             raise PlantParameterError(
@@ -437,12 +392,12 @@ class BroachParams:
                 "stage_tooth_counts", f"{owner}.stage_tooth_counts must sum to at least 1"
             )
         for rise in self.stage_rise_per_tooth_m:
-            _check(owner, "stage_rise_per_tooth_m", rise, 0.0, 0.5e-3)
+            in_range(owner, "stage_rise_per_tooth_m", rise, 0.0, 0.5e-3)
         for name in ("pitch_m", "kc11_n_mm2", "width_m", "onset_speed_m_s"):
-            _check(owner, name, getattr(self, name), 0.0, low_open=True)
-        _check(owner, "kc_exponent", self.kc_exponent, 0.0, 0.99)
-        _number(owner, "first_tooth_position_m", self.first_tooth_position_m)
-        _check(owner, "engage_ramp_m", self.engage_ramp_m, 0.0, self.pitch_m, low_open=True)
+            in_range(owner, name, getattr(self, name), 0.0, low_open=True)
+        in_range(owner, "kc_exponent", self.kc_exponent, 0.0, 0.99)
+        finite(owner, "first_tooth_position_m", self.first_tooth_position_m)
+        in_range(owner, "engage_ramp_m", self.engage_ramp_m, 0.0, self.pitch_m, low_open=True)
 
     @property
     def tooth_count(self) -> int:
@@ -470,6 +425,6 @@ class WorkpieceParams:
 
     def __post_init__(self) -> None:
         owner = "WorkpieceParams"
-        _check(owner, "length_m", self.length_m, 0.0, low_open=True)
-        _check(owner, "material_factor", self.material_factor, 0.0)
-        _check(owner, "tooth_scatter", self.tooth_scatter, 0.0, 0.3)
+        in_range(owner, "length_m", self.length_m, 0.0, low_open=True)
+        in_range(owner, "material_factor", self.material_factor, 0.0)
+        in_range(owner, "tooth_scatter", self.tooth_scatter, 0.0, 0.3)

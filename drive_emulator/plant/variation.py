@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from drive_emulator.plant.params import AxisParams, PlantParameterError
+from drive_emulator.plant.checks import PlantParameterError
+from drive_emulator.plant.params import AxisParams
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,14 @@ import os
 from pathlib import Path
 from typing import IO
 
+from tools.errors import ToolError
 from tools.tuning.objective import RunMetrics, RunTask
 
 FORMAT = "broach-tuning-cache"
 VERSION = 1
 
 
-class CacheError(ValueError):
+class CacheError(ToolError, ValueError):
     """The cache file is not one this version wrote."""
 
 

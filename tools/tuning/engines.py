@@ -15,13 +15,15 @@ from multiprocessing import get_context
 from types import TracebackType
 from typing import Any, Protocol, Self, TypeVar
 
+from tools.errors import ToolError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
 ENGINE_NAMES = ("local", "dask")
 
 
-class EngineError(RuntimeError):
+class EngineError(ToolError, RuntimeError):
     """An engine could not be started."""
 
 

@@ -24,6 +24,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from tools.errors import ToolError
 from tools.tuning.cache import EvaluationCache
 from tools.tuning.engines import Engine
 from tools.tuning.outputs import write_config, write_report
@@ -35,7 +36,7 @@ CACHE_NAME = "cache.jsonl"
 SWEEP_NAME = "sweep.json"
 
 
-class ResumeError(ValueError):
+class ResumeError(ToolError, ValueError):
     """A sweep cannot be resumed in this folder with these options."""
 
 

@@ -24,6 +24,7 @@ from controller_fw.control import (
     ControllerParams,
     PidParams,
 )
+from tools.errors import ToolError
 
 UnitVector = npt.NDArray[np.float64]
 
@@ -34,7 +35,7 @@ RATE_FACTOR = 10.0
 """Adaptation rates are searched from default / 10 to default × 10."""
 
 
-class SpaceError(ValueError):
+class SpaceError(ToolError, ValueError):
     """A parameter space or a point in it is not valid."""
 
 

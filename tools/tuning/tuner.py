@@ -25,6 +25,7 @@ from scipy.stats import qmc
 
 from controller_fw.control import ControllerParams
 from controller_fw.errors import ConfigError
+from tools.errors import ToolError
 from tools.tuning.cache import EvaluationCache, task_key
 from tools.tuning.engines import Engine, SerialEngine
 from tools.tuning.objective import (
@@ -54,7 +55,7 @@ Progress = Callable[[float, float], None]
 """Called as runs finish: (evaluations completed so far, best cost so far)."""
 
 
-class TuningError(ValueError):
+class TuningError(ToolError, ValueError):
     """Settings a sweep cannot run with."""
 
 
