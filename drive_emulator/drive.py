@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import partial
-from typing import Protocol
 
 import can
 
@@ -36,6 +35,7 @@ from drive_emulator.emcy import (
     ERROR_CODES,
     ErrorHandler,
 )
+from drive_emulator.faults import ServiceHook
 from drive_emulator.homing import Homing
 from drive_emulator.live_objects import install_live_objects
 from drive_emulator.loops import MotionLoops
@@ -58,13 +58,6 @@ __all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive
 CW_HOMING_START = 1 << 4
 FrameHandler = Callable[[bytearray], None]
 _OE = PowerState.OPERATION_ENABLED
-
-
-class ServiceHook(Protocol):
-    """Something run at the start of every :meth:`ServoDrive.service` (fault injection)."""
-
-    def on_service(self, now_ns: int) -> None:
-        """Called with the drive's time before the plant advances."""
 
 
 def compile_drive_kernels(config: DriveConfig) -> None:

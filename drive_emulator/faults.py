@@ -35,7 +35,7 @@ import random
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 
@@ -45,9 +45,44 @@ from drive_emulator.fault_plan import Fault, FaultKind, FaultPlan
 from transports.frames import is_classical_data_frame
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.plant import AxisModel
+    from transports.clock import Clock
 
-__all__ = ["Fault", "FaultInjector", "FaultKind", "FaultPlan", "FaultyBus"]
+__all__ = ["Fault", "FaultInjector", "FaultKind", "FaultPlan", "FaultyBus", "InjectedDrive",
+           "ServiceHook"]
+
+
+class ServiceHook(Protocol):
+    """Something run at the start of every drive service (fault injection)."""
+
+    def on_service(self, now_ns: int) -> None:
+        """Called with the drive's time before the plant advances."""
+
+
+class InjectedDrive(Protocol):
+    """What the injector reaches into: the drive's bus and service hook, which it takes over
+    while attached, the encoder error it adds, the CAN controller states it sets, and the
+    plant, store and clock it reads."""
+
+    bus: can.BusABC
+    injector: ServiceHook | None
+    encoder_error_inc: Callable[[], float] | None
+
+    @property
+    def node_id(self) -> int: ...
+    @property
+    def clock(self) -> Clock: ...
+    @property
+    def model(self) -> AxisModel: ...
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def bus_off(self) -> bool: ...
+
+    def set_error_passive(self, passive: bool) -> None: ...
+
+    def set_bus_off(self, off: bool) -> None: ...
 
 
 @dataclass
@@ -121,7 +156,7 @@ class FaultInjector:
         seed: seed of every random choice.
     """
 
-    def __init__(self, drive: ServoDrive, faults: Iterable[Fault] = (), seed: int = 0) -> None:
+    def __init__(self, drive: InjectedDrive, faults: Iterable[Fault] = (), seed: int = 0) -> None:
         self.drive = drive
         self.rng = random.Random(seed)
         self.counts: Counter[str] = Counter()
@@ -138,7 +173,7 @@ class FaultInjector:
             self.inject(fault)
 
     @classmethod
-    def from_plan(cls, drive: ServoDrive, plan: FaultPlan) -> FaultInjector:
+    def from_plan(cls, drive: InjectedDrive, plan: FaultPlan) -> FaultInjector:
         """An injector with the faults of ``plan`` that apply to this drive's node."""
         return cls(drive, plan.for_node(drive.node_id), seed=plan.seed)
 

@@ -29,12 +29,15 @@ error. Statusword bits 10/12/13 follow CiA 402: in progress 0/0/0, not started o
 from __future__ import annotations
 
 from enum import Enum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia402 import SW_OP_MODE_12, SW_OP_MODE_13, SW_TARGET_REACHED
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.dio import DigitalIo
+    from drive_emulator.loops import MotionLoops
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.plant import AxisModel
 
 NEGATIVE_LIMIT, POSITIVE_LIMIT, HOME = "negative limit", "positive limit", "home"
 SWITCH_METHODS: dict[int, tuple[str, int, bool]] = {
@@ -63,10 +66,31 @@ class HomingPhase(Enum):
     ERROR = "error"
 
 
+class HomingDrive(Protocol):
+    """What the homing procedure reads of its drive and the calls it makes."""
+
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def model(self) -> AxisModel: ...
+    @property
+    def loops(self) -> MotionLoops: ...
+    @property
+    def dio(self) -> DigitalIo: ...
+    @property
+    def inc_per_rad(self) -> float: ...
+    @property
+    def standstill_rad_s(self) -> float: ...
+
+    def quick_stop_rad_s2(self) -> float: ...
+
+    def set_position_actual(self, position_inc: int) -> None: ...
+
+
 class Homing:
     """The homing procedure of one drive."""
 
-    def __init__(self, drive: ServoDrive) -> None:
+    def __init__(self, drive: HomingDrive) -> None:
         self.drive = drive
         self.phase = HomingPhase.IDLE
         self.homed = False

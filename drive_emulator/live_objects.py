@@ -8,7 +8,7 @@ drive's :class:`~drive_emulator.objects.ObjectStore` before its PDOs are compile
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import SdoAbortCode
 from drive_emulator.homing import SUPPORTED_METHODS
@@ -17,14 +17,63 @@ from drive_emulator.motion import SUPPORTED_MODES
 from drive_emulator.objects import SdoAbort, Value, as_int
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.dio import DigitalIo
+    from drive_emulator.emcy import ErrorHandler
+    from drive_emulator.loops import MotionLoops
+    from drive_emulator.nmt import Watchdogs
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.plant import AxisModel
+    from drive_emulator.sdo import SdoServer
+    from drive_emulator.supervision import SupervisedMotion
 
 
 def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
-def install_live_objects(drive: ServoDrive) -> None:
+class LiveDrive(Protocol):
+    """What the live objects read of their drive and the calls they make; ``frames_ignored``
+    they reset."""
+
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def model(self) -> AxisModel: ...
+    @property
+    def loops(self) -> MotionLoops: ...
+    @property
+    def dio(self) -> DigitalIo: ...
+    @property
+    def motion(self) -> SupervisedMotion: ...
+    @property
+    def errors(self) -> ErrorHandler: ...
+    @property
+    def sdo(self) -> SdoServer: ...
+    @property
+    def watchdogs(self) -> Watchdogs: ...
+    @property
+    def inc_per_rad(self) -> float: ...
+    @property
+    def permille_per_nm(self) -> float: ...
+    @property
+    def cycle_ns(self) -> int: ...
+    @property
+    def service_ns(self) -> int: ...
+    @property
+    def cycle_position_inc(self) -> float: ...
+
+    frames_ignored: int
+
+    def statusword(self) -> int: ...
+
+    def position_increments(self) -> int: ...
+
+    def on_controlword(self, value: Value) -> None: ...
+
+    def rebuild_dispatch(self) -> None: ...
+
+
+def install_live_objects(drive: LiveDrive) -> None:
     """Install the readers and writers of ``drive``'s live objects."""
     store, model, dio, motion, errors = (drive.store, drive.model, drive.dio, drive.motion,
                                          drive.errors)

@@ -18,7 +18,7 @@ the brake's engage delay (:mod:`drive_emulator.brake`).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from dbc.cia402 import (
     CW_HALT,
@@ -37,7 +37,15 @@ from drive_emulator.loops import LoopMode
 from drive_emulator.objects import Key
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.brake import PowerStage
+    from drive_emulator.cia402 import Cia402Device
+    from drive_emulator.config import DriveConfig
+    from drive_emulator.dio import DigitalIo
+    from drive_emulator.homing import Homing
+    from drive_emulator.loops import MotionLoops
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.plant import AxisModel
+    from drive_emulator.supervision import Supervisor
 
 LIMIT_BAND_M = 0.0005  # CST: leaves a limit once this far back from it
 MAX_SETPOINT_INTERVAL_NS = 100_000_000  # CSP without SYNC: slower setpoints hold between
@@ -51,10 +59,53 @@ _TARGET_TORQUE, _TORQUE_OFFSET = (0x6071, 0), (0x60B2, 0)
 _TARGET_POSITION, _TARGET_VELOCITY, _VELOCITY_OFFSET = (0x607A, 0), (0x60FF, 0), (0x60B1, 0)
 
 
+class MotionDrive(Protocol):
+    """What the motion functions read of their drive; ``brake_engaged`` they set."""
+
+    @property
+    def config(self) -> DriveConfig: ...
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def model(self) -> AxisModel: ...
+    @property
+    def loops(self) -> MotionLoops: ...
+    @property
+    def dio(self) -> DigitalIo: ...
+    @property
+    def device(self) -> Cia402Device: ...
+    @property
+    def stage(self) -> PowerStage: ...
+    @property
+    def homing(self) -> Homing: ...
+    @property
+    def supervisor(self) -> Supervisor: ...
+    @property
+    def inc_per_rad(self) -> float: ...
+    @property
+    def standstill_rad_s(self) -> float: ...
+    @property
+    def sync_period_s(self) -> float: ...
+    @property
+    def control_cycle_ns(self) -> int: ...
+    @property
+    def controlword(self) -> int: ...
+    @property
+    def cycle_ns(self) -> int: ...
+    @property
+    def cycle_position_inc(self) -> float: ...
+    @property
+    def cycle_speed_rad_s(self) -> float: ...
+    @property
+    def cycle_load_m(self) -> float: ...
+
+    brake_engaged: bool
+
+
 class MotionControl:
     """The drive's motion functions; reads its targets from the drive's object store."""
 
-    def __init__(self, drive: ServoDrive) -> None:
+    def __init__(self, drive: MotionDrive) -> None:
         self.drive = drive
         self._values: dict[Key, Any] = drive.store.values
         self._loops = drive.loops

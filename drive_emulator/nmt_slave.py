@@ -16,14 +16,51 @@ reaction (0x6007) in its PDOs.
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import BROADCAST_NODE_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from dbc.cia402 import PowerState
 from drive_emulator.nmt import NEVER_NS
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.cia402 import Cia402Device
+    from drive_emulator.nmt import Watchdogs
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.parameters import StoredParameters
+    from drive_emulator.pdo import PdoSet
+    from drive_emulator.sdo import SdoServer
+
+
+class NmtDrive(Protocol):
+    """What the NMT slave reads of its drive and the calls it makes; ``frames_ignored`` it
+    counts up."""
+
+    @property
+    def node_id(self) -> int: ...
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def parameters(self) -> StoredParameters: ...
+    @property
+    def device(self) -> Cia402Device: ...
+    @property
+    def pdos(self) -> PdoSet: ...
+    @property
+    def sdo(self) -> SdoServer: ...
+    @property
+    def watchdogs(self) -> Watchdogs: ...
+    @property
+    def service_ns(self) -> int: ...
+
+    frames_ignored: int
+
+    def send(self, cob_id: int, data: bytes) -> None: ...
+
+    def refresh(self) -> None: ...
+
+    def rebuild_dispatch(self) -> None: ...
+
+    def reset_drive(self) -> None: ...
 
 
 class ErrorBehaviour(IntEnum):
@@ -37,7 +74,7 @@ class ErrorBehaviour(IntEnum):
 class NmtSlave:
     """NMT state and commands of one drive."""
 
-    def __init__(self, drive: ServoDrive) -> None:
+    def __init__(self, drive: NmtDrive) -> None:
         self.drive = drive
         self.state = NmtState.INITIALISING
 

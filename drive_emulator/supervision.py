@@ -17,7 +17,7 @@ Each one raises a fault (EMCY, 0x603F, 0x1001, 0x1003 and the fault reaction of 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia402 import MODE_CSP
 from drive_emulator.emcy import (
@@ -29,17 +29,60 @@ from drive_emulator.emcy import (
 )
 
 if TYPE_CHECKING:
-    from drive_emulator.drive import ServoDrive
+    from drive_emulator.brake import PowerStage
+    from drive_emulator.config import DriveConfig
+    from drive_emulator.emcy import ErrorHandler
+    from drive_emulator.loops import MotionLoops
+    from drive_emulator.objects import ObjectStore
+    from drive_emulator.plant import AxisModel
 
 STALL_SPEED_FRACTION = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
 FOLLOWING_ERROR_OFF = 0xFFFF_FFFF
 ENCODER_JUMP_MARGIN_INC = 1000.0
 
 
+class SupervisedMotion(Protocol):
+    """What the protections read of the drive's motion functions."""
+
+    @property
+    def active_mode(self) -> int: ...
+    @property
+    def following_error_inc(self) -> int: ...
+
+
+class SupervisedDrive(Protocol):
+    """What the protections read of their drive and the calls they make."""
+
+    @property
+    def config(self) -> DriveConfig: ...
+    @property
+    def store(self) -> ObjectStore: ...
+    @property
+    def model(self) -> AxisModel: ...
+    @property
+    def loops(self) -> MotionLoops: ...
+    @property
+    def stage(self) -> PowerStage: ...
+    @property
+    def errors(self) -> ErrorHandler: ...
+    @property
+    def motion(self) -> SupervisedMotion: ...
+    @property
+    def inc_per_rad(self) -> float: ...
+    @property
+    def cycle_position_inc(self) -> float: ...
+    @property
+    def cycle_speed_rad_s(self) -> float: ...
+    @property
+    def faulted(self) -> bool: ...
+
+    def fault(self, code: int, reason: str, present: bool = False) -> None: ...
+
+
 class Supervisor:
     """Protections of one drive."""
 
-    def __init__(self, drive: ServoDrive) -> None:
+    def __init__(self, drive: SupervisedDrive) -> None:
         self.drive = drive
         config = drive.config
         self._i2t_warning = config.i2t_warning
