@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import Enum, IntEnum
 
 # Statusword bits (6041h).
 SW_READY_TO_SWITCH_ON = 1 << 0
@@ -32,6 +32,35 @@ CMD_ENABLE_OPERATION = 0x000F
 CMD_DISABLE_VOLTAGE = 0x0000
 CMD_QUICK_STOP = 0x0002
 CMD_FAULT_RESET = 0x0080
+
+
+
+class Command(IntEnum):
+    """The device-control commands of CiA 402 (controlword bits 0-3 and 7), each as the
+    controlword that gives it (the ``CMD_*`` values)."""
+
+    SHUTDOWN = CMD_SHUTDOWN
+    SWITCH_ON = CMD_SWITCH_ON
+    ENABLE_OPERATION = CMD_ENABLE_OPERATION
+    DISABLE_VOLTAGE = CMD_DISABLE_VOLTAGE
+    QUICK_STOP = CMD_QUICK_STOP
+    FAULT_RESET = CMD_FAULT_RESET
+
+
+def decode_command(controlword: int) -> Command:
+    """The device-control command a controlword gives (CiA 402: bits 0-3 and 7)."""
+    if controlword & CW_FAULT_RESET:
+        return Command.FAULT_RESET
+    if not controlword & CW_ENABLE_VOLTAGE:
+        return Command.DISABLE_VOLTAGE
+    if not controlword & CW_QUICK_STOP:
+        return Command.QUICK_STOP
+    if not controlword & CW_SWITCH_ON:
+        return Command.SHUTDOWN
+    if controlword & CW_ENABLE_OPERATION:
+        return Command.ENABLE_OPERATION
+    return Command.SWITCH_ON
+
 
 # Modes of operation (6060h).
 MODE_HOMING = 6

@@ -9,35 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from dbc.cia402 import (
-    CW_ENABLE_OPERATION,
-    CW_ENABLE_VOLTAGE,
-    CW_FAULT_RESET,
-    CW_QUICK_STOP,
-    CW_SWITCH_ON,
-    STATE_BITS,
-    PowerState,
-)
+from dbc.cia402 import CW_FAULT_RESET, STATE_BITS, Command, PowerState, decode_command
 
 POWERED_STATES = frozenset(
     {PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE}
 )
 """States in which the power stage drives the motor (brake released)."""
-
-
-def decode_command(controlword: int) -> str:
-    """Name the device-control command in a controlword (bits 0-3 and 7)."""
-    if controlword & CW_FAULT_RESET:
-        return "fault reset"
-    if not controlword & CW_ENABLE_VOLTAGE:
-        return "disable voltage"
-    if not controlword & CW_QUICK_STOP:
-        return "quick stop"
-    if not controlword & CW_SWITCH_ON:
-        return "shutdown"
-    if controlword & CW_ENABLE_OPERATION:
-        return "enable operation"
-    return "switch on"
 
 
 class Cia402Device:
@@ -113,39 +90,30 @@ class Cia402Device:
         self._fault_reset_prev = False
 
 
-def _next_state(state: PowerState, command: str, quick_stop_stays: bool) -> PowerState:
-    """The transition table of CiA 402 (transitions 2-12 and 16)."""
-    s = PowerState
-    if command == "disable voltage":  # 7, 9, 10, 12
-        return s.SWITCH_ON_DISABLED
-    if state is s.SWITCH_ON_DISABLED:
-        return s.READY_TO_SWITCH_ON if command == "shutdown" else state  # 2
-    if state is s.READY_TO_SWITCH_ON:
-        if command == "quick stop":
-            return s.SWITCH_ON_DISABLED  # 7
-        if command == "switch on":
-            return s.SWITCHED_ON  # 3
-        if command == "enable operation":
-            return s.OPERATION_ENABLED  # 3 + 4
-        return state
-    if state is s.SWITCHED_ON:
-        if command == "shutdown":
-            return s.READY_TO_SWITCH_ON  # 6
-        if command == "quick stop":
-            return s.SWITCH_ON_DISABLED  # 10
-        if command == "enable operation":
-            return s.OPERATION_ENABLED  # 4
-        return state
-    if state is s.OPERATION_ENABLED:
-        if command == "shutdown":
-            return s.READY_TO_SWITCH_ON  # 8
-        if command == "switch on":
-            return s.SWITCHED_ON  # 5
-        if command == "quick stop":
-            return s.QUICK_STOP_ACTIVE  # 11
-        return state
-    if state is s.QUICK_STOP_ACTIVE:
-        if command == "enable operation" and quick_stop_stays:
-            return s.OPERATION_ENABLED  # 16
-        return state
-    return state
+_S, _C = PowerState, Command
+TRANSITIONS: dict[tuple[PowerState, Command], PowerState] = {
+    (_S.SWITCH_ON_DISABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 2
+    (_S.READY_TO_SWITCH_ON, _C.SWITCH_ON): _S.SWITCHED_ON,  # 3
+    (_S.READY_TO_SWITCH_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 3 + 4
+    (_S.READY_TO_SWITCH_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 7
+    (_S.SWITCHED_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 4
+    (_S.SWITCHED_ON, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 6
+    (_S.SWITCHED_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 10
+    (_S.OPERATION_ENABLED, _C.SWITCH_ON): _S.SWITCHED_ON,  # 5
+    (_S.OPERATION_ENABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 8
+    (_S.OPERATION_ENABLED, _C.QUICK_STOP): _S.QUICK_STOP_ACTIVE,  # 11
+}
+"""Transitions 2-11 of CiA 402 by (state, command); disable voltage (7, 9, 10, 12) and
+transition 16 are rules of their own (:func:`_next_state`)."""
+_DISABLE_FROM = frozenset({_S.SWITCH_ON_DISABLED, _S.READY_TO_SWITCH_ON, _S.SWITCHED_ON,
+                           _S.OPERATION_ENABLED, _S.QUICK_STOP_ACTIVE})
+
+
+def _next_state(state: PowerState, command: Command, quick_stop_stays: bool) -> PowerState:
+    """The state after ``command`` in ``state`` (transitions 2-12 and 16)."""
+    if command is Command.DISABLE_VOLTAGE and state in _DISABLE_FROM:  # 7, 9, 10, 12
+        return PowerState.SWITCH_ON_DISABLED
+    if (state is PowerState.QUICK_STOP_ACTIVE and command is Command.ENABLE_OPERATION
+            and quick_stop_stays):
+        return PowerState.OPERATION_ENABLED  # 16
+    return TRANSITIONS.get((state, command), state)

@@ -235,9 +235,8 @@ class ServoDrive:
         for heartbeat_id in heartbeat_ids:
             dispatch.setdefault(heartbeat_id, self._on_heartbeat)
         self._dispatch = dispatch
-        pdos: PdoSet | None = getattr(self, "pdos", None)  # None while PdoSet is being built
         accepted = frozenset((int(FunctionCode.NMT), cob_id(FunctionCode.SDO_RX, node_id), sync_id,
-                              *(pdos.rx if pdos is not None else ()), *heartbeat_ids))
+                              *self.pdos.rx, *heartbeat_ids))
         if accepted != self._accepted_ids:
             self._accepted_ids = accepted
             self.bus.set_filters(standard_id_filters(accepted))
@@ -392,14 +391,6 @@ class ServoDrive:
         """
         self.errors.raise_error(code, reason, latch=True, present=present)
         self.device.fault()
-
-    def raise_fault(self, code: int, reason: str) -> None:
-        """Enter fault reaction with ``code`` (a one-off cause), record it and send the EMCY."""
-        self.fault(code, reason)
-
-    def clear_fault(self) -> bool:
-        """Clear the latched faults whose causes are gone (EMCY 0x0000); False if one persists."""
-        return self.errors.reset()
 
     def _communication_error(self, code: int, reason: str, send: bool = True) -> None:
         """A communication error: EMCY, the reaction of 0x6007 (abort connection option), then

@@ -189,11 +189,15 @@ class PdoSet:
         self.rx_numbers = [n for n in range(512) if RPDO_COMM + n in store.indices]
         self.tx_numbers = [n for n in range(512) if TPDO_COMM + n in store.indices]
         self._install_guards()
-        self.rebuild()
+        self._compile()  # the owner is still building: on_change follows its first rebuild
 
     # ------------------------------------------------------------------------- live tables
     def rebuild(self) -> None:
-        """Compile every valid PDO from the store."""
+        """Compile every valid PDO from the store, then tell the owner (``on_change``)."""
+        self._compile()
+        self._on_change()
+
+    def _compile(self) -> None:
         store = self.store
         self.rx.clear()
         self.pending.clear()
@@ -216,7 +220,6 @@ class PdoSet:
             (self.tx_on_change if kind == 0 else self.tx_sync if kind <= 240
              else self.tx_event).append(tx)
         self._update_deadline()
-        self._on_change()
 
     def restart(self) -> None:
         """Entering operational: schedules from the start, deadline monitors disarmed."""

@@ -11,10 +11,13 @@ from dbc.cia402 import (
     CMD_QUICK_STOP,
     CMD_SHUTDOWN,
     CMD_SWITCH_ON,
+    CW_HALT,
     STATE_BITS,
     SW_REMOTE,
     SW_VOLTAGE_ENABLED,
+    Command,
     PowerState,
+    decode_command,
     state_from_statusword,
 )
 from drive_emulator.cia402 import Cia402Device
@@ -109,3 +112,9 @@ def test_statusword_decodes_back_to_its_state(state: PowerState) -> None:
     word = STATE_BITS[state] | SW_REMOTE | (1 << 10)
     assert state_from_statusword(word) is state
     assert state_from_statusword(word ^ SW_VOLTAGE_ENABLED) is state
+
+
+@pytest.mark.parametrize("command", list(Command))
+def test_each_command_is_the_controlword_that_gives_it(command: Command) -> None:
+    assert decode_command(int(command)) is command
+    assert decode_command(int(command) | CW_HALT) is command  # bit 8 is not a command bit

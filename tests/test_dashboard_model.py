@@ -270,7 +270,7 @@ def test_emcy_of_a_fault_is_decoded_with_its_history() -> None:
         for _ in range(1500):
             bench.step([collect])
         assert bench.drive is not None
-        bench.drive.raise_fault(0x8611, "injected by the test")
+        bench.drive.fault(0x8611, "injected by the test")
         for _ in range(300):
             bench.step([collect])
     finally:

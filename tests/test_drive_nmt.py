@@ -210,7 +210,7 @@ def test_short_rpdo_gets_emcy_8210_and_is_not_applied(rig: DriveRig) -> None:
 
 def test_emcy_cob_id_follows_0x1014_and_bit_31_silences_it(rig: DriveRig) -> None:
     rig.write_ok(0x1014, 0, COB_ID_INVALID | EMCY_1, 4)
-    rig.drive.raise_fault(0x8611, "test")
+    rig.drive.fault(0x8611, "test")
     assert rig.emcy(rig.service()) == []
     assert rig.read(0x603F) == 0x8611
 

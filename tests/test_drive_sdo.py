@@ -168,8 +168,8 @@ def test_client_abort_ends_the_transfer_without_an_answer(rig: DriveRig) -> None
 
 def test_error_history_newest_first_and_cleared_by_writing_zero(rig: DriveRig) -> None:
     for code in (0x8611, 0x2310, 0x8400):
-        rig.drive.raise_fault(code, "test")
-        rig.drive.clear_fault()
+        rig.drive.fault(code, "test")
+        rig.drive.errors.reset()
     assert rig.read(0x1003, 0) == 3
     assert [rig.read(0x1003, sub) for sub in (1, 2, 3, 4)] == [0x8400, 0x2310, 0x8611, 0]
     rig.write_ok(0x1003, 0, 0, 1)
@@ -178,8 +178,8 @@ def test_error_history_newest_first_and_cleared_by_writing_zero(rig: DriveRig) -
 
 def test_history_keeps_the_newest_eight(rig: DriveRig) -> None:
     for code in range(0xFF10, 0xFF1A):
-        rig.drive.raise_fault(code, "test")
-        rig.drive.clear_fault()
+        rig.drive.fault(code, "test")
+        rig.drive.errors.reset()
     assert rig.read(0x1003, 0) == 8
     assert rig.read(0x1003, 1) == 0xFF19 and rig.read(0x1003, 8) == 0xFF12
 

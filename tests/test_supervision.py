@@ -65,7 +65,7 @@ def test_lift_drive_fault_in_the_cut_quick_stops_the_main_axis() -> None:
     with machine() as world:
         _run_to_mid_cut(world)
         lift = world.drives[1]
-        seconds, travel_mm = _stop_after(world, lambda: lift.raise_fault(0x8611, "test"))
+        seconds, travel_mm = _stop_after(world, lambda: lift.fault(0x8611, "test"))
         status = world.firmware.status
         assert status.phase is Phase.FAULT
         assert status.fault == "node 2 (lift) fault: EMCY 0x8611 following error"
