@@ -177,7 +177,9 @@ def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str
 
 def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
     nan = float("nan")
-    figures: dict[str, Any] = {"cut_speed_mean_mm_s": nan, "cut_speed_ripple_pct": nan,
+    # the log has the drives' encoder positions only: the ripple is the encoder's (lockstep
+    # runs give the true ram's and the 20 ms averaged one too, tools.summary)
+    figures: dict[str, Any] = {"cut_speed_mean_mm_s": nan, "cut_speed_ripple_encoder_pct": nan,
                                "return_speed_mean_mm_s": nan, "main_moves": {}}
     axis = machine.cutting_axis
     if not log_path.exists() or axis is None:
@@ -189,7 +191,7 @@ def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
         return figures
     if "up" in moves:
         figures["cut_speed_mean_mm_s"] = moves["up"].plateau_speed_mm_s
-        figures["cut_speed_ripple_pct"] = moves["up"].plateau_ripple_pct
+        figures["cut_speed_ripple_encoder_pct"] = moves["up"].plateau_ripple_pct
     if "down" in moves:
         figures["return_speed_mean_mm_s"] = moves["down"].plateau_speed_mm_s
     figures["main_moves"] = {name: move.as_dict() for name, move in moves.items()}
