@@ -17,10 +17,21 @@ __all__ = [
     "default_schedule",
     "frame_bits_nominal",
     "frame_bits_worst_case",
+    "sync_multiple",
 ]
 
 MAX_DATA_BYTES = 8
 MAX_STANDARD_ID = 0x7FF
+MAX_EVERY_N_SYNCS = 240
+"""CiA 301: a synchronous PDO goes out every 1..240 SYNCs (its transmission type)."""
+
+
+def sync_multiple(contract: Contract, name: str) -> int | None:
+    """SYNCs between two sends of a SYNC-synchronous frame, None for other frames."""
+    transmission = contract.transmission_type(name)
+    if transmission is not None and 1 <= transmission <= MAX_EVERY_N_SYNCS:
+        return transmission
+    return None
 
 
 def _check_data_bytes(data_bytes: int, what: str) -> None:

@@ -28,6 +28,8 @@ from typing import Any
 
 import can
 
+from bus_observer.model import BusModel
+from bus_observer.views import DriveView, Snapshot
 from controller_fw.config import FirmwareConfig
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
@@ -36,8 +38,6 @@ from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.drive import ServoDrive
 from drive_emulator.faults import Fault, FaultInjector
 from tools.bench import BenchOptions, LockstepBench
-from tools.dashboard_model import BusModel
-from tools.dashboard_types import DriveView, Snapshot
 from tools.realtime_summary import host_starved
 from transports.frames import data_frame
 

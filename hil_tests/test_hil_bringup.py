@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import can
 import pytest
 
+from bus_observer.model import BusModel
+from bus_observer.views import DriveView
 from dbc import MachineDescription, contract_for
 from dbc.cia301 import (
     COB_ID_INVALID,
@@ -28,8 +30,6 @@ from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
 from hil_tests.rig import STARVED, Rig, bring_up_s, close_unfinished
 from tools.bench import BenchOptions
-from tools.dashboard_model import BusModel
-from tools.dashboard_types import DriveView
 
 
 def _running(rig: Rig) -> bool:

@@ -10,13 +10,13 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from bus_observer.model import BusModel
 from dbc import frame_bits_nominal, frame_bits_worst_case, load_contract, load_machine
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from dbc.emcy import emcy_meaning, error_register_text
 from drive_emulator.drive import ERROR_CODES
 from tools.bench import BenchOptions, LockstepBench, run_bench
 from tools.dashboard import ModelListener
-from tools.dashboard_model import BusModel
 from tools.log_io import load_log
 
 MM_PER_INC = 5e-6

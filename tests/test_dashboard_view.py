@@ -11,11 +11,11 @@ import can
 import pytest
 from rich.console import Console
 
+from bus_observer.model import BusModel
+from bus_observer.views import Snapshot
 from dbc import load_machine
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from tools.dashboard import LogFeeder, ModelListener
-from tools.dashboard_model import BusModel
-from tools.dashboard_types import Snapshot
 from tools.dashboard_view import SPARK, render, spark_chart, sparkline
 
 CONTROLLER_NODE_ID = load_machine().bus.controller_node_id

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from bus_observer.model import BusModel
 from dbc import MachineDescription, contract_for, load_machine
 from dbc.machine_file import MACHINE_PATH, loads_machine, with_sync_period
 from tools.bench import BenchOptions, BenchResult, run_bench
-from tools.dashboard_model import BusModel
 from tools.decode import decode_frames, write_csv
 from tools.log_io import read_log
 from tools.plot import build_figures, load_trace

@@ -19,11 +19,11 @@ from rich.console import Console
 from rich.table import Table
 
 from dbc import BusLoad, Contract, ContractError, ScheduledFrame, bus_load
+from dbc.busload import MAX_EVERY_N_SYNCS, sync_multiple
 from tools.args import add_machine_options, positive_float
 from tools.decode import contract_of
 
 LOAD_LIMIT_PCT = 60.0
-MAX_EVERY_N_SYNCS = 240
 DEFAULT_PERIOD_US = 1000.0
 
 
@@ -42,14 +42,6 @@ def frame_override(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(
             f"--frame {name}: every_n_syncs must be 0..{MAX_EVERY_N_SYNCS}, got {every_n}")
     return name, every_n
-
-
-def sync_multiple(contract: Contract, name: str) -> int | None:
-    """SYNCs between two sends of a SYNC-synchronous frame, None for other frames."""
-    transmission = contract.transmission_type(name)
-    if transmission is not None and 1 <= transmission <= MAX_EVERY_N_SYNCS:
-        return transmission
-    return None
 
 
 def schedule(contract: Contract, period_us: float = DEFAULT_PERIOD_US,

@@ -1,6 +1,6 @@
 """``broach dashboard``: a live terminal view of the bus that only listens.
 
-A receive thread feeds every frame into the :class:`~tools.dashboard_model.BusModel` (about a
+A receive thread feeds every frame into the :class:`~bus_observer.model.BusModel` (about a
 microsecond per frame); the main thread renders a snapshot at ``--refresh-hz``
 (12 by default) with rich, reads the keyboard and quits on ``q`` or Ctrl-C, restoring the
 terminal. ``--replay LOG`` feeds a log (original timing, or all at once with ``--fast``)
@@ -27,10 +27,10 @@ import can
 from rich.console import Console
 from rich.live import Live
 
+from bus_observer.model import BusModel
+from bus_observer.views import Snapshot
 from dbc import ContractError, load_contract
 from tools.args import positive_float
-from tools.dashboard_model import BusModel
-from tools.dashboard_types import Snapshot
 from tools.dashboard_view import render
 from tools.host_state import session_queue_depth
 from tools.log_io import (
@@ -88,7 +88,7 @@ class ModelListener(can.Listener):
         silence = self.silence_s()
         last = self.model.last_frame_s
         now = None if last is None or silence is None else last + silence
-        return self.model.snapshot(now), silence  # lock-free: see tools.dashboard_model
+        return self.model.snapshot(now), silence  # lock-free: see bus_observer.model
 
 
 class Receiver(threading.Thread):

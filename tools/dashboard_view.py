@@ -19,7 +19,7 @@ from rich.segment import Segment
 from rich.table import Table
 from rich.text import Text
 
-from tools.dashboard_types import BusView, DriveView, FrameRow, MachineView, Snapshot, Trends
+from bus_observer.views import BusView, DriveView, FrameRow, MachineView, Snapshot, Trends
 
 SPARK = "▁▂▃▄▅▆▇█"
 SILENT_AFTER_S = 1.0

@@ -19,6 +19,22 @@ from typing import Any
 
 import can
 
+from bus_observer.schedule import (
+    Expected,
+    SyncStats,
+    expected_frames,
+    frame_rows,
+    sync_view,
+)
+from bus_observer.views import (
+    BusView,
+    DriveView,
+    EmcyEvent,
+    FrameRow,
+    MachineView,
+    Snapshot,
+    Trends,
+)
 from dbc import (
     AxisSpec,
     Contract,
@@ -31,22 +47,6 @@ from dbc.cia301 import NmtState
 from dbc.cia402 import MODE_CSP, MODE_CST, MODE_CSV, MODE_HOMING, state_from_statusword
 from dbc.codec import FrameCodec
 from dbc.emcy import emcy_meaning
-from tools.dashboard_stats import (
-    Expected,
-    SyncStats,
-    expected_frames,
-    frame_rows,
-    sync_view,
-)
-from tools.dashboard_types import (
-    BusView,
-    DriveView,
-    EmcyEvent,
-    FrameRow,
-    MachineView,
-    Snapshot,
-    Trends,
-)
 
 DI_BITS = ((0x1, "-limit"), (0x2, "+limit"), (0x4, "home"), (0x8, "interlock"),
            (1 << 16, "clamp"))  # 0x60FD; bit 16 is the clamp-closed sensor of the main drive

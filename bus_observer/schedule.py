@@ -9,9 +9,9 @@ from typing import Protocol
 
 import numpy as np
 
+from bus_observer.views import FrameRow, SyncView
 from dbc import Contract, frame_bits_worst_case
-from tools.busload_cmd import sync_multiple
-from tools.dashboard_types import FrameRow, SyncView
+from dbc.busload import sync_multiple
 
 SYNC_PERIODS_KEPT = 5000
 
