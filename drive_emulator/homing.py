@@ -32,12 +32,10 @@ from enum import Enum
 from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia402 import SW_OP_MODE_12, SW_OP_MODE_13, SW_TARGET_REACHED
+from drive_emulator.axis_drive import AxisDrive
 
 if TYPE_CHECKING:
     from drive_emulator.dio import DigitalIo
-    from drive_emulator.loops import MotionLoops
-    from drive_emulator.objects import ObjectStore
-    from drive_emulator.plant import AxisModel
 
 NEGATIVE_LIMIT, POSITIVE_LIMIT, HOME = "negative limit", "positive limit", "home"
 SWITCH_METHODS: dict[int, tuple[str, int, bool]] = {
@@ -66,19 +64,11 @@ class HomingPhase(Enum):
     ERROR = "error"
 
 
-class HomingDrive(Protocol):
+class HomingDrive(AxisDrive, Protocol):
     """What the homing procedure reads of its drive and the calls it makes."""
 
     @property
-    def store(self) -> ObjectStore: ...
-    @property
-    def model(self) -> AxisModel: ...
-    @property
-    def loops(self) -> MotionLoops: ...
-    @property
     def dio(self) -> DigitalIo: ...
-    @property
-    def inc_per_rad(self) -> float: ...
     @property
     def standstill_rad_s(self) -> float: ...
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import SdoAbortCode
+from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.homing import SUPPORTED_METHODS
 from drive_emulator.loops import LoopMode
 from drive_emulator.motion import SUPPORTED_MODES
@@ -19,10 +20,7 @@ from drive_emulator.objects import SdoAbort, Value, as_int
 if TYPE_CHECKING:
     from drive_emulator.dio import DigitalIo
     from drive_emulator.emcy import ErrorHandler
-    from drive_emulator.loops import MotionLoops
     from drive_emulator.nmt import Watchdogs
-    from drive_emulator.objects import ObjectStore
-    from drive_emulator.plant import AxisModel
     from drive_emulator.sdo import SdoServer
     from drive_emulator.supervision import SupervisedMotion
 
@@ -31,16 +29,10 @@ def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
-class LiveDrive(Protocol):
+class LiveDrive(AxisDrive, Protocol):
     """What the live objects read of their drive and the calls they make; ``frames_ignored``
     they reset."""
 
-    @property
-    def store(self) -> ObjectStore: ...
-    @property
-    def model(self) -> AxisModel: ...
-    @property
-    def loops(self) -> MotionLoops: ...
     @property
     def dio(self) -> DigitalIo: ...
     @property
@@ -51,8 +43,6 @@ class LiveDrive(Protocol):
     def sdo(self) -> SdoServer: ...
     @property
     def watchdogs(self) -> Watchdogs: ...
-    @property
-    def inc_per_rad(self) -> float: ...
     @property
     def permille_per_nm(self) -> float: ...
     @property

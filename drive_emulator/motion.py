@@ -32,6 +32,7 @@ from dbc.cia402 import (
     SW_TARGET_REACHED,
     PowerState,
 )
+from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.brake import Stage
 from drive_emulator.loops import LoopMode
 from drive_emulator.objects import Key
@@ -42,9 +43,6 @@ if TYPE_CHECKING:
     from drive_emulator.config import DriveConfig
     from drive_emulator.dio import DigitalIo
     from drive_emulator.homing import Homing
-    from drive_emulator.loops import MotionLoops
-    from drive_emulator.objects import ObjectStore
-    from drive_emulator.plant import AxisModel
     from drive_emulator.supervision import Supervisor
 
 LIMIT_BAND_M = 0.0005  # CST: leaves a limit once this far back from it
@@ -59,17 +57,11 @@ _TARGET_TORQUE, _TORQUE_OFFSET = (0x6071, 0), (0x60B2, 0)
 _TARGET_POSITION, _TARGET_VELOCITY, _VELOCITY_OFFSET = (0x607A, 0), (0x60FF, 0), (0x60B1, 0)
 
 
-class MotionDrive(Protocol):
+class MotionDrive(AxisDrive, Protocol):
     """What the motion functions read of their drive; ``brake_engaged`` they set."""
 
     @property
     def config(self) -> DriveConfig: ...
-    @property
-    def store(self) -> ObjectStore: ...
-    @property
-    def model(self) -> AxisModel: ...
-    @property
-    def loops(self) -> MotionLoops: ...
     @property
     def dio(self) -> DigitalIo: ...
     @property
@@ -80,8 +72,6 @@ class MotionDrive(Protocol):
     def homing(self) -> Homing: ...
     @property
     def supervisor(self) -> Supervisor: ...
-    @property
-    def inc_per_rad(self) -> float: ...
     @property
     def standstill_rad_s(self) -> float: ...
     @property

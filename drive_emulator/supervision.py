@@ -20,6 +20,7 @@ import math
 from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia402 import MODE_CSP
+from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.emcy import (
     EMCY_ENCODER,
     EMCY_FOLLOWING_ERROR,
@@ -32,9 +33,6 @@ if TYPE_CHECKING:
     from drive_emulator.brake import PowerStage
     from drive_emulator.config import DriveConfig
     from drive_emulator.emcy import ErrorHandler
-    from drive_emulator.loops import MotionLoops
-    from drive_emulator.objects import ObjectStore
-    from drive_emulator.plant import AxisModel
 
 STALL_SPEED_FRACTION = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
 FOLLOWING_ERROR_OFF = 0xFFFF_FFFF
@@ -50,25 +48,17 @@ class SupervisedMotion(Protocol):
     def following_error_inc(self) -> int: ...
 
 
-class SupervisedDrive(Protocol):
+class SupervisedDrive(AxisDrive, Protocol):
     """What the protections read of their drive and the calls they make."""
 
     @property
     def config(self) -> DriveConfig: ...
-    @property
-    def store(self) -> ObjectStore: ...
-    @property
-    def model(self) -> AxisModel: ...
-    @property
-    def loops(self) -> MotionLoops: ...
     @property
     def stage(self) -> PowerStage: ...
     @property
     def errors(self) -> ErrorHandler: ...
     @property
     def motion(self) -> SupervisedMotion: ...
-    @property
-    def inc_per_rad(self) -> float: ...
     @property
     def cycle_position_inc(self) -> float: ...
     @property

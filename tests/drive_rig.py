@@ -44,6 +44,33 @@ NO_CHANGE_ON_ERROR = 1  # 0x1029:1: a communication error leaves the NMT state a
 EXPEDITED, SIZE_INDICATED = 0x02, 0x01  # e and s of an initiate download
 
 
+def download_request(index: int, subindex: int, value: int, size: int,
+                     signed: bool = False) -> bytes:
+    """The 8 bytes of an expedited SDO download of ``value`` (``size`` bytes)."""
+    data = value.to_bytes(size, "little", signed=signed)
+    command = (SdoClientCommand.INITIATE_DOWNLOAD << 5 | (4 - size) << 2 | EXPEDITED
+               | SIZE_INDICATED)
+    return struct.pack("<BHB", command, index, subindex) + data.ljust(4, b"\0")
+
+
+def pdo_mapping_writes(transmit: bool, number: int, entries: Iterable[int], can_id: int,
+                       transmission_type: int | None = None) -> list[tuple[int, int, int, int]]:
+    """The (index, subindex, value, size) writes that map TPDO/RPDO ``number`` to ``entries``
+    by the CiA 301 procedure: COB-ID bit 31 set, transmission type (if given), sub-index 0 =
+    0, the entries, the count, bit 31 clear."""
+    comm = (PdoObject.TPDO_COMMUNICATION if transmit else PdoObject.RPDO_COMMUNICATION
+            ).of(number)
+    mapping = (PdoObject.TPDO_MAPPING if transmit else PdoObject.RPDO_MAPPING).of(number)
+    entries = list(entries)
+    writes = [(comm, PDO_COMM_SUB_COB_ID, can_id | COB_ID_INVALID, 4)]
+    if transmission_type is not None:
+        writes.append((comm, PDO_COMM_SUB_TRANSMISSION_TYPE, transmission_type, 1))
+    writes.append((mapping, 0, 0, 1))
+    writes += [(mapping, sub, entry, 4) for sub, entry in enumerate(entries, start=1)]
+    writes += [(mapping, 0, len(entries), 1), (comm, PDO_COMM_SUB_COB_ID, can_id, 4)]
+    return writes
+
+
 class DriveRig:
     """One drive on a lockstep channel, driven frame by frame.
 
@@ -141,10 +168,7 @@ class DriveRig:
     def write(self, index: int, subindex: int, value: int, size: int,
               signed: bool = False) -> bytes:
         """Expedited download; the answer."""
-        data = value.to_bytes(size, "little", signed=signed)
-        command = (SdoClientCommand.INITIATE_DOWNLOAD << 5 | (4 - size) << 2 | EXPEDITED
-                   | SIZE_INDICATED)
-        return self.sdo(struct.pack("<BHB", command, index, subindex) + data.ljust(4, b"\0"))
+        return self.sdo(download_request(index, subindex, value, size, signed))
 
     def write_ok(self, index: int, subindex: int, value: int, size: int,
                  signed: bool = False) -> None:
@@ -170,20 +194,11 @@ class DriveRig:
 
         ``can_id`` defaults to the predefined connection set's.
         """
-        comm = (PdoObject.TPDO_COMMUNICATION if transmit else PdoObject.RPDO_COMMUNICATION
-                ).of(number)
-        mapping = (PdoObject.TPDO_MAPPING if transmit else PdoObject.RPDO_MAPPING).of(number)
         if can_id is None:
             can_id = pdo_cob_id(transmit, number, self.node)
             assert can_id is not None, f"PDO {number} has no predefined COB-ID"
-        self.write_ok(comm, PDO_COMM_SUB_COB_ID, can_id | COB_ID_INVALID, 4)
-        if transmission_type is not None:
-            self.write_ok(comm, PDO_COMM_SUB_TRANSMISSION_TYPE, transmission_type, 1)
-        self.write_ok(mapping, 0, 0, 1)
-        for sub, entry in enumerate(entries, start=1):
-            self.write_ok(mapping, sub, entry, 4)
-        self.write_ok(mapping, 0, len(entries), 1)
-        self.write_ok(comm, PDO_COMM_SUB_COB_ID, can_id, 4)
+        for write in pdo_mapping_writes(transmit, number, entries, can_id, transmission_type):
+            self.write_ok(*write)
 
     def configure(self, sync_period_us: int = 1000, heartbeat_ms: int = 100,
                   master_timeout_ms: int = 200,

@@ -13,23 +13,18 @@ from __future__ import annotations
 
 import heapq
 import itertools
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import can
 import pytest
+from drive_rig import download_request, pdo_mapping_writes
 
 from dbc import load_contract, load_machine
 from dbc.cia301 import (
-    COB_ID_INVALID,
-    PDO_COMM_SUB_COB_ID,
-    PDO_COMM_SUB_TRANSMISSION_TYPE,
     SYNC_COB_ID,
     FunctionCode,
     NmtCommand,
-    PdoObject,
-    SdoClientCommand,
     cob_id,
 )
 from dbc.cia402 import (
@@ -181,10 +176,8 @@ def position_inc(frames: list[can.Message]) -> int:
 def download(index: int, subindex: int, value: int, size: int, signed: bool = False
              ) -> can.Message:
     """An expedited SDO download to the main drive."""
-    command = SdoClientCommand.INITIATE_DOWNLOAD << 5 | (4 - size) << 2 | EXPEDITED_WITH_SIZE
-    data = (struct.pack("<BHB", command, index, subindex)
-            + value.to_bytes(size, "little", signed=signed).ljust(4, b"\0"))
-    return can.Message(arbitration_id=cob_id(FunctionCode.SDO_RX, MAIN_NODE), data=data,
+    return can.Message(arbitration_id=cob_id(FunctionCode.SDO_RX, MAIN_NODE),
+                       data=download_request(index, subindex, value, size, signed),
                        is_extended_id=False)
 
 
@@ -192,19 +185,10 @@ def tpdo_configuration() -> list[can.Message]:
     """The main axis's TPDOs of the machine description, by the CiA 301 procedure."""
     axis = load_machine().axis_of_node(MAIN_NODE)
     assert axis is not None
-    requests = []
-    for pdo in axis.tpdos:
-        comm = PdoObject.TPDO_COMMUNICATION.of(pdo.number)
-        mapping = PdoObject.TPDO_MAPPING.of(pdo.number)
-        can_id = pdo.frame_cob_id(True, MAIN_NODE)
-        requests += [download(comm, PDO_COMM_SUB_COB_ID, can_id | COB_ID_INVALID, 4),
-                     download(comm, PDO_COMM_SUB_TRANSMISSION_TYPE, pdo.transmission_type, 1),
-                     download(mapping, 0, 0, 1),
-                     *(download(mapping, sub, obj.entry, 4)
-                       for sub, obj in enumerate(pdo.mapped, start=1)),
-                     download(mapping, 0, len(pdo.mapped), 1),
-                     download(comm, PDO_COMM_SUB_COB_ID, can_id, 4)]
-    return requests
+    return [download(*write) for pdo in axis.tpdos
+            for write in pdo_mapping_writes(True, pdo.number, [obj.entry for obj in pdo.mapped],
+                                            pdo.frame_cob_id(True, MAIN_NODE),
+                                            pdo.transmission_type)]
 
 
 def bring_up(rig: Rig) -> tuple[int, int]:
