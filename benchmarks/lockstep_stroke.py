@@ -6,19 +6,37 @@ lift) of ``broach bench`` — every frame through python-can and the DBC codec, 
 controller's inputs from the stroke through decode → ASMPID → encode alone and prints its
 median and p99 cost per cycle. Figures and ratios measured in one run.
 
+The ratios to the skeleton bench (``../shared/bench/skeleton_lockstep.py``, DESIGN §8) come
+from runs that alternate with the skeleton's in this process, each bench run divided by the
+geometric mean of the skeleton runs on either side, so that the load of a shared machine
+cancels; the best of ``--repeat`` is printed with the range. The cost per part of one machine
+cycle (drives, firmware, trace, logger, and the lockstep bus inside the drives' and the
+firmware's calls) is timed around each part's calls, which adds a little to every part.
+
     python benchmarks/lockstep_stroke.py [--seed N] [--repeat K]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import statistics
 import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import Setpoint
 from dbc import load_contract, load_machine
-from tools.bench import BenchOptions, run_bench
+from tools.bench import BenchOptions, LockstepBench, run_bench
+from transports.lockstep import LockstepBus
+
+SKELETON_PATH = Path(__file__).resolve().parents[2] / "shared" / "bench" / "skeleton_lockstep.py"
+SKELETON_CYCLES = 10_000
+SKELETON_REPEAT = 2
+PARTS = ("drives", "firmware", "bus", "trace", "logger")
 
 
 def controller_compute_us(samples: list[tuple[float, float, float, int]]) -> list[float]:
@@ -45,11 +63,89 @@ def controller_compute_us(samples: list[tuple[float, float, float, int]]) -> lis
     return timings
 
 
+def load_skeleton(path: Path = SKELETON_PATH) -> ModuleType | None:
+    """The skeleton bench as a module, or None when it is not there."""
+    spec = importlib.util.spec_from_file_location("skeleton_lockstep", path)
+    if spec is None or spec.loader is None or not path.is_file():
+        return None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def skeleton_ratios(skeleton: ModuleType, seed: int, repeat: int) -> dict[str, list[float]]:
+    """Machine cycle and stroke × real time over the skeleton's, run alternately."""
+    def skeleton_factor() -> float:
+        factor: float = skeleton.realtime_factor(SKELETON_CYCLES, SKELETON_REPEAT)
+        return factor
+
+    ratios: dict[str, list[float]] = {"machine cycle": [], "stroke": []}
+    before = skeleton_factor()
+    for _ in range(max(repeat, 1)):
+        for name in ratios:
+            factor = run_bench(BenchOptions(seed=seed, machine_cycle=name == "machine cycle"))
+            after = skeleton_factor()
+            ratios[name].append(factor.summary["realtime_factor"] / (before * after) ** 0.5)
+            before = after
+    return ratios
+
+
+class _PartTimer:
+    """Wall time per part of a bench's cycle: each part's calls timed, a part's time inside
+    another's (the bus inside the drives' and the firmware's) counted to the inner part."""
+
+    def __init__(self) -> None:
+        self.ns = dict.fromkeys(PARTS, 0)
+        self._stack: list[tuple[str, int]] = []
+
+    def wrap(self, part: str, call: Callable[..., Any]) -> Callable[..., Any]:
+        """``call`` timed as ``part``."""
+        clock, stack, totals = time.perf_counter_ns, self._stack, self.ns
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            start = clock()
+            stack.append((part, start))
+            try:
+                return call(*args, **kwargs)
+            finally:
+                stack.pop()
+                spent = clock() - start
+                totals[part] += spent
+                if stack:
+                    totals[stack[-1][0]] -= spent
+
+        return timed
+
+
+def part_costs_us(seed: int) -> dict[str, float]:
+    """µs per control cycle of each part of the machine cycle (timed as it runs)."""
+    bench = LockstepBench(BenchOptions(seed=seed, machine_cycle=True))
+    timer = _PartTimer()
+    fw, trace = bench.firmware, bench.trace
+    for name in ("sync", "cycle"):
+        setattr(fw, name, timer.wrap("firmware", getattr(fw, name)))
+    for drive in bench.drives:
+        drive.service = timer.wrap("drives", drive.service)  # type: ignore[method-assign]
+    for name in ("sample_plant", "record"):
+        setattr(trace, name, timer.wrap("trace", getattr(trace, name)))
+    for bus in bench.buses:
+        assert isinstance(bus, LockstepBus)
+        for name in ("send", "recv"):
+            setattr(bus, name, timer.wrap("bus", getattr(bus, name)))
+    bench.log_bus.drain = timer.wrap("logger", bench.log_bus.drain)  # type: ignore[method-assign]
+    try:
+        bench.run([])
+    finally:
+        bench.close()
+    return {part: ns / 1e3 / max(bench.cycles, 1) for part, ns in timer.ns.items()}
+
+
 def main() -> None:
     """Run the benchmark and print its figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--repeat", type=int, default=1, help="stroke runs (best is kept)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="stroke runs (best is kept) and ratio rounds")
     args = parser.parse_args()
     best = None
     for _ in range(max(args.repeat, 1)):
@@ -73,9 +169,22 @@ def main() -> None:
     print(f"  speed                 {cycle['realtime_factor']:.1f} x real time "
           f"(goal 50x, floor 20x: {cycle['realtime_factor'] / 20:.2f} of the floor)")
     print(f"  per control cycle     {cycle['us_per_cycle']:.1f} us")
+    costs = part_costs_us(args.seed)
+    print("  per part, us per cycle (timed around each part's calls):  " + ", ".join(
+        f"{part} {costs[part]:.1f}" for part in PARTS))
     print(f"controller compute (decode + ASMPID + encode) over {len(timings)} cycles:")
     print(f"  median {statistics.median(timings):.2f} us, p99 {p99:.2f} us "
           f"(target <= 50 us median: {statistics.median(timings) / 50:.3f} of it)")
+    skeleton = load_skeleton()
+    if skeleton is None:
+        print(f"ratios to the skeleton: not measured ({SKELETON_PATH} not found)")
+        return
+    ratios = skeleton_ratios(skeleton, args.seed, args.repeat)
+    print(f"ratio to the skeleton (alternating in this process, best of {args.repeat}):")
+    for name, goal in (("machine cycle", 1.0), ("stroke", 1.5)):
+        values = ratios[name]
+        print(f"  {name:14s} {max(values):.3f}x (range {min(values):.3f}-{max(values):.3f}, "
+              f"goal >= {goal:g}x)")
 
 
 if __name__ == "__main__":

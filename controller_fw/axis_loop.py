@@ -98,7 +98,8 @@ class AxisLoop:
             return round(self.output.torque_permille)
         if mode == "csv":
             return self._velocity_inc_s
-        return self.hold_target()
+        target = self.target_inc
+        return target if target is not None else self.hold_target()
 
     def command_enabled(self) -> None:
         """Operation enabled with this cycle's target."""

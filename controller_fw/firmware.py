@@ -107,10 +107,13 @@ class Firmware:
                                      machine.bus.drive_heartbeat_timeout_ms, self.period_s)
         self.status = Status()
         self.telemetry = Telemetry(self.contract, self, self.period_s)
+        self._telemetry_every = self.telemetry.due_every
         self.now_ns = clock.now_ns()
         self.next_deadline_ns = self.now_ns
         self._last_tick_ns: int | None = None
         self._force_alpha = 1.0 - math.exp(-self.period_s / cfg.force_filter_s)
+        self._metres_per_motor_radian = (self.cutting.drive.scaling.metres_per_motor_radian
+                                         if self.cutting is not None else 0.0)
         self._force_estimate_n = 0.0
         self._next_heartbeat_ns = self.now_ns
         self._pdo_errors_named: set[str | None] = set()
@@ -163,15 +166,16 @@ class Firmware:
     # ------------------------------------------------------------------------------ cycle
     def cycle(self) -> None:
         """Read every waiting frame, update, write the commands of this period."""
-        bus, by_id, now = self.bus, self._by_id, self.now_ns
+        recv, by_id, now = self.bus.recv, self._by_id, self.now_ns
         command_id = self._command_codec.frame_id
-        while (msg := bus.recv(0.0)) is not None:
+        while (msg := recv(0.0)) is not None:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
                 continue  # the drives send classical 11-bit data frames only
-            drive = by_id.get(msg.arbitration_id)
+            frame_id = msg.arbitration_id
+            drive = by_id.get(frame_id)
             if drive is not None:
-                drive.on_frame(msg.arbitration_id, bytes(msg.data), now)
-            elif msg.arbitration_id == command_id:
+                drive.on_frame(frame_id, msg.data, now)  # read, never kept
+            elif frame_id == command_id:
                 self._on_command(bytes(msg.data))
         status = self.status
         status.cycle += 1
@@ -186,12 +190,10 @@ class Firmware:
             self._quick_stop_all()
         else:
             self._bring_up()
+        send = self._send
         for drive in self.drives:
-            request = drive.sdo.tick()
-            if request is not None:
-                self._send(*request)
-            drive.end_cycle()
-        if self.config.telemetry:
+            drive.end_cycle(send)
+        if self.config.telemetry and not status.cycle % self._telemetry_every:
             self.telemetry.publish(status.cycle)
 
     # ------------------------------------------------------------------------ commands
@@ -330,7 +332,7 @@ class Firmware:
         """This cycle's command of one axis and its supervision; the reason to stop, if any."""
         sup, drive = self.supervisor, loop.drive
         reference = self.sequencer.references[loop.name]
-        if loop.closes_loop:
+        if loop.controller is not None:  # the loop closes here
             output = loop.control(reference, dt_s)
             return sup.motion(drive, loop.position_mm / 1e3, loop.velocity_mm_s / 1e3,
                               output.error_mm / 1e3) or sup.torque(drive, output.saturated)
@@ -357,10 +359,10 @@ class Firmware:
         loop = self.cutting
         if loop is None:
             return
-        cfg, scaling = self.config, loop.drive.scaling
-        torque_nm = scaling.permille_to_nm(loop.drive.feedback.torque_actual)
+        cfg, drive = self.config, loop.drive
+        torque_nm = drive.scaling.permille_to_nm(drive.feedback.torque_actual)
         torque_nm -= cfg.friction_torque_nm if torque_nm > 0 else -cfg.friction_torque_nm
-        screw_force_n = torque_nm * cfg.drive_efficiency / scaling.metres_per_motor_radian
+        screw_force_n = torque_nm * cfg.drive_efficiency / self._metres_per_motor_radian
         force_n = max(screw_force_n - cfg.moving_mass_kg * GRAVITY_M_S2, 0.0)
         self._force_estimate_n += self._force_alpha * (force_n - self._force_estimate_n)
 

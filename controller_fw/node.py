@@ -118,8 +118,9 @@ class RemoteDrive:
         """Every COB-ID this drive sends that the master takes."""
         return (*self.tpdos, self.sdo_tx_id, self.heartbeat_id, self.emcy_id)
 
-    def on_frame(self, frame_id: int, data: bytes, now_ns: int) -> bool:
-        """Take a frame that belongs to this drive; False if it is not ours."""
+    def on_frame(self, frame_id: int, data: bytes | bytearray, now_ns: int) -> bool:
+        """Take a frame that belongs to this drive (its data read, never kept); False if it
+        is not ours."""
         tpdo = self.tpdos.get(frame_id)
         if tpdo is not None:
             name, codec = tpdo
@@ -155,8 +156,16 @@ class RemoteDrive:
         """The longest run of wrong-length frames of one TPDO, up to now."""
         return max(self._bad_in_row.values(), default=0)
 
-    def end_cycle(self) -> None:
-        """Count whether this cycle's cyclic feedback arrived."""
+    def end_cycle(self, send: Send) -> None:
+        """Advance the SDO client a cycle (``send`` its next request, if one goes) and count
+        whether this cycle's cyclic feedback arrived."""
+        sdo = self.sdo
+        if sdo.active is None and not sdo.queue:
+            sdo.cycle += 1  # all SdoClient.tick does when idle
+        else:
+            request = sdo.tick()
+            if request is not None:
+                send(*request)
         fb = self.feedback
         if fb.fresh:
             fb.received_cycles += 1

@@ -104,7 +104,7 @@ class SdoClient:
             data = _HEADER.pack(command, request.index, request.subindex) + payload.ljust(4, b"\0")
         return self.request_id, data
 
-    def on_response(self, data: bytes) -> None:
+    def on_response(self, data: bytes | bytearray) -> None:
         """Match a server frame to the request in flight."""
         request = self.active
         if request is None or len(data) != 8:

@@ -150,10 +150,13 @@ class Sequencer:
         rate_change = (rate - previous_rate) / dt
         self.step_time_s += rate * dt
         self.step_elapsed_s += dt
-        step = self.step
-        references = self.references
+        step = self.steps[self.index]
+        references, moves, sample = self.references, step.moves, self._sample
         for name, last in references.items():
-            references[name] = self._sample(step.moves.get(name), last, rate, rate_change)
+            segment = moves.get(name)
+            if segment is None and last.velocity_m_s == 0.0 and last.acceleration_m_s2 == 0.0:
+                continue  # held at rest: the same reference
+            references[name] = sample(segment, last, rate, rate_change)
         if step.clamp is not None:
             self.clamp_output = step.clamp
         if self.step_time_s < step.duration_s:

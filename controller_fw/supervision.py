@@ -8,12 +8,17 @@ standstill on its own quick-stop deceleration and engages its brake, and the rea
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 
 from controller_fw.config import SupervisionConfig
 from controller_fw.node import RemoteDrive
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.emcy import emcy_meaning
 from dbc.machine import AxisSpec
+
+power_state = cache(state_from_statusword)
+"""The CiA 402 power state of a statusword, each statusword decoded once (a drive repeats
+the same few every cycle)."""
 
 
 def describe_emcy(code: int) -> str:
@@ -23,14 +28,9 @@ def describe_emcy(code: int) -> str:
 
 @dataclass
 class RunCounter:
-    """How many cycles in a row a condition has held."""
+    """How many cycles in a row a condition has held (0 once it does not hold)."""
 
     cycles: int = 0
-
-    def count(self, holds: bool) -> int:
-        """This cycle's outcome; the length of the run it makes (0 once it does not hold)."""
-        self.cycles = self.cycles + 1 if holds else 0
-        return self.cycles
 
 
 @dataclass
@@ -65,13 +65,13 @@ class Supervisor:
         if missed >= self.config.feedback_loss_cycles:
             return (f"{drive.label}: no cyclic TPDO (0x{drive.feedback_cob_id:03X}) for "
                     f"{missed} cycles")
-        state = state_from_statusword(drive.feedback.statusword)
+        state = power_state(drive.feedback.statusword)
+        if state is PowerState.OPERATION_ENABLED:
+            return None
         if state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
             cause = f": EMCY {describe_emcy(drive.emcy[-1][0])}" if drive.emcy else ""
             return f"{drive.label} fault{cause}"
-        if state is not PowerState.OPERATION_ENABLED:
-            return f"{drive.label} left operation enabled ({state.value})"
-        return None
+        return f"{drive.label} left operation enabled ({state.value})"
 
     def motion(self, drive: RemoteDrive, position_m: float, velocity_m_s: float,
                error_m: float) -> str | None:
@@ -82,11 +82,14 @@ class Supervisor:
             return (f"{drive.label} at {position_m * 1e3:.2f} mm, outside its soft limits "
                     f"{low * 1e3:g}..{high * 1e3:g} mm")
         watch, sup = self.watch[axis.name], self.config
-        cycles = watch.overspeed.count(abs(velocity_m_s) > axis.max_speed_m_s)
+        run = watch.overspeed
+        cycles = run.cycles = run.cycles + 1 if abs(velocity_m_s) > axis.max_speed_m_s else 0
         if cycles >= sup.overspeed_cycles:
             return (f"{drive.label} at {velocity_m_s * 1e3:.1f} mm/s, above its "
                     f"{axis.max_speed_m_s * 1e3:g} mm/s limit for {cycles} cycles")
-        cycles = watch.following_error.count(abs(error_m) > axis.following_error_limit_m)
+        run = watch.following_error
+        cycles = run.cycles = (run.cycles + 1 if abs(error_m) > axis.following_error_limit_m
+                               else 0)
         if cycles >= sup.following_error_cycles:
             return (f"{drive.label} following error {error_m * 1e3:.3f} mm above "
                     f"{axis.following_error_limit_m * 1e3:g} mm for {cycles} cycles")
@@ -95,7 +98,9 @@ class Supervisor:
     def torque(self, drive: RemoteDrive, saturated: bool) -> str | None:
         """An axis's torque command saturated for too long (jam or overload)."""
         limit_s = self.config.torque_saturation_s
-        if self.watch[drive.axis.name].saturated.count(saturated) * self.period_s >= limit_s:
+        run = self.watch[drive.axis.name].saturated
+        run.cycles = run.cycles + 1 if saturated else 0
+        if run.cycles * self.period_s >= limit_s:
             return (f"{drive.axis.name} torque command saturated for {limit_s:g} s "
                     "(tool jam or overload)")
         return None

@@ -17,8 +17,9 @@ from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import clamp
 from controller_fw.master import Step
 from controller_fw.status import Phase
+from controller_fw.supervision import power_state
 from dbc import Contract
-from dbc.cia402 import SW_WARNING, PowerState, state_from_statusword
+from dbc.cia402 import SW_WARNING, PowerState
 from dbc.machine import STEP_ESTOP, STEP_FAULT, STEP_HOMING, STEP_IDLE, STEP_PAUSED
 from transports.frames import data_frame
 
@@ -72,6 +73,8 @@ class Telemetry:
         self.asmpid_codec = contract.codec("CTRL_ASMPID")
         self.status_every = every_cycles(contract.cycle_time_ms("CTRL_STATUS"), period_s)
         self.asmpid_every = every_cycles(contract.cycle_time_ms("CTRL_ASMPID"), period_s)
+        self.due_every = math.gcd(self.status_every, self.asmpid_every)
+        """Cycles between two cycles in which a frame may be due (publish is called only then)."""
         status = dict(zip(self.status_codec.signal_names,
                           signal_ranges(contract, "CTRL_STATUS"), strict=True))
         self._error_range = status["TrackingError"]
@@ -82,7 +85,8 @@ class Telemetry:
         self._valve = next((a for a in axes if a.spec.io.clamp_valve_bit is not None), None)
 
     def publish(self, cycle: int) -> None:
-        """Send the frames due in this cycle."""
+        """Send the frames due in this cycle (none unless ``cycle`` is a multiple of
+        :attr:`due_every`)."""
         fw = self.firmware
         loop = fw.cutting
         if cycle % self.status_every == 0:
@@ -126,7 +130,7 @@ class Telemetry:
         flags = FLAG_HOMED if fw.bringup.step in _HOMED_STEPS else 0
         if self.clamped():
             flags |= FLAG_CLAMPED
-        states = [state_from_statusword(drive.feedback.statusword) for drive in fw.drives]
+        states = [power_state(drive.feedback.statusword) for drive in fw.drives]
         if states and all(state is PowerState.OPERATION_ENABLED for state in states):
             flags |= FLAG_ENABLED
         if any(drive.feedback.statusword & SW_WARNING for drive in fw.drives):

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller_fw.control.asmpid import B_MAIN_AXIS_MM_S2_PER_PERMILLE, Asmpid, AsmpidParams
-from controller_fw.control.base import Setpoint
+from controller_fw.control.base import ControlOutput, Setpoint, clamp, low_pass
 from controller_fw.errors import ConfigError
 
 DT_S = 1e-3
@@ -153,3 +156,63 @@ def test_closed_loop_holds_a_mass_against_a_constant_load() -> None:
 def test_bad_parameters_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         AsmpidParams(**{field: value})  # type: ignore[arg-type]
+
+
+class _ReferenceAsmpid(Asmpid):
+    """The law written with :func:`clamp` and :func:`low_pass`, as in the module docstring:
+    the reference the written-out limits and the kept filter weight must equal exactly."""
+
+    def update(self, setpoint: Setpoint, position_mm: float, velocity_mm_s: float,
+               dt_s: float) -> ControlOutput:
+        p = self.params
+        error_mm = setpoint.position_mm - position_mm
+        s = (setpoint.velocity_mm_s - velocity_mm_s) + p.lambda_1_s * error_mm
+        raw_ds = 0.0 if self._s_prev_mm_s is None else (s - self._s_prev_mm_s) / dt_s
+        self._s_prev_mm_s = s
+        ds = (raw_ds if p.derivative_filter_hz is None
+              else low_pass(self.ds_dt_mm_s2, raw_ds, p.derivative_filter_hz, dt_s))
+        integral = self.s_integral_mm + s * dt_s
+        if p.boundary_layer_mm_s is None:
+            switching = p.eta_permille * (1.0 if s > 0 else -1.0 if s < 0 else 0.0)
+        else:
+            switching = p.eta_permille * clamp(s / p.boundary_layer_mm_s, -1.0, 1.0)
+        u_pid = self.kp * s + self.ki * integral + self.kd * ds
+        u = u_pid + switching
+        limit = p.torque_limit_permille
+        saturated = abs(u) > limit
+        if saturated and p.anti_windup and s * u > 0:
+            integral = self.s_integral_mm
+            u_pid = self.kp * s + self.ki * integral + self.kd * ds
+            u = u_pid + switching
+        u_out = clamp(u, -limit, limit)
+        if not (saturated and p.anti_windup):
+            rate = p.b_gain * s * dt_s if abs(s) > p.adaptation_dead_zone_mm_s else 0.0
+            leak = p.sigma_1_s * dt_s
+            self.kp = clamp(self.kp + p.gamma_p * rate * s - leak * (self.kp - p.kp0),
+                            *p.kp_bounds)
+            self.ki = clamp(self.ki + p.gamma_i * rate * integral - leak * (self.ki - p.ki0),
+                            *p.ki_bounds)
+            self.kd = clamp(self.kd + p.gamma_d * rate * ds - leak * (self.kd - p.kd0),
+                            *p.kd_bounds)
+        self.s_mm_s, self.s_integral_mm, self.ds_dt_mm_s2 = s, integral, ds
+        self.u_pid_permille, self.u_switch_permille = u_pid, switching
+        return ControlOutput(u_out, saturated, error_mm)
+
+
+_ERRORS_MM = st.lists(st.floats(-5.0, 5.0, allow_nan=False), min_size=1, max_size=60)
+
+
+@settings(max_examples=150, deadline=None)
+@given(errors_mm=_ERRORS_MM, paper=st.booleans(), limit=st.sampled_from([50.0, 2800.0]),
+       sigma=st.sampled_from([0.0, 0.5]), dt_s=st.sampled_from([DT_S, 2 * DT_S]))
+def test_the_law_equals_its_reference_with_clamp_and_low_pass_exactly(
+        errors_mm: list[float], paper: bool, limit: float, sigma: float, dt_s: float) -> None:
+    make: Callable[..., AsmpidParams] = AsmpidParams.paper if paper else AsmpidParams
+    params = make(torque_limit_permille=limit, sigma_1_s=sigma, adaptation_dead_zone_mm_s=0.5)
+    law, reference = Asmpid(params), _ReferenceAsmpid(params)
+    for k, error_mm in enumerate(errors_mm):
+        step_s = dt_s if k % 7 else DT_S  # the filter's weight for a new step, then back
+        setpoint = Setpoint(error_mm, 10.0 * error_mm, 0.0)
+        assert law.update(setpoint, 0.0, 1.0, step_s) == reference.update(setpoint, 0.0, 1.0,
+                                                                          step_s)
+        assert law.internals() == reference.internals()

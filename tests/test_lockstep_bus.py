@@ -161,3 +161,37 @@ def test_free_channel_names_are_reproducible(channel: str) -> None:
     with LockstepBus(channel=channel), LockstepBus(channel=f"{channel}-2"):
         assert free_channel(channel) == f"{channel}-3"
     assert free_channel(channel) == channel
+
+
+def test_routes_follow_filters_set_after_frames_of_that_id_were_sent(channel: str) -> None:
+    with LockstepBus(channel=channel) as a, LockstepBus(channel=channel) as b:
+        a.send(_frame(0x181))
+        b.set_filters([{"can_id": 0x182, "can_mask": 0x7FF, "extended": False}])
+        a.send(_frame(0x181))  # b's new filters refuse it: the route of 0x181 is new
+        a.send(_frame(0x182))
+        b.set_filters(None)
+        a.send(_frame(0x181))
+        assert [m.arbitration_id for m in b.drain()] == [0x182, 0x181]
+
+
+def test_routes_follow_buses_that_join_and_leave(channel: str) -> None:
+    with LockstepBus(channel=channel) as a, LockstepBus(channel=channel) as b:
+        a.send(_frame(0x181))
+        with LockstepBus(channel=channel) as late:
+            a.send(_frame(0x181))
+            assert late.pending == 1
+        a.send(_frame(0x181))
+        assert b.pending == 3
+        assert late.pending == 0
+
+
+def test_drain_takes_every_queued_frame_in_order_and_empties_the_queue(channel: str) -> None:
+    with LockstepBus(channel=channel) as a, LockstepBus(channel=channel) as b:
+        sent = [_frame(cob_id) for cob_id in (0x181, 0x80, 0x181)]
+        for msg in sent:
+            a.send(msg)
+        drained = b.drain()
+        assert len(drained) == len(sent)
+        assert all(got is msg for got, msg in zip(drained, sent, strict=True))
+        assert b.drain() == []
+        assert b.recv(0.0) is None

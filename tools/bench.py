@@ -197,12 +197,15 @@ class LockstepBench:
             if drive.injector is not None:
                 drive.service()
         fw.cycle()
-        log_bus = self.log_bus
-        while (msg := log_bus.recv(0.0)) is not None:
-            if self.keep_frames:
-                self.frames.append(msg)
-            for writer in writers or ():
-                writer.on_message_received(msg)
+        frames = self.log_bus.drain()
+        if writers:
+            for msg in frames:
+                if self.keep_frames:
+                    self.frames.append(msg)
+                for writer in writers:
+                    writer.on_message_received(msg)
+        elif self.keep_frames:
+            self.frames += frames
         return now_ns
 
     def run(self, writers: list[can.Listener], stop: StopRequest | None = None,

@@ -61,6 +61,8 @@ LOOP_COLUMNS = (
 AXIS_COLUMNS = ("ref_position_mm", "position_mm", "velocity_mm_s", "motor_torque_nm")
 """Per-axis columns, each as ``<axis>_<column>``."""
 CYCLE_INDEX = "cycle_index"
+FLUSH_ROWS = 256
+"""Rows a trace gathers as tuples before it writes them into its array in one call."""
 _NO_PLANT = (0.0, 0.0, 0.0)
 
 
@@ -83,20 +85,28 @@ class Trace:
 
     capacity: int
     machine: MachineDescription
-    data: Array = field(init=False)
     rows: int = 0
+    _data: Array = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         names = [name for axis in self.machine.axes for name in axis_columns(axis.name)]
         self.columns: tuple[str, ...] = (*LOOP_COLUMNS, *names, CYCLE_INDEX)
         self._index = {name: i for i, name in enumerate(self.columns)}
-        self.data = np.zeros((len(self.columns), self.capacity))
+        self._data = np.zeros((len(self.columns), self.capacity))
+        self._pending: list[list[float]] = []  # recorded rows not yet in _data
         self.cut_step, self.return_step = self.machine.stroke_steps()
         self._cutting = next((i for i, a in enumerate(self.machine.axes) if a.cutting), None)
         self._ram: tuple[float, ...] = (0.0,) * 5
-        self._plants: list[tuple[float, float, float]] = []
-        self._axis_names = [axis.name for axis in self.machine.axes]
+        self._plants = [_NO_PLANT] * len(self.machine.axes)  # per axis: its drive's plant
+        self._axis_names = tuple(axis.name for axis in self.machine.axes)
         self._no_loop = (0.0,) * (len(LOOP_COLUMNS) - 2)
+
+    @property
+    def data(self) -> Array:
+        """Every column, one row per column, ``capacity`` values each (those past
+        :attr:`rows` are 0)."""
+        self._flush()
+        return self._data
 
     def column(self, name: str) -> Array:
         """One column, trimmed to the rows recorded.
@@ -111,21 +121,22 @@ class Trace:
         return name in self._index
 
     def sample_plant(self, drives: list[ServoDrive]) -> None:
-        """Keep the plants' state at SYNC, when the firmware's feedback is sampled."""
-        plants = []
+        """Keep the plants' state at SYNC, when the firmware's feedback is sampled (an axis
+        without a drive keeps zeros)."""
+        plants = self._plants
         cutting = self._cutting
-        for i, drive in enumerate(drives):
+        for i, drive in enumerate(drives[:len(plants)]):
             model = drive.model
             position_mm, velocity_mm_s = model.position_m * 1e3, model.velocity_m_s * 1e3
             torque_nm = model.motor_torque_nm
-            plants.append((position_mm, velocity_mm_s, torque_nm))
+            plants[i] = (position_mm, velocity_mm_s, torque_nm)
             if i == cutting:
                 self._ram = (position_mm, velocity_mm_s, model.peak_cutting_force_n, torque_nm,
                              model.motor_speed_rad_s)
-        self._plants = plants
 
     def record(self, t_s: float, firmware: Firmware) -> None:
-        """Append one cycle: the firmware's values and the plants' at the cycle's SYNC."""
+        """Append one cycle: the firmware's values and the plants' at the cycle's SYNC (kept
+        as a row of numbers; :attr:`data` takes the rows in batches)."""
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
@@ -135,22 +146,33 @@ class Trace:
         if loop is not None:
             ref = references[loop.name]
             internals = loop.controller.internals() if loop.controller is not None else {}
-            command = loop.output.torque_permille
+            output = loop.output
+            command = output.torque_permille
+            get = internals.get
             values = [
                 t_s, step, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
-                loop.position_mm, loop.velocity_mm_s, loop.output.error_mm, command,
+                loop.position_mm, loop.velocity_mm_s, output.error_mm, command,
                 loop.drive.scaling.permille_to_nm(command), *self._ram,
-                internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
-                internals.get("ki", 0.0), internals.get("kd", 0.0)]
+                get("s_mm_s", 0.0), get("kp", 0.0), get("ki", 0.0), get("kd", 0.0)]
         else:
             values = [t_s, step, *self._no_loop]
-        plants = self._plants
-        for i, name in enumerate(self._axis_names):
+        for name, plant in zip(self._axis_names, self._plants, strict=True):
             values.append(references[name].position_m * 1e3)
-            values.extend(plants[i] if i < len(plants) else _NO_PLANT)
+            values += plant
         values.append(seq.cycles_completed)
-        self.data[:, self.rows] = values
+        pending = self._pending
+        pending.append(values)
         self.rows += 1
+        if len(pending) >= FLUSH_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the rows gathered since the last flush into the array, in one call."""
+        pending = self._pending
+        if pending:
+            end = self.rows
+            self._data[:, end - len(pending):end] = np.array(pending, dtype=np.float64).T
+            pending.clear()
 
     def save_npz(self, path: str) -> None:
         """Write the trace as a compressed numpy archive: one array per column, and the

@@ -13,7 +13,9 @@ hanging forever.
 
 Filters (``can_filters``, :meth:`~can.BusABC.set_filters`) act as a CAN controller's
 acceptance filters: a frame a receiver's filters refuse is never queued to it, so a receiver
-that filters pays nothing for the traffic it does not want. ``set_filters`` also drops the
+that filters pays nothing for the traffic it does not want. Each sender keeps the receivers
+of every standard ID it sent (a route), recomputed whenever a bus joins or leaves the channel
+or changes its filters. ``set_filters`` also drops the
 queued frames the new filters refuse, so a receiver sees exactly what python-can's software
 filtering would give it.
 
@@ -47,6 +49,12 @@ class _Channel:
         self.clock = VirtualClock()
         self.buses: list[LockstepBus] = []
         self.frames_sent = 0
+
+    def routes_changed(self) -> None:
+        """A bus joined or left the channel or changed its filters: every sender's routes
+        are recomputed on its next frame."""
+        for bus in self.buses:
+            bus._routes.clear()
 
 
 _channels: dict[str, _Channel] = {}
@@ -114,7 +122,9 @@ class LockstepBus(can.BusABC):
         self._receive_own = receive_own_messages
         self._max_queue = max_queue_frames
         self.frames_dropped = 0
+        self._routes: dict[int, tuple[LockstepBus, ...]] = {}
         self._medium.buses.append(self)
+        self._medium.routes_changed()
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     @property
@@ -135,21 +145,30 @@ class LockstepBus(can.BusABC):
         msg.timestamp = medium.clock._now_ns / NS_PER_S
         msg.channel = self._channel_name
         medium.frames_sent += 1
-        cob_id = msg.arbitration_id if not (msg.is_extended_id or msg.is_error_frame) else None
-        for bus in medium.buses:
-            if bus is self and not self._receive_own:
-                continue
-            acceptance = bus._acceptance
-            if acceptance is not None:
-                ids = acceptance.standard_ids  # the common case without a call
-                if (cob_id not in ids) if ids is not None and cob_id is not None else (
-                        not acceptance.accepts(msg)):
-                    continue
+        receivers: tuple[LockstepBus, ...] | None
+        if msg.is_extended_id or msg.is_error_frame:
+            receivers = self._receivers(msg)
+        else:  # a standard ID: the filters' answer depends on the ID alone
+            receivers = self._routes.get(msg.arbitration_id)
+            if receivers is None:
+                receivers = self._route(msg)
+        for bus in receivers:
             queue = bus._queue
             if len(queue) < bus._max_queue:
                 queue.append(msg)
             else:
                 bus.frames_dropped += 1
+
+    def _receivers(self, msg: can.Message) -> tuple[LockstepBus, ...]:
+        """The buses whose filters take ``msg``, in the order they joined the channel."""
+        return tuple(bus for bus in self._medium.buses
+                     if (bus is not self or self._receive_own)
+                     and (bus._acceptance is None or bus._acceptance.accepts(msg)))
+
+    def _route(self, msg: can.Message) -> tuple[LockstepBus, ...]:
+        """The receivers of ``msg``'s standard ID, kept for the next frame with that ID."""
+        receivers = self._routes[msg.arbitration_id] = self._receivers(msg)
+        return receivers
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Return the next queued frame (every one passed the filters), or None at once.
@@ -175,11 +194,20 @@ class LockstepBus(can.BusABC):
             )
         return None, False
 
+    def drain(self) -> list[can.Message]:
+        """Every queued frame at once, oldest first; the queue is left empty (for the one
+        who drives a lockstep run, where ``recv`` per frame costs a call each)."""
+        queue = self._queue
+        frames = list(queue)
+        queue.clear()
+        return frames
+
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         """Filters set: frames they refuse are no longer queued, nor kept if queued."""
         acceptance = self._acceptance = AcceptanceFilter(self, filters) if filters else None
         if acceptance is not None and self._queue:
             self._queue = deque(msg for msg in self._queue if acceptance.accepts(msg))
+        self._medium.routes_changed()
 
     def shutdown(self) -> None:
         """Leave the channel; the channel disappears with its last bus."""
@@ -188,6 +216,7 @@ class LockstepBus(can.BusABC):
         super().shutdown()
         medium = self._medium
         medium.buses.remove(self)
+        medium.routes_changed()
         if not medium.buses and _channels.get(medium.name) is medium:
             del _channels[medium.name]
         self._queue.clear()

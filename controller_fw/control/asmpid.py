@@ -40,8 +40,7 @@ from controller_fw.control.base import (
     Range,
     Setpoint,
     check_ranges,
-    clamp,
-    low_pass,
+    low_pass_alpha,
 )
 from controller_fw.errors import ConfigError
 
@@ -157,6 +156,8 @@ class Asmpid:
         self.u_pid_permille = 0.0
         self.u_switch_permille = 0.0
         self._s_prev_mm_s: float | None = None
+        self._filter_key = (math.nan, math.nan)  # (cut-off Hz, step s) of the weight kept
+        self._filter_alpha = 0.0
 
     def reset(self, position_mm: float) -> None:
         """Restore the initial gains and clear s, ∫s and ds/dt."""
@@ -168,22 +169,33 @@ class Asmpid:
     def update(
         self, setpoint: Setpoint, position_mm: float, velocity_mm_s: float, dt_s: float
     ) -> ControlOutput:
-        """One cycle of the law; ``dt_s`` must be > 0."""
+        """One cycle of the law; ``dt_s`` must be > 0.
+
+        The limits (sat, the torque limit, the gain bounds) are written out as conditional
+        expressions, ``low if v < low else high if v > high else v`` as
+        :func:`~controller_fw.control.base.clamp`: the law runs every cycle.
+        """
         p = self.params
         error_mm = setpoint.position_mm - position_mm
         s = (setpoint.velocity_mm_s - velocity_mm_s) + p.lambda_1_s * error_mm
         raw_ds = 0.0 if self._s_prev_mm_s is None else (s - self._s_prev_mm_s) / dt_s
         self._s_prev_mm_s = s
-        if p.derivative_filter_hz is None:
+        cutoff_hz = p.derivative_filter_hz
+        if cutoff_hz is None:
             ds = raw_ds
-        else:
-            ds = low_pass(self.ds_dt_mm_s2, raw_ds, p.derivative_filter_hz, dt_s)
+        else:  # low_pass, its weight computed again only for a new step or cut-off
+            if (cutoff_hz, dt_s) != self._filter_key:
+                self._filter_key = (cutoff_hz, dt_s)
+                self._filter_alpha = low_pass_alpha(cutoff_hz, dt_s)
+            ds = self.ds_dt_mm_s2 + self._filter_alpha * (raw_ds - self.ds_dt_mm_s2)
         integral = self.s_integral_mm + s * dt_s
 
         if p.boundary_layer_mm_s is None:
             switching = p.eta_permille * (1.0 if s > 0 else -1.0 if s < 0 else 0.0)
         else:
-            switching = p.eta_permille * clamp(s / p.boundary_layer_mm_s, -1.0, 1.0)
+            ratio = s / p.boundary_layer_mm_s
+            switching = p.eta_permille * (-1.0 if ratio < -1.0 else 1.0 if ratio > 1.0
+                                          else ratio)
         u_pid = self.kp * s + self.ki * integral + self.kd * ds
         u = u_pid + switching
         limit = p.torque_limit_permille
@@ -193,22 +205,30 @@ class Asmpid:
             integral = self.s_integral_mm
             u_pid = self.kp * s + self.ki * integral + self.kd * ds
             u = u_pid + switching
-        u_out = clamp(u, -limit, limit)
+        u_out = -limit if u < -limit else limit if u > limit else u
 
         if not (saturated and p.anti_windup):
-            # (18) outside the dead zone, σ-modification leakage always.
-            rate = p.b_gain * s * dt_s if abs(s) > p.adaptation_dead_zone_mm_s else 0.0
-            leak = p.sigma_1_s * dt_s
-            self.kp = clamp(self.kp + p.gamma_p * rate * s - leak * (self.kp - p.kp0),
-                            *p.kp_bounds)
-            self.ki = clamp(self.ki + p.gamma_i * rate * integral - leak * (self.ki - p.ki0),
-                            *p.ki_bounds)
-            self.kd = clamp(self.kd + p.gamma_d * rate * ds - leak * (self.kd - p.kd0),
-                            *p.kd_bounds)
+            self._adapt(s, integral, ds, dt_s)
 
         self.s_mm_s, self.s_integral_mm, self.ds_dt_mm_s2 = s, integral, ds
         self.u_pid_permille, self.u_switch_permille = u_pid, switching
         return ControlOutput(u_out, saturated, error_mm)
+
+    def _adapt(self, s: float, integral: float, ds: float, dt_s: float) -> None:
+        """(18) outside the dead zone, σ-modification leakage always, each gain projected
+        onto its bounds."""
+        p = self.params
+        rate = p.b_gain * s * dt_s if abs(s) > p.adaptation_dead_zone_mm_s else 0.0
+        leak = p.sigma_1_s * dt_s
+        low, high = p.kp_bounds
+        kp = self.kp + p.gamma_p * rate * s - leak * (self.kp - p.kp0)
+        self.kp = low if kp < low else high if kp > high else kp
+        low, high = p.ki_bounds
+        ki = self.ki + p.gamma_i * rate * integral - leak * (self.ki - p.ki0)
+        self.ki = low if ki < low else high if ki > high else ki
+        low, high = p.kd_bounds
+        kd = self.kd + p.gamma_d * rate * ds - leak * (self.kd - p.kd0)
+        self.kd = low if kd < low else high if kd > high else kd
 
     def internals(self) -> dict[str, float]:
         """s, ∫s, ds/dt, the three gains and the two parts of u."""

@@ -67,8 +67,12 @@ def clamp(value: float, low: float, high: float) -> float:
 
 def low_pass(previous: float, sample: float, cutoff_hz: float, dt_s: float) -> float:
     """One step of a first-order low-pass filter with cut-off ``cutoff_hz``."""
-    alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
-    return previous + alpha * (sample - previous)
+    return previous + low_pass_alpha(cutoff_hz, dt_s) * (sample - previous)
+
+
+def low_pass_alpha(cutoff_hz: float, dt_s: float) -> float:
+    """The weight of a new sample in :func:`low_pass` (a step of ``dt_s``)."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
 
 
 TORQUE_MAX_PERMILLE: Final = 32767.0
