@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from transports.lockstep import LockstepBus, LockstepError, channel_clock, free_channel
+from transports.errors import LockstepError
+from transports.lockstep import LockstepBus, channel_clock, free_channel
 
 
 def _frame(cob_id: int = 0x181, data: bytes = b"\x01\x02") -> can.Message:

@@ -24,8 +24,9 @@ library::
      ├── CacheError, ValueError     an evaluation cache unreadable (tools.tuning.cache)
      └── ResumeError, ValueError    a run folder that cannot be resumed (tools.tuning.session)
 
-Not errors, and so outside the tree: ``StopRequestedError`` (a signal ends a session's wait)
-and ``BudgetExhaustedError`` (the tuner's budget is spent), which carry control flow.
+Not errors, and so outside the tree: ``StopRequestedError`` (a signal ends a session's wait),
+``BudgetExhaustedError`` (the tuner's budget is spent) and ``_WriteFailed`` (tools.bench: a log
+writer's OSError carried to the end of the run), which carry control flow.
 """
 
 from __future__ import annotations

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import can
 
-__all__ = ["TransportError", "UnixCanChannelError", "UnixCanDirectoryError", "UnixCanError",
-           "UnixCanFrameError"]
+__all__ = ["LockstepError", "TransportError", "UnixCanChannelError", "UnixCanDirectoryError",
+           "UnixCanError", "UnixCanFrameError"]
 
 
 class TransportError(can.CanError):
@@ -43,3 +43,7 @@ class UnixCanChannelError(UnixCanError, can.CanInitializationError, ValueError):
 class UnixCanDirectoryError(UnixCanError, can.CanInitializationError):
     """A channel directory is not safe to use (owner, mode, kind) or a sharing setting is bad;
     the text names the path or setting and what to do."""
+
+
+class LockstepError(TransportError, can.CanOperationError):
+    """A lockstep bus was used in a way that cannot work in one thread."""

@@ -33,12 +33,9 @@ import can
 
 from transports.acceptance import AcceptanceFilter
 from transports.clock import NS_PER_S, VirtualClock
+from transports.errors import LockstepError
 
 DEFAULT_MAX_QUEUE_FRAMES = 1_000_000
-
-
-class LockstepError(can.CanOperationError):
-    """A lockstep bus was used in a way that cannot work in one thread."""
 
 
 class _Channel:
