@@ -12,15 +12,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from controller_fw.config import FirmwareConfig
+from controller_fw.config_tables import HEX_KEYS, TABLES, build_dataclass
 from controller_fw.errors import ConfigError
 from dbc.toml_file import parse_toml, read_toml
 from dbc.toml_tables import (
     NONE_TOKEN,
     Describe,
-    TomlTables,
     dataclass_fields,
     toml_kind,
     type_hints,
@@ -29,6 +29,7 @@ from dbc.toml_tables import (
 __all__ = [
     "HEX_KEYS",
     "NONE_TOKEN",
+    "TABLES",
     "build_dataclass",
     "dataclass_fields",
     "dump_config",
@@ -38,13 +39,6 @@ __all__ = [
     "toml_kind",
     "type_hints",
 ]
-
-T = TypeVar("T")
-
-HEX_KEYS = frozenset({"index"})
-"""Integer keys written in hexadecimal by :func:`dump_config` (any form is read)."""
-
-TABLES = TomlTables(ConfigError, (ConfigError, ValueError), HEX_KEYS)
 
 MACHINE_KEYS = {
     "period_ns": "bus.sync_period_us", "heartbeat_period_ms": "bus.controller_heartbeat_ms",
@@ -80,13 +74,6 @@ def _from_table(table: Mapping[str, Any]) -> FirmwareConfig:
             raise ConfigError(f"'{key}' is not a firmware setting: the machine description "
                               f"holds it ({where} in dbc/machine.toml or --machine FILE)")
     return build_dataclass(FirmwareConfig, table)
-
-
-def build_dataclass(cls: type[T], table: Mapping[str, Any], path: str = "",
-                    base: T | None = None) -> T:
-    """Build dataclass ``cls`` of the configuration from a table, over ``base`` or the
-    defaults (:meth:`dbc.toml_tables.TomlTables.build`)."""
-    return TABLES.build(cls, table, path, base)
 
 
 def dump_config(config: FirmwareConfig, describe: Describe | None = None) -> str:

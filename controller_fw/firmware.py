@@ -194,7 +194,8 @@ class Firmware:
         for drive in self.drives:
             drive.end_cycle(send)
         if self.config.telemetry and not status.cycle % self._telemetry_every:
-            self.telemetry.publish(status.cycle)
+            for frame_id, data in self.telemetry.publish(status.cycle):
+                send(frame_id, data)
 
     # ------------------------------------------------------------------------ commands
     def pause(self) -> None:

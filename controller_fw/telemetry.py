@@ -11,7 +11,7 @@ so a gain outside it shows at the range's end instead of stopping the frame.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Final, Protocol
 
 from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import clamp
@@ -21,10 +21,13 @@ from controller_fw.supervision import power_state
 from dbc import Contract
 from dbc.cia402 import SW_WARNING, PowerState
 from dbc.machine import STEP_ESTOP, STEP_FAULT, STEP_HOMING, STEP_IDLE, STEP_PAUSED
-from transports.frames import data_frame
 
 if TYPE_CHECKING:
-    from controller_fw.firmware import Firmware
+    from controller_fw.axis_loop import AxisLoop
+    from controller_fw.master import Bringup
+    from controller_fw.node import RemoteDrive
+    from controller_fw.sequencer import Sequencer
+    from controller_fw.status import Status
 
 FLAG_HOMED: Final = 0x01
 """MachineFlags bit 0: bring-up has homed every axis that homes."""
@@ -64,10 +67,29 @@ def _fit(value: float, limits: tuple[float, float]) -> float:
     return 0.0 if math.isnan(value) else clamp(value, *limits)
 
 
+class TelemetrySource(Protocol):
+    """What the telemetry reads of the firmware (``controller_fw.firmware.Firmware``)."""
+
+    @property
+    def axes(self) -> list[AxisLoop]: ...
+    @property
+    def cutting(self) -> AxisLoop | None: ...
+    @property
+    def drives(self) -> list[RemoteDrive]: ...
+    @property
+    def sequencer(self) -> Sequencer: ...
+    @property
+    def bringup(self) -> Bringup: ...
+    @property
+    def status(self) -> Status: ...
+
+    def cutting_force_estimate_kn(self) -> float: ...
+
+
 class Telemetry:
     """Encodes CTRL_STATUS and CTRL_ASMPID at their DBC cycle times."""
 
-    def __init__(self, contract: Contract, firmware: Firmware, period_s: float) -> None:
+    def __init__(self, contract: Contract, firmware: TelemetrySource, period_s: float) -> None:
         self.firmware = firmware
         self.status_codec = contract.codec("CTRL_STATUS")
         self.asmpid_codec = contract.codec("CTRL_ASMPID")
@@ -84,11 +106,12 @@ class Telemetry:
         self._sensor = next((a for a in axes if a.spec.io.clamp_sensor_bit is not None), None)
         self._valve = next((a for a in axes if a.spec.io.clamp_valve_bit is not None), None)
 
-    def publish(self, cycle: int) -> None:
-        """Send the frames due in this cycle (none unless ``cycle`` is a multiple of
-        :attr:`due_every`)."""
+    def publish(self, cycle: int) -> list[tuple[int, bytes]]:
+        """The frames due in this cycle, (COB-ID, data) each, for the caller to send (none
+        unless ``cycle`` is a multiple of :attr:`due_every`)."""
         fw = self.firmware
         loop = fw.cutting
+        frames: list[tuple[int, bytes]] = []
         if cycle % self.status_every == 0:
             error_mm = loop.output.error_mm if loop is not None else 0.0
             data = self.status_codec.encode((
@@ -97,7 +120,7 @@ class Telemetry:
                 _fit(fw.cutting_force_estimate_kn(), self._force_range),
                 self.machine_flags(),
             ))
-            self._send(self.status_codec.frame_id, data)
+            frames.append((self.status_codec.frame_id, data))
         controller = loop.controller if loop is not None else None
         if cycle % self.asmpid_every == 0 and isinstance(controller, Asmpid):  # plain law too
             internals = controller.internals()
@@ -106,7 +129,8 @@ class Telemetry:
             data = self.asmpid_codec.encode(tuple(
                 _fit(value, limits)
                 for value, limits in zip(values, self._asmpid_ranges, strict=True)))
-            self._send(self.asmpid_codec.frame_id, data)
+            frames.append((self.asmpid_codec.frame_id, data))
+        return frames
 
     def cycle_step(self) -> int:
         """The CTRL_STATUS CycleStep code of the present state (the trace's ``phase``)."""
@@ -147,6 +171,3 @@ class Telemetry:
             return bool(sensor.drive.feedback.digital_inputs
                         & (1 << sensor.spec.io.clamp_sensor_bit))
         return self._valve is not None and self.firmware.sequencer.clamp_output
-
-    def _send(self, cob_id: int, data: bytes) -> None:
-        self.firmware.bus.send(data_frame(cob_id, data))

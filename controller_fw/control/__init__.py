@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from controller_fw.config_tables import build_dataclass
 from controller_fw.control.asmpid import Asmpid, AsmpidParams
 from controller_fw.control.base import ControlOutput, PositionController, Setpoint
 from controller_fw.control.cascade import Cascade, CascadeParams
@@ -92,8 +93,6 @@ def make_controller(
     if params_section is None:
         params: Any = default_params(name)
     elif isinstance(params_section, Mapping):
-        from controller_fw.config_file import build_dataclass  # here: it imports config
-
         params = build_dataclass(params_type, params_section,
                                  f"controller.{field_name(name)}", default_params(name))
     elif isinstance(params_section, params_type):
