@@ -229,7 +229,7 @@ def test_the_study_table_is_whole_when_output_is_not_a_terminal(
     values = {key: 0.0123456 for _, key, _, _ in ROW_FIGURES}
     rows = [Row(name, variant, values, 0, 0, 0, 10)
             for name in ("asmpid", "pid", "cascade") for variant in ("default", "tuned")]
-    tuning = {name: cast(TuneResult, SimpleNamespace(best_cost=0.5, start_cost=1.0))
+    tuning = {name: [cast(TuneResult, SimpleNamespace(best_cost=0.5, start_cost=1.0))]
               for name in ("asmpid", "pid", "cascade")}
     result = StudyResult(StudySettings(), tuning, (), {}, rows, "statement")
     print_study(output_console(), result)

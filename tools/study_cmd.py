@@ -30,10 +30,12 @@ from tools.tuning.session import ResumeError
 from tools.tuning.space import SpaceError
 from tools.tuning.study import (
     DEFAULT_BUDGET,
+    DEFAULT_REPEATS,
     TABLE_HEADER,
     StudyResult,
     StudySettings,
     run_study,
+    table_legend,
     table_rows,
 )
 
@@ -42,14 +44,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``study`` to the ``broach`` subcommands."""
     parser = sub.add_parser(
         "study", help="tune every controller alike and compare them on held-out draws",
-        description="Tune ASMPID, PID and the cascade with the same budget on the same "
-        "tuning scenarios, then run the defaults and the tuned parameters of each on a "
-        "held-out set (other seeds, wider ranges, full stroke); print and write the table "
-        "with bootstrap intervals, PNG plots and the verdict. The verdict rule, the seeds, "
-        "the scenario ranges and the budget are written into study.json before any run; "
-        "a law is named better only when its intervals and the other's do not overlap.",
+        description="Tune ASMPID, PID and the cascade with the same budget, --repeats times "
+        "each (repeat k of every controller on the same tuning scenarios with the same "
+        "seed, both drawn from the master seed), then run the defaults and every repeat's "
+        "tuned parameters on a held-out set (other seeds, wider ranges, full stroke); print "
+        "and write the table with two-level bootstrap intervals (repeats, then draws), PNG "
+        "plots and the verdict. The verdict rule, the seeds, the repeats, the scenario "
+        "ranges and the budget are written into study.json before any run; a law is named "
+        "better only when its intervals and the other's do not overlap.",
     )
     add_sweep_options(parser, budget=DEFAULT_BUDGET)
+    parser.add_argument("--repeats", type=integer("repeats"), default=DEFAULT_REPEATS,
+                        metavar="N", help="tunings per controller, each with its own seed and "
+                        f"tuning scenarios (default {DEFAULT_REPEATS}; --budget is per "
+                        "repeat)")
     parser.add_argument("--holdout", type=integer("holdout"), default=10, metavar="N",
                         help="held-out draws (default 10)")
     parser.add_argument("--holdout-stroke-mm", type=positive_float("holdout-stroke-mm",
@@ -60,7 +68,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         default=95.0, metavar="PCT",
                         help="coverage of the bootstrap intervals, %% (default 95)")
     parser.add_argument("--resamples", type=integer("resamples", 100), default=2000,
-                        metavar="N", help="bootstrap resamples of the held-out draws "
+                        metavar="N", help="bootstrap resamples of the repeats and draws "
                         "(default 2000)")
     parser.add_argument("--controllers", default=",".join(COMPARED_NAMES), metavar="LIST",
                         help="comma-separated controllers, the challenger first (default "
@@ -86,9 +94,9 @@ def print_study(console: Console, result: StudyResult) -> None:
     """The study table, the statement and the files."""
     s = result.settings
     table = Table(title=f"Held-out set: {s.holdout_count} draws, {s.holdout_stroke_mm:g} mm "
-                  f"stroke (tuned: {s.budget} evaluations on {s.tuning_count} scenario(s), "
-                  f"{s.tuning_stroke_mm:g} mm; master seed {s.seed}); error figures: "
-                  f"estimate [{s.confidence:g} % bootstrap interval]")
+                  f"stroke (tuned {s.repeats} time(s): {s.budget} evaluations on "
+                  f"{s.tuning_count} scenario(s) of {s.tuning_stroke_mm:g} mm each time; "
+                  f"master seed {s.seed}). {table_legend(s)}")
     for index, header in enumerate(TABLE_HEADER):
         table.add_column(header, justify="left" if index < 2 else "right")
     for cells in table_rows(result):
@@ -108,7 +116,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
                                  holdout_stroke_mm=args.holdout_stroke_mm, seed=args.seed,
                                  polish=args.polish, gain_range=args.gain_range,
                                  rate_range=args.rate_range, confidence=args.confidence,
-                                 resamples=args.resamples,
+                                 resamples=args.resamples, repeats=args.repeats,
                                  controllers=_controllers(args.controllers))
         engine = engine_from_args(args)
     except (ResumeError, EngineError, ValueError) as exc:

@@ -1,22 +1,31 @@
 """The controller study: tune every controller alike, judge each on machines it never saw.
 
-Every controller gets the same budget, the same seed and the same tuning scenarios. Then the
-defaults and the tuned parameters of each are run on a held-out set (another random stream,
-wider ranges, the full stroke) and compared on its median and worst case.
+Every controller gets the same budget and is tuned the same number of times (the repeats):
+repeat k of every controller runs on the same tuning scenarios with the same seed. Then the
+defaults and every repeat's tuned parameters are run on a held-out set (another random
+stream, wider ranges, the full stroke) and compared on its median and worst case.
+
+A finite budget finds different parameters for different seeds and tuning scenarios, so
+one tuning is one draw of what tuning gives. The repeats sample that spread: each has its
+own seed (:func:`repeat_seeds`, random stream :data:`REPEAT_STREAM` of the master seed),
+which draws its tuning scenarios and seeds its optimiser, as a master seed would for a
+single tuning.
 
 The study is pre-registered: before it runs any scenario it writes ``study.json`` with its
-verdict rule (:data:`VERDICT_RULE`), the master seed, every scenario's seed and draw, the
-scenario ranges and the budget; the results are added to the same file at the end, and a
-resumed study must have the same registration. The verdict compares bootstrap intervals over
-the held-out draws (:func:`verdict`): a law is named better only when its intervals and the
-other's do not overlap; otherwise the two are "not distinguishable".
+verdict rule (:data:`VERDICT_RULE`), the master seed, the repeats and their seeds, every
+scenario's seed and draw, the scenario ranges and the budget; the results are added to the
+same file at the end, and a resumed study must have the same registration. The verdict
+compares two-level bootstrap intervals (:func:`intervals`: the repeats resampled, then the
+held-out draws), so each interval covers the spread of the tuning as well as that of the
+draws: a law is named better only when its intervals and the other's do not overlap;
+otherwise the two are "not distinguishable".
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -51,7 +60,7 @@ from tools.tuning.scenarios import (
     holdout_scenarios,
     tuning_scenarios,
 )
-from tools.tuning.session import ResumeError, progress_bar, tune_in_folder
+from tools.tuning.session import SWEEP_NAME, ResumeError, progress_bar, tune_in_folder
 from tools.tuning.space import GAIN_FACTOR, RATE_FACTOR
 from tools.tuning.tuner import TuneResult, TuneSettings
 
@@ -64,26 +73,45 @@ VERDICT_FIGURES = tuple(f"{f}_{k}" for f in ERROR_FIGURES for k in ("median", "w
 tracking error in the cut over the held-out draws."""
 BOOTSTRAP_STREAM = 2
 """Random stream of the bootstrap resamples (the scenarios use streams 0 and 1)."""
-DEFAULT_BUDGET = 60
+REPEAT_STREAM = 3
+"""Random stream of the tuning repeats' seeds."""
+DEFAULT_BUDGET = 10
+"""Objective evaluations per controller and repeat of ``broach study``: with the default
+repeats a controller gets 60 evaluations in all, what its one tuning had before the repeats,
+spent on sampling the tuning's spread instead of on a longer single search."""
+DEFAULT_REPEATS = 6
+"""Tunings per controller of ``broach study``: the fewest whose lowest and highest figures
+cover the median of the tuning's outcomes with 95 % probability whatever their distribution
+(1 − 2^(1−R) ≥ 0.95), so that the median's interval can hold its coverage (with three, a
+tuning that lands in one of two modes half the time gives all three in one mode for one
+master seed in four); each repeat adds a tuning of every controller to the run time."""
 UNTUNED = {"asmpid-paper": "asmpid"}
 """Controllers the study does not tune (no parameter space: the paper's plain law has no
 boundary layer to search around), each with the controller whose runs execute it (the same
 law: ``asmpid`` with the plain law's parameters). Both their rows hold their defaults."""
-"""Objective evaluations per controller of ``broach study`` (see docs/asmpid-paper.md)."""
 
 VERDICT_RULE = (
-    "Each controller's tuned parameters are judged on the held-out draws on four figures: "
-    "median and worst case over the draws of the peak and of the RMS tracking error in the "
-    "cut. A draw that is infeasible (a fault, the torque command at its limit, or a figure "
-    "not finite) counts as +infinity in every figure. Each figure gets a {confidence:g} % "
-    "percentile bootstrap interval from {resamples} resamples of the draws (the same "
-    "resampled draws for every controller, random stream {stream} of the master seed; the "
-    "lower bound rounded down and the upper bound up to a resampled value). Against each "
-    "baseline: the challenger is 'better' when on at least one figure its interval lies "
-    "wholly below the baseline's and on no figure wholly above it; 'worse' in the mirror "
-    "case; 'mixed' when both happen; 'not distinguishable' when every figure's two "
-    "intervals overlap (touching counts as overlapping). Nothing else (defaults, objective, "
-    "overshoot, torque, energy) enters the verdict."
+    "Each controller is tuned {repeats} time(s) with the same budget; repeat k has its own "
+    "seed, the k-th integer drawn from random stream {repeat_stream} of the master seed, "
+    "which draws that repeat's tuning scenarios (as a master seed does) and seeds its "
+    "optimiser, and repeat k of every controller uses the same tuning scenarios. Every "
+    "repeat's tuned parameters are judged on the held-out draws on four figures: median and "
+    "worst case over the draws of the peak and of the RMS tracking error in the cut. A "
+    "controller's figure is the median over its repeats of the per-repeat figure (a "
+    "controller that is not tuned has one parameter set, its only repeat). A draw that is "
+    "infeasible (a fault, the torque command at its limit, or a figure not finite) counts "
+    "as +infinity in every figure. Each figure gets a {confidence:g} % percentile two-level "
+    "bootstrap interval from {resamples} resamples: each resample draws the repeats with "
+    "replacement, then the held-out draws with replacement, and takes the median over the "
+    "resampled repeats of each one's figure on the resampled draws, so the interval covers "
+    "the spread of the tuning (seed and tuning scenarios) and that of the draws (the same "
+    "resampled repeats and draws for every controller, random stream {stream} of the master "
+    "seed; the lower bound rounded down and the upper bound up to a resampled value). "
+    "Against each baseline: the challenger is 'better' when on at least one figure its "
+    "interval lies wholly below the baseline's and on no figure wholly above it; 'worse' in "
+    "the mirror case; 'mixed' when both happen; 'not distinguishable' when every figure's "
+    "two intervals overlap (touching counts as overlapping). Nothing else (defaults, "
+    "objective, overshoot, torque, energy) enters the verdict."
 )
 """The verdict rule, written into ``study.json`` before any run (with its parameters)."""
 
@@ -93,18 +121,19 @@ class StudySettings:
     """What the study runs.
 
     Attributes:
-        budget: objective evaluations per controller.
-        tuning_count: tuning scenarios (the nominal machine and draws).
+        budget: objective evaluations per controller and repeat.
+        tuning_count: tuning scenarios of each repeat (the nominal machine and draws).
         tuning_stroke_mm: stroke of the tuning runs.
         holdout_count: held-out draws.
         holdout_stroke_mm: stroke of the held-out runs.
-        seed: seed of the draws and of the optimiser.
+        seed: the master seed: held-out draws, repeats' seeds, bootstrap.
         polish: local method after differential evolution.
         gain_range: search range factor of the gains, every controller alike.
         rate_range: search range factor of ASMPID's adaptation rates.
         controllers: the controllers compared, the challenger (ASMPID) first.
         confidence: the bootstrap intervals' coverage, %.
-        resamples: bootstrap resamples of the held-out draws.
+        resamples: bootstrap resamples.
+        repeats: tunings per controller, each with its own seed and tuning scenarios.
     """
 
     budget: int = DEFAULT_BUDGET
@@ -119,6 +148,7 @@ class StudySettings:
     controllers: tuple[str, ...] = COMPARED_NAMES
     confidence: float = 95.0
     resamples: int = 2000
+    repeats: int = DEFAULT_REPEATS
 
     def __post_init__(self) -> None:
         unknown = [c for c in self.controllers if c not in CONTROLLER_NAMES]
@@ -130,11 +160,14 @@ class StudySettings:
             raise ValueError(f"confidence must be in (0, 100) %, got {self.confidence}")
         if self.resamples < 100:
             raise ValueError(f"resamples must be >= 100, got {self.resamples}")
+        if self.repeats < 1:
+            raise ValueError(f"repeats must be >= 1, got {self.repeats}")
 
     def rule(self) -> str:
         """The verdict rule with these settings' parameters."""
         return VERDICT_RULE.format(confidence=self.confidence, resamples=self.resamples,
-                                   stream=BOOTSTRAP_STREAM)
+                                   stream=BOOTSTRAP_STREAM, repeats=self.repeats,
+                                   repeat_stream=REPEAT_STREAM)
 
     def command(self) -> str:
         """The ``broach study`` options that give these settings (engine options aside)."""
@@ -142,19 +175,42 @@ class StudySettings:
                 f"--stroke-mm {self.tuning_stroke_mm:g} --holdout {self.holdout_count} "
                 f"--holdout-stroke-mm {self.holdout_stroke_mm:g} --seed {self.seed} "
                 f"--polish {self.polish} --gain-range {self.gain_range:g} "
-                f"--rate-range {self.rate_range:g}"
+                f"--rate-range {self.rate_range:g} --repeats {self.repeats}"
                 + (f" --confidence {self.confidence:g}" if self.confidence != 95.0 else "")
                 + (f" --resamples {self.resamples}" if self.resamples != 2000 else "")
                 + (f" --controllers {','.join(self.controllers)}"
                    if self.controllers != COMPARED_NAMES else ""))
 
+    def as_dict(self) -> dict[str, Any]:
+        """The settings as plain values."""
+        return {"budget": self.budget, "tuning_count": self.tuning_count,
+                "tuning_stroke_mm": self.tuning_stroke_mm, "holdout_count": self.holdout_count,
+                "holdout_stroke_mm": self.holdout_stroke_mm, "seed": self.seed,
+                "polish": self.polish, "gain_range": self.gain_range,
+                "rate_range": self.rate_range, "controllers": list(self.controllers),
+                "confidence": self.confidence, "resamples": self.resamples,
+                "repeats": self.repeats}
+
+
+def repeat_seeds(seed: int, repeats: int) -> tuple[int, ...]:
+    """The seeds of the tuning repeats: integers in 1..2**31-1 drawn one by one from random
+    stream :data:`REPEAT_STREAM` of the master seed (more repeats keep the first ones)."""
+    rng = np.random.default_rng([seed, REPEAT_STREAM])
+    return tuple(int(rng.integers(1, 2**31)) for _ in range(repeats))
+
+
+def repeat_scenarios(settings: StudySettings) -> tuple[tuple[Scenario, ...], ...]:
+    """Each repeat's tuning scenarios, drawn from its seed as from a master seed."""
+    return tuple(tuning_scenarios(settings.tuning_count, s, settings.tuning_stroke_mm)
+                 for s in repeat_seeds(settings.seed, settings.repeats))
+
 
 @dataclass(frozen=True)
 class Interval:
-    """A figure over the held-out draws and its bootstrap interval (+inf: infeasible).
+    """A figure and its bootstrap interval (+inf: infeasible).
 
     Attributes:
-        estimate: the figure over the draws themselves.
+        estimate: the figure over the repeats and draws themselves.
         low: the interval's lower bound.
         high: the interval's upper bound.
     """
@@ -174,18 +230,20 @@ class Interval:
 
 @dataclass(frozen=True)
 class Row:
-    """The held-out figures of one controller with one parameter set.
+    """The held-out figures of one controller with one parameter set or one set per repeat.
 
     Attributes:
         controller: the controller.
-        variant: ``"default"`` or ``"tuned"`` parameters.
-        values: ``<figure>_median`` and ``<figure>_worst`` over the draws' finite figures.
-        fault_runs: draws with a fault.
-        limit_runs: draws without a fault whose torque command reached the limit.
-        infeasible_runs: draws the objective would call infeasible (fault, limit, NaN).
-        runs: draws.
+        variant: ``"default"``, ``"tuned"`` (every repeat) or ``"repeat k"`` (one).
+        values: ``<figure>_median`` and ``<figure>_worst`` over the draws' finite figures,
+            each the median over the repeats of the per-repeat figure.
+        fault_runs: runs with a fault.
+        limit_runs: runs without a fault whose torque command reached the limit.
+        infeasible_runs: runs the objective would call infeasible (fault, limit, NaN).
+        runs: runs (repeats × draws).
         intervals: the verdict's figures (:data:`VERDICT_FIGURES`) with their bootstrap
             intervals, infeasible draws counted as +inf (empty: not computed).
+        repeats: parameter sets (tuning repeats) the row holds.
     """
 
     controller: str
@@ -196,6 +254,16 @@ class Row:
     infeasible_runs: int
     runs: int
     intervals: dict[str, Interval] = field(default_factory=dict)
+    repeats: int = 1
+
+    @property
+    def draws(self) -> int:
+        """Held-out draws behind each repeat."""
+        return self.runs // self.repeats
+
+
+RepeatRuns = list[list[RunMetrics]]
+"""Held-out runs of one row: one list of draws per repeat (one repeat for the defaults)."""
 
 
 @dataclass
@@ -203,9 +271,10 @@ class StudyResult:
     """Everything the study measured."""
 
     settings: StudySettings
-    tuning: dict[str, TuneResult]
+    tuning: dict[str, list[TuneResult]]
+    """Each tuned controller's sweeps, one per repeat."""
     holdout: tuple[Scenario, ...]
-    runs: dict[tuple[str, str], list[RunMetrics]]
+    runs: dict[tuple[str, str], RepeatRuns]
     rows: list[Row]
     statement: str
     files: dict[str, Path] = field(default_factory=dict)
@@ -214,6 +283,8 @@ class StudyResult:
     ``not distinguishable``)."""
     registration: dict[str, Any] = field(default_factory=dict)
     """What ``study.json`` registered before the runs."""
+    repeat_rows: list[Row] = field(default_factory=list)
+    """Each tuned controller's figures per repeat (``repeat k``), without intervals."""
 
 
 def _stat(values: Sequence[float], kind: str) -> float:
@@ -223,16 +294,33 @@ def _stat(values: Sequence[float], kind: str) -> float:
     return float(np.median(finite)) if kind == "median" else float(max(finite))
 
 
-Resamples = npt.NDArray[np.int64]
-"""Bootstrap resamples: one row of draw indices per resample."""
+@dataclass(frozen=True)
+class Resamples:
+    """Bootstrap resamples: per resample, the repeats it takes and the draws it takes.
+
+    Attributes:
+        draws: one row of draw indices per resample, shape (resamples, draws).
+        repeats: one row of repeat indices per resample, shape (resamples, repeats).
+    """
+
+    draws: npt.NDArray[np.int64]
+    repeats: npt.NDArray[np.int64]
+
+    @property
+    def count(self) -> int:
+        """Resamples."""
+        return int(self.draws.shape[0])
 
 
-def resample_indices(draws: int, resamples: int, seed: int) -> Resamples:
-    """``resamples`` rows of ``draws`` indices drawn with replacement, from the master seed's
-    bootstrap stream (:data:`BOOTSTRAP_STREAM`): the same rows for every controller."""
+def resample_indices(draws: int, resamples: int, seed: int, repeats: int = 1) -> Resamples:
+    """``resamples`` rows of ``draws`` draw indices and of ``repeats`` repeat indices, drawn
+    with replacement from the master seed's bootstrap stream (:data:`BOOTSTRAP_STREAM`): the
+    same rows for every controller. The draw rows come first: they do not depend on
+    ``repeats``."""
     rng = np.random.default_rng([seed, BOOTSTRAP_STREAM])
-    indices: Resamples = rng.integers(0, draws, size=(resamples, draws), dtype=np.int64)
-    return indices
+    draw_rows = rng.integers(0, draws, size=(resamples, draws), dtype=np.int64)
+    repeat_rows = rng.integers(0, repeats, size=(resamples, repeats), dtype=np.int64)
+    return Resamples(draw_rows, repeat_rows)
 
 
 def _verdict_values(runs: Sequence[RunMetrics], figure: str) -> npt.NDArray[np.float64]:
@@ -240,52 +328,86 @@ def _verdict_values(runs: Sequence[RunMetrics], figure: str) -> npt.NDArray[np.f
     return np.array([v if math.isfinite(v) else math.inf for v in values], dtype=float)
 
 
-def intervals(runs: Sequence[RunMetrics], resamples: Resamples, confidence: float = 95.0
-              ) -> dict[str, Interval]:
-    """The verdict's figures over ``runs`` and their percentile bootstrap intervals.
+def _no_nan(values: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """NaN (the median of +inf halves: inf - inf) as +inf."""
+    out: npt.NDArray[np.float64] = np.where(np.isnan(values), math.inf, values)
+    return out
 
-    Infeasible draws count as +inf; the bounds are resampled values (lower bound rounded
-    down, upper bound up), never interpolated, so +inf stays +inf.
+
+def intervals(runs: Sequence[Sequence[RunMetrics]], resamples: Resamples,
+              confidence: float = 95.0) -> dict[str, Interval]:
+    """The verdict's figures over ``runs`` (per repeat, the held-out draws) and their
+    two-level percentile bootstrap intervals.
+
+    A figure is the median over the repeats of each repeat's figure over the draws (median
+    or worst case). Each resample takes its repeats (``resamples.repeats``; a single repeat
+    is always taken) and its draws (``resamples.draws``), and gives that median over the
+    resampled repeats of each one's figure on the resampled draws. Infeasible draws count as
+    +inf; the bounds are resampled values (lower bound rounded down, upper bound up), never
+    interpolated, so +inf stays +inf.
+
+    Raises:
+        ValueError: the repeats hold different numbers of draws, or the resamples are of
+            another number of draws or repeats.
     """
-    if not runs:
+    if not runs or not runs[0]:
         return {}
-    if resamples.shape[1] != len(runs):
-        raise ValueError(f"resamples of {resamples.shape[1]} draws for {len(runs)} runs")
+    draws = len(runs[0])
+    if any(len(r) != draws for r in runs):
+        raise ValueError(f"every repeat needs the same draws, got {[len(r) for r in runs]}")
+    if resamples.draws.shape[1] != draws:
+        raise ValueError(f"resamples of {resamples.draws.shape[1]} draws for {draws} runs")
+    if len(runs) == 1:
+        picks = np.zeros((resamples.count, 1), dtype=np.int64)
+    elif resamples.repeats.shape[1] == len(runs):
+        picks = resamples.repeats
+    else:
+        raise ValueError(f"resamples of {resamples.repeats.shape[1]} repeats for "
+                         f"{len(runs)} repeats")
     tail = (100.0 - confidence) / 2.0
+    rows = np.arange(resamples.count)[:, None]
     out = {}
     for figure in ERROR_FIGURES:
-        values = _verdict_values(runs, figure)
-        sample = values[resamples]
+        values = np.stack([_verdict_values(r, figure) for r in runs])  # (repeats, draws)
+        sample = values[:, resamples.draws]  # (repeats, resamples, draws)
         for kind, stat in (("median", np.median), ("worst", np.max)):
             with np.errstate(invalid="ignore"):
-                estimate = float(stat(values))
-                spread = stat(sample, axis=1)
-            spread = np.where(np.isnan(spread), math.inf, spread)  # (inf + inf) / 2
+                estimate = float(np.median(_no_nan(stat(values, axis=1))))
+                estimate = math.inf if math.isnan(estimate) else estimate
+                per_repeat = _no_nan(stat(sample, axis=2))  # (repeats, resamples)
+                spread = _no_nan(np.median(per_repeat.T[rows, picks], axis=1))
             out[f"{figure}_{kind}"] = Interval(
-                math.inf if math.isnan(estimate) else estimate,
+                estimate,
                 float(np.percentile(spread, tail, method="lower")),
                 float(np.percentile(spread, 100.0 - tail, method="higher")))
     return out
 
 
-def summarise(controller: str, variant: str, runs: Sequence[RunMetrics],
+def summarise(controller: str, variant: str, runs: Sequence[Sequence[RunMetrics]],
               resamples: Resamples | None = None, confidence: float = 95.0) -> Row:
-    """Median and worst case of the held-out figures of one parameter set, and the verdict
-    figures' bootstrap intervals when ``resamples`` are given."""
-    columns = {
-        "tracking_error_peak_mm": [m.tracking_error_peak_mm for m in runs],
-        "tracking_error_rms_mm": [m.tracking_error_rms_mm for m in runs],
-        "overshoot_mm": [m.overshoot_mm for m in runs],
-        "torque_rms_nm": [m.torque_rms_nm for m in runs],
-        "energy_per_cycle_kj": [m.energy_per_cycle_kj for m in runs],
+    """Median and worst case of the held-out figures of one row (per repeat, the median
+    over the repeats), and the verdict figures' bootstrap intervals when ``resamples`` are
+    given."""
+    flat = [m for repeat in runs for m in repeat]
+    columns: dict[str, Callable[[RunMetrics], float]] = {
+        "tracking_error_peak_mm": lambda m: m.tracking_error_peak_mm,
+        "tracking_error_rms_mm": lambda m: m.tracking_error_rms_mm,
+        "overshoot_mm": lambda m: m.overshoot_mm,
+        "torque_rms_nm": lambda m: m.torque_rms_nm,
+        "energy_per_cycle_kj": lambda m: m.energy_per_cycle_kj,
     }
-    values = {f"{name}_{kind}": _stat(v, kind)
-              for name, v in columns.items() for kind in ("median", "worst")}
-    faults = sum(1 for m in runs if m.faults)
-    limits = sum(1 for m in runs if not m.faults and m.saturated_cycles > 0)
-    infeasible = sum(1 for m in runs if not m.feasible)
+    values = {}
+    for name, figure in columns.items():
+        for kind in ("median", "worst"):
+            per_repeat = [_stat([figure(m) for m in repeat], kind) for repeat in runs]
+            finite = [v for v in per_repeat if math.isfinite(v)]
+            values[f"{name}_{kind}"] = float(np.median(finite)) if finite else math.nan
+    faults = sum(1 for m in flat if m.faults)
+    limits = sum(1 for m in flat if not m.faults and m.saturated_cycles > 0)
+    infeasible = sum(1 for m in flat if not m.feasible)
     spread = {} if resamples is None else intervals(runs, resamples, confidence)
-    return Row(controller, variant, values, faults, limits, infeasible, len(runs), spread)
+    return Row(controller, variant, values, faults, limits, infeasible, len(flat), spread,
+               repeats=max(len(runs), 1))
 
 
 OUTCOMES = ("better", "worse", "mixed", "not distinguishable")
@@ -320,6 +442,20 @@ FIGURE_WORDS = {
     "tracking_error_rms_mm_median": "median RMS",
     "tracking_error_rms_mm_worst": "worst-case RMS",
 }
+OUTCOME_PHRASES = {
+    "better": "better than {names}",
+    "worse": "worse than {names}",
+    "mixed": "better than {names} on some figures and worse on others",
+    "not distinguishable": "not distinguishable from {names}",
+}
+"""How the statement words each outcome against the baselines named."""
+OUTCOME_EVERY = {
+    "better": "better than every tuned baseline",
+    "worse": "worse than every tuned baseline",
+    "mixed": "better than every tuned baseline on some figures and worse on others",
+    "not distinguishable": "not distinguishable from any tuned baseline",
+}
+"""How the statement words an outcome shared by every baseline (two or more)."""
 
 
 def _um(value: float) -> str:
@@ -329,6 +465,29 @@ def _um(value: float) -> str:
 def interval_text(interval: Interval) -> str:
     """``12.3 [11.0, 14.1]`` in µm (∞ for an infeasible bound)."""
     return f"{_um(interval.estimate)} [{_um(interval.low)}, {_um(interval.high)}]"
+
+
+def join_words(words: Sequence[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``; ``a, and b and c`` when a word holds an "and"."""
+    if len(words) < 2:
+        return "".join(words)
+    last = ", and " if any(" and " in w for w in words) else " and "
+    return ", ".join(words[:-1]) + last + words[-1]
+
+
+def verdict_clause(subject: str, verdicts: Mapping[str, str]) -> str:
+    """``<subject> is better than pid and not distinguishable from cascade``: the verdict
+    against each baseline (by name, in order), baselines with the same outcome together."""
+    if not verdicts:
+        raise ValueError("the statement needs at least one baseline")
+    kinds = set(verdicts.values())
+    if len(verdicts) > 1 and len(kinds) == 1:
+        return f"{subject} is {OUTCOME_EVERY[kinds.pop()]}"
+    groups: dict[str, list[str]] = {}
+    for name, outcome in verdicts.items():
+        groups.setdefault(outcome, []).append(name)
+    parts = [OUTCOME_PHRASES[o].format(names=join_words(names)) for o, names in groups.items()]
+    return f"{subject} is {join_words(parts)}"
 
 
 def outcomes(rows: Sequence[Row], challenger: str = "asmpid") -> dict[str, str]:
@@ -360,35 +519,30 @@ def compare(rows: Sequence[Row], challenger: str = "asmpid", confidence: float =
         else:
             parts = []
             if lower:
-                parts.append(f"{who} lower on {', '.join(FIGURE_WORDS[k] for k in lower)}")
+                parts.append(f"{who} lower on {join_words([FIGURE_WORDS[k] for k in lower])}")
             if higher:
-                parts.append(f"{name} lower on {', '.join(FIGURE_WORDS[k] for k in higher)}")
+                parts.append(f"{name} lower on "
+                             f"{join_words([FIGURE_WORDS[k] for k in higher])}")
             why = "; ".join(parts)
         details.append(
             f"against {name}: {outcome} ({why}; worst-case peak {who} "
             f"{interval_text(mine.intervals[key])} µm vs {interval_text(other.intervals[key])}"
-            f" µm; {mine.infeasible_runs} vs {other.infeasible_runs} draws infeasible)")
-    names = list(verdicts)
+            f" µm; infeasible runs {mine.infeasible_runs} of {mine.runs} vs "
+            f"{other.infeasible_runs} of {other.runs})")
     subject = f"{who} (not tuned: no parameter space)" if challenger in UNTUNED else (
         f"Tuned {who}")
-    if all(v == "not distinguishable" for v in verdicts.values()):
-        overall = f"{subject} is not distinguishable from the tuned baselines"
-    elif all(v == "better" for v in verdicts.values()):
-        overall = f"{subject} is better than every tuned baseline"
-    elif all(v == "worse" for v in verdicts.values()):
-        overall = ("Every tuned baseline is better than "
-                   + (subject if challenger in UNTUNED else f"tuned {who}"))
-    else:
-        words = {"better": "better than", "worse": "worse than", "mixed": "mixed against",
-                 "not distinguishable": "not distinguishable from"}
-        overall = f"{subject}: " + ", ".join(f"{words[verdicts[n]]} {n}" for n in names)
-    return (f"{overall} on the held-out set ({confidence:g} % bootstrap intervals over "
-            f"{mine.runs} draws; {'; '.join(details)}).")
+    repeats = max(r.repeats for r in tuned.values())
+    basis = (f"{confidence:g} % two-level bootstrap intervals over {repeats} tuning repeats "
+             f"and {mine.draws} draws" if repeats > 1 else
+             f"{confidence:g} % bootstrap intervals over {mine.draws} draws")
+    return (f"{verdict_clause(subject, verdicts)} on the held-out set ({basis}; "
+            f"{'; '.join(details)}).")
 
 
-def registration(settings: StudySettings, tuning: Sequence[Scenario],
+def registration(settings: StudySettings, tuning: Sequence[Sequence[Scenario]],
                  holdout: Sequence[Scenario]) -> dict[str, Any]:
-    """What the study commits to before it runs: rule, seeds, ranges, budget, scenarios."""
+    """What the study commits to before it runs: rule, seeds, ranges, budget, repeats and
+    scenarios (``tuning``: each repeat's tuning scenarios)."""
     s = settings
     return {
         "command": s.command(),
@@ -402,17 +556,15 @@ def registration(settings: StudySettings, tuning: Sequence[Scenario],
         "bootstrap_stream": BOOTSTRAP_STREAM,
         "master_seed": s.seed,
         "budget": s.budget,
-        "settings": {"budget": s.budget, "tuning_count": s.tuning_count,
-                     "tuning_stroke_mm": s.tuning_stroke_mm,
-                     "holdout_count": s.holdout_count, "holdout_stroke_mm": s.holdout_stroke_mm,
-                     "seed": s.seed, "polish": s.polish, "gain_range": s.gain_range,
-                     "rate_range": s.rate_range, "controllers": list(s.controllers),
-                     "confidence": s.confidence, "resamples": s.resamples},
+        "repeats": s.repeats,
+        "repeat_stream": REPEAT_STREAM,
+        "repeat_seeds": list(repeat_seeds(s.seed, s.repeats)),
+        "settings": s.as_dict(),
         "weights": Weights().__dict__,
         "scenario_ranges": {"tuning": asdict(TUNING_RANGES), "holdout": asdict(HOLDOUT_RANGES)},
-        "scenario_seeds": {"tuning": [sc.seed for sc in tuning],
+        "scenario_seeds": {"tuning": [[sc.seed for sc in repeat] for repeat in tuning],
                            "holdout": [sc.seed for sc in holdout]},
-        "tuning_scenarios": [sc.describe() for sc in tuning],
+        "tuning_scenarios": [[sc.describe() for sc in repeat] for repeat in tuning],
         "holdout_scenarios": [sc.describe() for sc in holdout],
     }
 
@@ -470,10 +622,13 @@ def _write_json(path: Path, record: Mapping[str, Any]) -> None:
     fresh.replace(path)
 
 
-def _holdout_runs(tasks: dict[tuple[str, str], list[RunTask]], engine: Engine,
-                  cache: EvaluationCache, console: Console | None
-                  ) -> dict[tuple[str, str], list[RunMetrics]]:
-    flat = [task for group in tasks.values() for task in group]
+Tasks = dict[tuple[str, str], list[list[RunTask]]]
+"""Held-out runs of each row: one list of draws per repeat."""
+
+
+def _holdout_runs(tasks: Tasks, engine: Engine, cache: EvaluationCache,
+                  console: Console | None) -> dict[tuple[str, str], RepeatRuns]:
+    flat = [task for group in tasks.values() for repeat in group for task in repeat]
     missing = {task_key(t): t for t in flat if cache.get(task_key(t)) is None}
     with progress_bar(console, "held-out runs", len(flat)) as update:
         done = len(flat) - len(missing)
@@ -485,57 +640,91 @@ def _holdout_runs(tasks: dict[tuple[str, str], list[RunTask]], engine: Engine,
                 update(done, math.inf)
         if update is not None:
             update(len(flat), math.inf)
-    return {group: [cache.get(task_key(t)) or failed_metrics("lost") for t in ts]
-            for group, ts in tasks.items()}
+    return {group: [[cache.get(task_key(t)) or failed_metrics("lost") for t in repeat]
+                    for repeat in ts] for group, ts in tasks.items()}
+
+
+def _tune_repeats(settings: StudySettings, tuning: Sequence[Sequence[Scenario]],
+                  out_dir: Path, engine: Engine, resume: bool, console: Console | None
+                  ) -> dict[str, list[TuneResult]]:
+    """Tune every tuned controller once per repeat, each sweep in
+    ``tune-<controller>/repeat-<k>`` (resumable on its own)."""
+    seeds = repeat_seeds(settings.seed, settings.repeats)
+    results: dict[str, list[TuneResult]] = {}
+    for name in settings.controllers:
+        if name in UNTUNED:
+            continue
+        results[name] = []
+        for k, (seed, scenarios) in enumerate(zip(seeds, tuning, strict=True), start=1):
+            if console is not None:
+                console.print(f"{name}, repeat {k} of {settings.repeats} (seed {seed})")
+            tune_settings = TuneSettings(name, budget=settings.budget, seed=seed,
+                                         polish=settings.polish, gain_range=settings.gain_range,
+                                         rate_range=settings.rate_range)
+            folder = out_dir / f"tune-{name}" / f"repeat-{k}"
+            # A sweep the interrupted study never reached starts afresh.
+            result, _ = tune_in_folder(tune_settings, scenarios, folder, engine,
+                                       resume=resume and (folder / SWEEP_NAME).exists(),
+                                       console=console)
+            results[name].append(result)
+    return results
 
 
 def run_study(settings: StudySettings, out_dir: Path, engine: Engine, resume: bool = False,
               console: Console | None = None) -> StudyResult:
-    """Register the study in ``study.json``, tune each controller, run the defaults and the
-    tuned parameters on the held-out set, judge them by the registered rule."""
+    """Register the study in ``study.json``, tune each controller once per repeat, run the
+    defaults and every repeat's tuned parameters on the held-out set, judge them by the
+    registered rule."""
     from tools.tuning.study_plots import plot_distributions, plot_worst_traces
 
-    scenarios = tuning_scenarios(settings.tuning_count, settings.seed, settings.tuning_stroke_mm)
+    tuning_sets = repeat_scenarios(settings)
     holdout = holdout_scenarios(settings.holdout_count, settings.seed,
                                 settings.holdout_stroke_mm)
-    head = register_study(out_dir, registration(settings, scenarios, holdout), resume)
+    head = register_study(out_dir, registration(settings, tuning_sets, holdout), resume)
     if console is not None:
         console.print(f"registered before any run: {out_dir / STUDY_NAME} (verdict rule, "
-                      f"master seed {settings.seed}, scenario seeds and ranges, budget "
-                      f"{settings.budget})")
-    tuning: dict[str, TuneResult] = {}
+                      f"master seed {settings.seed}, {settings.repeats} tuning repeat(s) and "
+                      f"their seeds, scenario seeds and ranges, budget {settings.budget})")
+    tuning = _tune_repeats(settings, tuning_sets, out_dir, engine, resume, console)
+    params: dict[tuple[str, str], list[ControllerParams]] = {}
     for name in settings.controllers:
         if name in UNTUNED:
-            continue
-        tune_settings = TuneSettings(name, budget=settings.budget, seed=settings.seed,
-                                     polish=settings.polish, gain_range=settings.gain_range,
-                                     rate_range=settings.rate_range)
-        tuning[name], _ = tune_in_folder(tune_settings, scenarios, out_dir / f"tune-{name}",
-                                         engine, resume=resume, console=console)
-    params: dict[tuple[str, str], ControllerParams] = {}
-    for name in settings.controllers:
-        if name in UNTUNED:
-            params[(name, "default")] = params[(name, "tuned")] = default_params(name)
+            params[(name, "default")] = params[(name, "tuned")] = [default_params(name)]
         else:
-            params[(name, "default")] = tuning[name].start_params
-            params[(name, "tuned")] = tuning[name].best_params
-    tasks = {group: [RunTask(UNTUNED.get(group[0], group[0]), p, s) for s in holdout]
-             for group, p in params.items()}
+            params[(name, "default")] = [tuning[name][0].start_params]
+            params[(name, "tuned")] = [t.best_params for t in tuning[name]]
+    tasks = {group: [[RunTask(UNTUNED.get(group[0], group[0]), p, s) for s in holdout]
+                     for p in ps] for group, ps in params.items()}
     cache = EvaluationCache(out_dir / HOLDOUT_CACHE_NAME, resume=resume)
     try:
         runs = _holdout_runs(tasks, engine, cache, console)
     finally:
         cache.close()
-    resamples = resample_indices(len(holdout), settings.resamples, settings.seed)
+    resamples = resample_indices(len(holdout), settings.resamples, settings.seed,
+                                 settings.repeats)
     rows = [summarise(c, v, runs[(c, v)], resamples, settings.confidence)
             for c in settings.controllers for v in VARIANTS]
+    repeat_rows = [summarise(c, f"repeat {k}", [repeat])
+                   for c in settings.controllers if c in tuning and settings.repeats > 1
+                   for k, repeat in enumerate(runs[(c, "tuned")], start=1)]
     challenger = settings.controllers[0]
     statement = compare(rows, challenger, settings.confidence)
     study = StudyResult(settings, tuning, holdout, runs, rows, statement,
-                        outcomes=outcomes(rows, challenger), registration=head)
-    worst = {name: worst_case(tasks[(name, "tuned")], runs[(name, "tuned")])
-             for name in settings.controllers}
-    study.files["distributions"] = plot_distributions(out_dir / "study-errors.png", study)
+                        outcomes=outcomes(rows, challenger), registration=head,
+                        repeat_rows=repeat_rows)
+    worst = {}
+    for name in settings.controllers:
+        repeats = runs[(name, "tuned")]
+        flat_tasks = [t for repeat in tasks[(name, "tuned")] for t in repeat]
+        flat_runs = [m for repeat in repeats for m in repeat]
+        scenario, trace, metrics = worst_case(flat_tasks, flat_runs)
+        index = next(i for i, m in enumerate(flat_runs) if m is metrics)
+        label = (f"{name} tuned, repeat {index // len(holdout) + 1}" if len(repeats) > 1
+                 else f"{name} tuned")
+        worst[label] = (scenario, trace, metrics)
+    study.files["distributions"] = plot_distributions(
+        out_dir / "study-errors.png", settings.controllers, study.runs, len(study.holdout),
+        settings.repeats)
     study.files["worst_traces"] = plot_worst_traces(out_dir / "study-worst-trace.png", worst)
     write_study(out_dir, study)
     return study
@@ -543,7 +732,7 @@ def run_study(settings: StudySettings, out_dir: Path, engine: Engine, resume: bo
 
 def worst_case(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]
                ) -> tuple[Scenario, BenchResult, RunMetrics]:
-    """The worst held-out draw (infeasible first, then by peak error), rerun with its trace."""
+    """The worst held-out run (infeasible first, then by peak error), rerun with its trace."""
 
     def badness(m: RunMetrics) -> tuple[bool, float]:
         peak = m.tracking_error_peak_mm
@@ -567,31 +756,53 @@ ROW_FIGURES = (
 
 def _cell(row: Row, key: str, scale: float, digits: int) -> str:
     """A figure's cell: the verdict's estimate and interval where it has one."""
-    interval = row.intervals.get(key)
-    if interval is None:
-        return f"{row.values[key] * scale:.{digits}f}"
 
     def text(value: float) -> str:
         return f"{value * scale:.{digits}f}" if math.isfinite(value) else "∞"
 
+    interval = row.intervals.get(key)
+    if interval is None:
+        return text(row.values[key])
     return f"{text(interval.estimate)} [{text(interval.low)}, {text(interval.high)}]"
+
+
+def objective_text(costs: Sequence[float]) -> str:
+    """``0.5846``, or over several repeats their median and range: ``0.5846 (0.50–0.69)``."""
+    if len(costs) == 1 or min(costs) == max(costs):
+        return f"{costs[0]:.4f}"
+    return f"{float(np.median(costs)):.4f} ({min(costs):.4f}–{max(costs):.4f})"
+
+
+def _table_row(result: StudyResult, row: Row) -> list[str]:
+    tuning = result.tuning.get(row.controller)
+    if tuning is None:
+        objective = "— (not tuned)"
+        variant = "tuned (= default)" if row.variant == "tuned" else row.variant
+    elif row.variant == "default":
+        objective, variant = objective_text([t.start_cost for t in tuning]), "default"
+    elif row.variant == "tuned":
+        objective = objective_text([t.best_cost for t in tuning])
+        variant = f"tuned, median of {row.repeats}" if row.repeats > 1 else "tuned"
+    else:
+        k = int(row.variant.removeprefix("repeat "))
+        objective, variant = f"{tuning[k - 1].best_cost:.4f}", f"  {row.variant}"
+    cells = [row.controller, variant]
+    cells += [_cell(row, key, scale, digits) for _, key, scale, digits in ROW_FIGURES]
+    cells += [f"{row.fault_runs}/{row.runs}", f"{row.limit_runs}/{row.runs}", objective]
+    return cells
 
 
 def table_rows(result: StudyResult) -> list[list[str]]:
     """The study table as text cells: controller, parameters, figures (the verdict's with
-    their bootstrap intervals), faults, objective."""
+    their bootstrap intervals), faults, objective. Each tuned row (the median over the
+    repeats) is followed by its repeats' rows (figures over the draws, no interval); the
+    objective of a row over several repeats is their median and range."""
     out = []
     for row in result.rows:
-        tuning = result.tuning.get(row.controller)
-        if tuning is None:
-            objective, variant = "— (not tuned)", f"{row.variant} (= default)"
-        else:
-            cost = tuning.best_cost if row.variant == "tuned" else tuning.start_cost
-            objective, variant = f"{cost:.4f}", row.variant
-        cells = [row.controller, variant if row.variant == "tuned" else row.variant]
-        cells += [_cell(row, key, scale, digits) for _, key, scale, digits in ROW_FIGURES]
-        cells += [f"{row.fault_runs}/{row.runs}", f"{row.limit_runs}/{row.runs}", objective]
-        out.append(cells)
+        out.append(_table_row(result, row))
+        if row.variant == "tuned":
+            out += [_table_row(result, r) for r in result.repeat_rows
+                    if r.controller == row.controller]
     return out
 
 
@@ -599,32 +810,38 @@ TABLE_HEADER = ["controller", "parameters", *(label for label, *_ in ROW_FIGURES
                 "faults", "torque limit", "tuning objective"]
 
 
+def _row_record(row: Row) -> dict[str, Any]:
+    return {"controller": row.controller, "variant": row.variant, **row.values,
+            "intervals": {k: i.to_json() for k, i in row.intervals.items()},
+            "fault_runs": row.fault_runs, "limit_runs": row.limit_runs,
+            "infeasible_runs": row.infeasible_runs, "runs": row.runs,
+            "repeats": row.repeats}
+
+
 def study_record(result: StudyResult) -> dict[str, Any]:
     """The study as plain values: its registration, unchanged, then what it measured."""
     s = result.settings
     head = result.registration or {"registered_utc": None,
                                    "registration": registration(s, (), result.holdout)}
+    seeds = repeat_seeds(s.seed, s.repeats)
     return {
         "status": "complete",
         "registered_utc": head.get("registered_utc"),
         "registration": head["registration"],
         "command": s.command(),
-        "settings": {"budget": s.budget, "tuning_count": s.tuning_count,
-                     "tuning_stroke_mm": s.tuning_stroke_mm,
-                     "holdout_count": s.holdout_count, "holdout_stroke_mm": s.holdout_stroke_mm,
-                     "seed": s.seed, "polish": s.polish, "gain_range": s.gain_range,
-                     "rate_range": s.rate_range, "controllers": list(s.controllers)},
+        "settings": s.as_dict(),
         "weights": Weights().__dict__,
-        "tuning": {name: {"objective_start": t.start_cost, "objective_tuned": t.best_cost,
-                          "evaluations": t.evaluations,
-                          "tuned": {d: getattr(t.best_params, d) for d in t.space.names}}
-                   for name, t in result.tuning.items()},
+        "tuning": {name: [{"repeat": k, "seed": seed, "objective_start": t.start_cost,
+                           "objective_tuned": t.best_cost, "evaluations": t.evaluations,
+                           "tuned": {d: getattr(t.best_params, d) for d in t.space.names}}
+                          for k, (seed, t) in enumerate(zip(seeds, ts, strict=True),
+                                                        start=1)]
+                   for name, ts in result.tuning.items()},
         "holdout": [sc.describe() for sc in result.holdout],
-        "rows": [{"controller": r.controller, "variant": r.variant, **r.values,
-                  "intervals": {k: i.to_json() for k, i in r.intervals.items()},
-                  "fault_runs": r.fault_runs, "limit_runs": r.limit_runs,
-                  "infeasible_runs": r.infeasible_runs, "runs": r.runs} for r in result.rows],
-        "runs": {f"{c}/{v}": [m.to_json() for m in ms] for (c, v), ms in result.runs.items()},
+        "rows": [_row_record(r) for r in result.rows],
+        "repeat_rows": [_row_record(r) for r in result.repeat_rows],
+        "runs": {f"{c}/{v}": [[m.to_json() for m in repeat] for repeat in ms]
+                 for (c, v), ms in result.runs.items()},
         "outcomes": result.outcomes,
         "statement": result.statement,
     }
@@ -636,12 +853,14 @@ def write_study(out_dir: Path, result: StudyResult) -> None:
     json_path, md_path = out_dir / STUDY_NAME, out_dir / "study.md"
     _write_json(json_path, study_record(result))
     s = result.settings
+    seeds = ", ".join(str(v) for v in repeat_seeds(s.seed, s.repeats))
     lines = [
         "# Controller study", "",
-        f"Each controller tuned with {s.budget} evaluations on {s.tuning_count} scenario(s) "
-        f"({s.tuning_stroke_mm:g} mm stroke, master seed {s.seed}); judged on "
-        f"{s.holdout_count} held-out draws ({s.holdout_stroke_mm:g} mm stroke, wider ranges). "
-        f"Error figures: estimate [{s.confidence:g} % bootstrap interval], µm.", "",
+        f"Each controller tuned {s.repeats} time(s) (repeat seeds {seeds}, each with its own "
+        f"{s.tuning_count} tuning scenario(s), {s.tuning_stroke_mm:g} mm stroke) with "
+        f"{s.budget} evaluations each, master seed {s.seed}; judged on {s.holdout_count} "
+        f"held-out draws ({s.holdout_stroke_mm:g} mm stroke, wider ranges). "
+        f"{table_legend(s)}", "",
         f"    {s.command()}", "",
         f"Verdict rule (registered in study.json before the runs): {s.rule()}", "",
         "| " + " | ".join(TABLE_HEADER) + " |",
@@ -653,3 +872,15 @@ def write_study(out_dir: Path, result: StudyResult) -> None:
               "![worst case](study-worst-trace.png)"]
     md_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     result.files |= {"json": json_path, "markdown": md_path}
+
+
+def table_legend(settings: StudySettings) -> str:
+    """What the table's error figures are."""
+    s = settings
+    if s.repeats == 1:
+        return f"Error figures, µm: estimate [{s.confidence:g} % bootstrap interval]."
+    return (f"Error figures, µm: default rows over the draws; tuned rows the median over "
+            f"the {s.repeats} repeats of each repeat's figure [{s.confidence:g} % two-level "
+            f"bootstrap interval over repeats and draws]; repeat rows that repeat's figure "
+            f"over the draws; the objective of a row over several repeats is their median "
+            f"(range).")

@@ -5,9 +5,8 @@ Drawn with matplotlib's Agg canvas (no display, no global backend switch).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -17,24 +16,25 @@ from tools.bench import BenchResult
 from tools.tuning.objective import RunMetrics
 from tools.tuning.scenarios import Scenario
 
-if TYPE_CHECKING:
-    from tools.tuning.study import StudyResult
-
 PANELS = (("tracking_error_peak_mm", "peak tracking error in the cut, µm"),
           ("tracking_error_rms_mm", "RMS tracking error in the cut, µm"))
 
 
-def plot_distributions(path: Path, result: StudyResult) -> Path:
-    """Box plots of the held-out peak and RMS errors, defaults beside tuned, per controller."""
+def plot_distributions(path: Path, controllers: Sequence[str],
+                       runs: Mapping[tuple[str, str], Sequence[Sequence[RunMetrics]]],
+                       draws: int, repeats: int) -> Path:
+    """Box plots of the held-out peak and RMS errors, defaults beside tuned (every repeat's
+    runs together), per controller: ``runs`` by (controller, ``default``/``tuned``), one
+    list of ``draws`` runs per repeat."""
     figure = Figure(figsize=(10, 4.2), layout="constrained")
     FigureCanvasAgg(figure)
-    controllers = result.settings.controllers
     for index, (key, label) in enumerate(PANELS):
         axes = figure.add_subplot(1, len(PANELS), index + 1)
         data, names, positions = [], [], []
         for k, name in enumerate(controllers):
             for offset, variant in ((-0.18, "default"), (0.18, "tuned")):
-                values = [getattr(m, key) * 1e3 for m in result.runs[(name, variant)]]
+                values = [getattr(m, key) * 1e3 for repeat in runs[(name, variant)]
+                          for m in repeat]
                 data.append([v for v in values if np.isfinite(v)] or [np.nan])
                 positions.append(k + offset)
                 names.append(variant)
@@ -45,7 +45,8 @@ def plot_distributions(path: Path, result: StudyResult) -> Path:
         axes.set_xticks(range(len(controllers)), list(controllers))
         axes.set_ylabel(label)
         axes.grid(axis="y", alpha=0.3)
-        axes.set_title(f"{len(result.holdout)} held-out draws: grey default, blue tuned",
+        tuned = "blue tuned" if repeats == 1 else f"blue tuned ({repeats} repeats together)"
+        axes.set_title(f"{draws} held-out draws: grey default, {tuned}",
                        fontsize=9)
     figure.savefig(path, dpi=110)
     return path
@@ -53,11 +54,12 @@ def plot_distributions(path: Path, result: StudyResult) -> Path:
 
 def plot_worst_traces(path: Path,
                       worst: Mapping[str, tuple[Scenario, BenchResult, RunMetrics]]) -> Path:
-    """The tracking error over the stroke of each tuned controller's worst held-out draw."""
+    """The tracking error over the stroke of each tuned controller's worst held-out run,
+    ``worst`` keyed by its label (``pid tuned, repeat 2``)."""
     figure = Figure(figsize=(10, 2.4 * len(worst) + 0.6), layout="constrained")
     FigureCanvasAgg(figure)
     shared = None
-    for index, (name, (scenario, run, metrics)) in enumerate(worst.items()):
+    for index, (label, (scenario, run, metrics)) in enumerate(worst.items()):
         axes = figure.add_subplot(len(worst), 1, index + 1, sharex=shared)
         shared = shared or axes
         trace = run.trace
@@ -73,7 +75,7 @@ def plot_worst_traces(path: Path,
         if metrics.saturated_cycles:
             faults += f", torque at the limit in {metrics.saturated_cycles} cycles"
         axes.set_title(
-            f"{name} tuned, worst draw {scenario.name}: mass ×{p.mass:.2f}, friction "
+            f"{label}, worst draw {scenario.name}: mass ×{p.mass:.2f}, friction "
             f"×{p.friction:.2f}, stiffness ×{p.stiffness:.2f}, Kw {scenario.material_factor:.2f}"
             f"; peak {run.summary['tracking_error_peak_mm'] * 1e3:.1f} µm; {faults}",
             fontsize=9)
