@@ -372,14 +372,20 @@ class _FakeEngine(SerialEngine):
             yield cast(R, _fake_figures(task))
 
 
-def test_a_study_on_stubbed_runs_follows_its_registered_rule(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    def no_rerun(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]) -> Any:
+@pytest.fixture
+def no_reruns(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stubbed study neither reruns its worst case nor draws its trace."""
+
+    def first_run(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]) -> Any:
         return tasks[0].scenario, None, runs[0]
 
-    monkeypatch.setattr("tools.tuning.study.worst_case", no_rerun)
+    monkeypatch.setattr("tools.tuning.study.worst_case", first_run)
     monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
                         lambda path, worst: path)
+
+
+def test_a_study_on_stubbed_runs_follows_its_registered_rule(
+        tmp_path: Path, no_reruns: None) -> None:
     settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
                              holdout_count=8, holdout_stroke_mm=STROKE_MM, seed=5, repeats=3)
     result = run_study(settings, tmp_path, _FakeEngine())
@@ -416,7 +422,7 @@ def test_a_study_on_stubbed_runs_follows_its_registered_rule(
 
 
 def test_a_study_interrupted_in_its_tuning_resumes_to_the_same_result(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, no_reruns: None) -> None:
     class Interrupting(_FakeEngine):
         calls = 0
 
@@ -426,10 +432,6 @@ def test_a_study_interrupted_in_its_tuning_resumes_to_the_same_result(
                 raise KeyboardInterrupt
             return super().map(fn, tasks)
 
-    monkeypatch.setattr("tools.tuning.study.worst_case",
-                        lambda tasks, runs: (tasks[0].scenario, None, runs[0]))
-    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
-                        lambda path, worst: path)
     settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
                              holdout_count=4, holdout_stroke_mm=STROKE_MM, repeats=2)
     with pytest.raises(KeyboardInterrupt):
@@ -445,7 +447,7 @@ def test_a_study_interrupted_in_its_tuning_resumes_to_the_same_result(
 
 
 def test_the_paper_law_enters_a_study_untuned_with_its_own_parameters(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, no_reruns: None) -> None:
     seen: list[RunTask] = []
 
     class Recording(_FakeEngine):
@@ -453,10 +455,6 @@ def test_the_paper_law_enters_a_study_untuned_with_its_own_parameters(
             seen.extend(t for t in tasks if isinstance(t, RunTask))
             return super().map(fn, tasks)
 
-    monkeypatch.setattr("tools.tuning.study.worst_case",
-                        lambda tasks, runs: (tasks[0].scenario, None, runs[0]))
-    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
-                        lambda path, worst: path)
     settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
                              holdout_count=4, holdout_stroke_mm=STROKE_MM,
                              controllers=("asmpid-paper", "pid"))
