@@ -523,6 +523,34 @@ def _scale_bounds(bounds: tuple[float, float], factor: float) -> tuple[float, fl
     return bounds[0] * factor, bounds[1] * factor
 
 
+class CutLoops:
+    """The loops of one law over several plants, for their peaks at any loop-gain factor.
+
+    The responses are computed once: k·L on the grid of :func:`frequency_grid` for any k is
+    a product, and stability the roots of den + k·num.
+    """
+
+    def __init__(self, params: LawParams, plants: tuple[LoopPlant, ...] | None = None) -> None:
+        plants = plants or cut_plants()
+        self.loops = [loop_of(params, plant) for plant in plants]
+        self.responses = [loop.response(frequency_grid(plant.sample_time_s),
+                                        plant.sample_time_s)
+                          for loop, plant in zip(self.loops, plants, strict=True)]
+
+    def peaks(self, factor: float) -> tuple[float, float]:
+        """(Ms, Mt) of the loops times ``factor`` on the grid, the largest over the plants;
+        (inf, inf) if any is unstable."""
+        ms = mt = 0.0
+        for loop, response in zip(self.loops, self.responses, strict=True):
+            if np.any(np.abs(closed_loop_poles(
+                    Rational(tuple(np.asarray(loop.num) * factor), loop.den))) >= 1.0):
+                return math.inf, math.inf
+            gain = factor * response
+            ms = max(ms, float(np.max(np.abs(1.0 / (1.0 + gain)))))
+            mt = max(mt, float(np.max(np.abs(gain / (1.0 + gain)))))
+        return ms, mt
+
+
 def gain_factor_for_ms(params: LawParams, target: float = MS_TARGET,
                        plants: tuple[LoopPlant, ...] | None = None, low: float = 0.05,
                        high: float = 20.0) -> float:
@@ -535,16 +563,10 @@ def gain_factor_for_ms(params: LawParams, target: float = MS_TARGET,
     Raises:
         ValueError: no stable factor in [low, high] reaches ``target``.
     """
-    plants = plants or cut_plants()
-    bases = [(loop_of(params, plant), plant.sample_time_s) for plant in plants]
+    loops = CutLoops(params, plants)
 
     def ms_of(factor: float) -> float:
-        worst = 0.0
-        for base, sample_time_s in bases:
-            result = margins(Rational(tuple(np.asarray(base.num) * factor), base.den),
-                             sample_time_s, points=1500)
-            worst = max(worst, result.ms if result.stable else math.inf)
-        return worst
+        return loops.peaks(factor)[0]
 
     factors = np.geomspace(low, high, 60)
     values = np.array([ms_of(float(f)) for f in factors])
@@ -557,7 +579,7 @@ def gain_factor_for_ms(params: LawParams, target: float = MS_TARGET,
     # An unstable factor counts as Ms = 1e6: Ms grows without bound towards the limit, so
     # the root is bracketed all the same.
     return float(optimize.brentq(lambda f: min(ms_of(f), 1e6) - target,
-                                 float(factors[i - 1]), float(factors[i]), xtol=1e-6))
+                                 float(factors[i - 1]), float(factors[i]), xtol=1e-7))
 
 
 def b_of_axis(axis: AxisParams | None = None) -> float:
