@@ -113,8 +113,8 @@ CONTROLLER_FRAMES: Final = (
              "u = KP*s + KI*int(s) + KD*ds/dt (u in permille of rated torque, s in mm/s), "
              "0.02 permille*s/mm per bit = 20 permille*s/m per bit.", "0.02", "0", "1310.7"),
         _sig("GainKI", 32, 16, True, "permille/mm", "Adapted integral gain KI (int(s) in mm), "
-             "1 permille/mm per bit = 1000 permille/m per bit; signed, as the plain law can "
-             "drive it below 0.", "1", "-32768", "32767"),
+             "2 permille/mm per bit = 2000 permille/m per bit; signed, as the plain law can "
+             "drive it below 0.", "2", "-65536", "65534"),
         _sig("GainKD", 48, 16, True, "permille*s^2/mm", "Adapted derivative gain KD (ds/dt in "
              "mm/s^2), 5e-06 permille*s^2/mm per bit = 0.005 permille*s^2/m per bit; signed, "
              "as the plain law can drive it below 0.", "5e-06", "-0.16384", "0.163835"),

@@ -80,8 +80,8 @@ def test_b_is_the_model_value_and_gamma_times_b_keeps_the_adaptation() -> None:
 
 
 def test_boundary_layer_replaces_sign_inside_phi() -> None:
-    inside = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0,
-                                 boundary_layer_mm_s=1.6))
+    inside = Asmpid(AsmpidParams(lambda_1_s=40.0, gamma_p=0, gamma_i=0, gamma_d=0, kp0=0,
+                                 ki0=0, kd0=0, boundary_layer_mm_s=1.6))
     out = inside.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s < Φ = 1.6
     assert out.torque_permille == pytest.approx(150.0 * 0.4 / 1.6)
     sign = Asmpid(AsmpidParams(gamma_p=0, gamma_i=0, gamma_d=0, kp0=0, ki0=0, kd0=0,
@@ -107,7 +107,7 @@ def test_gain_bounds_project() -> None:
 
 
 def test_dead_zone_stops_adaptation_for_small_s() -> None:
-    ctl = Asmpid(AsmpidParams(adaptation_dead_zone_mm_s=1.0))
+    ctl = Asmpid(AsmpidParams(lambda_1_s=40.0, adaptation_dead_zone_mm_s=1.0))
     for _ in range(100):
         ctl.update(_hold(0.01), 0.0, 0.0, DT_S)  # s = 0.4 mm/s
     assert (ctl.kp, ctl.ki, ctl.kd) == (ctl.params.kp0, ctl.params.ki0, ctl.params.kd0)
@@ -123,7 +123,7 @@ def test_sigma_modification_pulls_gains_back() -> None:
 def test_reset_restores_initial_gains() -> None:
     ctl = Asmpid()
     for _ in range(10):
-        ctl.update(_hold(1.0), 0.0, 0.0, DT_S)
+        ctl.update(_hold(0.1), 0.0, 0.0, DT_S)  # inside the torque limit: the state moves
     assert ctl.s_integral_mm != 0.0 and ctl.kp != ctl.params.kp0
     ctl.reset(0.0)
     p = ctl.params

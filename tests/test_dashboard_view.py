@@ -46,8 +46,9 @@ def snapshot() -> Snapshot:
             model.feed(_frame(t, CTRL_STATUS_ID, bytes([5, 0, 0]) + (120).to_bytes(2, "little")
                               + (7500).to_bytes(2, "little") + b"\x07"))
         if cycle % 20 == 0:
+            # raw: s 0.01 mm/s, KP 0.02, KI 2, KD 5e-6 per bit
             model.feed(_frame(t, CTRL_ASMPID_ID, (12).to_bytes(2, "little", signed=True)
-                              + (4650).to_bytes(2, "little") + (930).to_bytes(2, "little")
+                              + (4650).to_bytes(2, "little") + (465).to_bytes(2, "little")
                               + (11600).to_bytes(2, "little")))
         if cycle % 100 == 0:
             model.feed(_frame(t, cob_id(FunctionCode.TPDO3, 1),

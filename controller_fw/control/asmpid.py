@@ -18,10 +18,10 @@ value, so the plain law of the paper is ``AsmpidParams.paper()``:
 - ``adaptation_dead_zone_mm_s``: no adaptation while ``|s|`` is below it (noise does not pump
   K̂P, which can only grow under the plain law since s² ≥ 0);
 - ``kp_bounds/ki_bounds/kd_bounds``: projection onto the bounds; ``sigma_1_s``: σ-modification
-  leakage pulling each gain back towards its initial value. K̂D is bounded at 1.72·K̂D0
-  (0.1 for the design's 0.058) by default: on the machine model γD·s·ds/dt pumps it from
-  0.058 to ≈ 0.9 over a stroke, and the loop then rings at ≈ 166 Hz with torque peaks at
-  the motor's limit. At the bound the loop's Ms is 1.86 instead of 1.80;
+  leakage pulling each gain back towards its initial value. γD·s·ds/dt pumps K̂D up over
+  every stroke, and unbounded the loop rings at the axial mode with torque peaks at the
+  motor's limit; by default K̂D is bounded where the loop model reaches Ms 1.89, the edge of
+  the ±5 % band the laws are compared in (``tools.loop_shape.kd_bound``: 0.106, 1.32·K̂D0);
 - ``derivative_filter_hz``: first-order low-pass on ds/dt (None = raw difference);
 - ``torque_limit_permille`` with conditional-integration anti-windup (``anti_windup``).
 """
@@ -80,34 +80,36 @@ number or ±inf, low <= the initial gain <= high)."""
 class AsmpidParams:
     """ASMPID parameters: the design's starting point (DESIGN §6), at the common robustness.
 
-    The shape is the design's (λ 40 s⁻¹; K̂P0 : K̂I0 : K̂D0 : η/Φ = 93 : 3000 : 0.058 : 93.75,
-    with K̂I0 at 3000 from an earlier bench tuning instead of the design's 930) and its size
-    is set on the model: every gain of the linear loop (K̂P0, K̂I0, K̂D0, the boundary layer's
-    η/Φ and the gain bounds) times 0.6825, the factor that puts the peak sensitivity at
-    Ms = 1.80 over the cut, as the PID and the cascade (``tools.loop_analysis``,
-    docs/control.md). η stays 150 ‰ (the paper's bound on the disturbance); Φ widens from
-    1.6 to 2.34 mm/s so that η/Φ scales. On the model: 42.6 Hz crossover, 49.7° phase margin,
-    8.0 dB gain margin, Ms 1.80 (at the axial mode, 114 Hz, the cut's start), Mt 1.24. At the
-    design's own size (factor 1) Ms was 2.76.
+    The gains come from the rule the PID's and the cascade's come from (``tools.loop_shape``,
+    docs/control.md §2), on the linear loop with the adaptation frozen: the size puts the
+    peak sensitivity at Ms = 1.80 over the cut, and the shape — λ = 52.8 s⁻¹,
+    K̂I0 and K̂D0 over the proportional gain on s (K̂P0 + η/Φ = 113.5) 52.1 1/s and 0.71 ms —
+    is the one with the smallest integrated error after a 13 kN load step among those with
+    Mt ≤ 1.5. The proportional gain keeps the design's split between K̂P0 and the boundary
+    layer's η/Φ (93 : 93.75, DESIGN §6) with η at 150 ‰ (the paper's bound on the
+    disturbance), and the K̂P and K̂I bounds their ratio to the initial gains. On the model:
+    40.0 Hz crossover, 45.5° phase margin, 7.8 dB gain margin, Ms 1.80 (at 123 Hz, near the
+    axial mode), Mt 1.50. The design's own gains (λ 40, K̂P0 93, K̂I0 930, K̂D0 0.058, Φ 1.6)
+    run a loop at Ms 2.71.
 
     γ is per unit of b: b(X) = 2.003 mm/s² per ‰ from the model (``b_gain``), the rates the
     old b = 1 gave over b, so that γ·b and the adaptation are as before.
     """
 
-    lambda_1_s: float = 40.0
-    kp0: float = 63.5
-    ki0: float = 2050.0
-    kd0: float = 0.0396
+    lambda_1_s: float = 52.8
+    kp0: float = 56.5
+    ki0: float = 5910.0
+    kd0: float = 0.0806
     eta_permille: float = 150.0
-    boundary_layer_mm_s: float | None = 2.34
+    boundary_layer_mm_s: float | None = 2.63
     gamma_p: float = _GAMMA_P
     gamma_i: float = 100.0 * _GAMMA_P
     gamma_d: float = 0.01 * _GAMMA_P
     b_gain: float = B_MAIN_AXIS_MM_S2_PER_PERMILLE
     adaptation_dead_zone_mm_s: float = 0.0
-    kp_bounds: Bounds = (0.0, 680.0)
-    ki_bounds: Bounds = (0.0, 13600.0)
-    kd_bounds: Bounds = (0.0, 0.068)
+    kp_bounds: Bounds = (0.0, 605.0)
+    ki_bounds: Bounds = (0.0, 39200.0)
+    kd_bounds: Bounds = (0.0, 0.106)
     sigma_1_s: float = 0.0
     derivative_filter_hz: float | None = 200.0
     torque_limit_permille: float = 2800.0

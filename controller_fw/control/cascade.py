@@ -16,13 +16,12 @@ is saturated and e_v pushes further into the limit, ∫e_v is held.
 The feedback part is a PID on e with P = KVP·kv + KVI, D = KVP and I = KVI·kv; the cascade adds
 the feed-forwards, which is what makes it the standard of machine-tool axes.
 
-Default gains: the shape comes from the same rule as the PID's (smallest error after a 160 ‰
-load step on the DESIGN §5 loop with its delays, at Ms ≤ 1.8 and Mt ≤ 1.5): Tn = KVP/KVI =
-23 ms, position loop kv = 42 1/s. Its size is the common rule of the three laws
-(``tools.loop_analysis``, docs/control.md): the velocity loop's gain that puts the peak
-sensitivity at Ms = 1.80 over the cut, here 1.038 times the earlier 112 ‰ per mm/s: KVP 116,
-KVI 4980. On the model: 39.3 Hz crossover, 40.4° phase margin, 9.5 dB gain margin, Ms 1.80,
-Mt 1.50. Feed-forwards from the plant data: J = (J1 + m·r²/η)·(10⁻³ m/mm)/(r·0.075 N·m) =
+Default gains: the common rule of the three laws (``tools.loop_shape``, docs/control.md §2):
+the velocity loop's gain that puts the peak sensitivity at Ms = 1.80 over the cut (KVP 116,
+KVI 4940), and the shape (position loop kv = 42.7 1/s, Tn = KVP/KVI = 23.5 ms) with the
+smallest integrated error after a 13 kN load step among those with Mt ≤ 1.5. On the model:
+39.3 Hz crossover, 40.4° phase margin, 9.5 dB gain margin, Ms 1.80, Mt 1.50.
+Feed-forwards from the plant data: J = (J1 + m·r²/η)·(10⁻³ m/mm)/(r·0.075 N·m) =
 (0.0291 + 936.6·(7.958e-4)²/0.855)/(7.958e-4 · 75) ≈ 0.50 ‰ per mm/s², and the ram's weight
 m·g·r/η = 936.6·9.81·7.958e-4/0.855 N·m ≈ 114 ‰.
 """
@@ -81,10 +80,10 @@ class CascadeParams:
         anti_windup: hold ∫e_v while saturated (conditional integration).
     """
 
-    kv_1_s: float = 42.0
+    kv_1_s: float = 42.7
     velocity_feedforward_gain: float = 1.0
     kvp_permille_s_per_mm: float = 116.0
-    kvi_permille_per_mm: float = 4980.0
+    kvi_permille_per_mm: float = 4940.0
     velocity_filter_hz: float | None = None
     inertia_permille_per_mm_s2: float = 0.5
     static_load_permille: float = 114.0

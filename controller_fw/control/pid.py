@@ -14,13 +14,13 @@ rather than differencing e keeps a jump of the position setpoint from kicking th
 through KD/dt. Anti-windup is conditional integration: while the command is saturated and e
 pushes further into the limit, u_I is held. The integral is kept as u_I itself (u_I += KI·e·dt).
 
-Default gains: the shape (KP : KI : KD) comes from the discrete loop of the DESIGN §5 plant
-(ZOH, one period of transport delay, the 0.16 ms current loop): the smallest peak and
-integrated error after a 160 ‰ step of load torque (one 13 kN tooth) at Ms ≤ 1.8 and Mt ≤ 1.5.
-Its size is the common rule of the three laws (``tools.loop_analysis``, docs/control.md): the
-loop gain that puts the peak sensitivity at Ms = 1.80 over the cut, here 1.037 times the
-earlier 8500 / 430 000 / 118. On the model: 39.5 Hz crossover, 42.0° phase margin, 9.1 dB gain
-margin, Ms 1.80, Mt 1.49. The derivative filter is off: the velocity of a 10⁶-increment encoder
+Default gains: the common rule of the three laws (``tools.loop_shape``, docs/control.md §2)
+on the discrete loop of the DESIGN §5 plant over the cut (ZOH, one period of transport delay,
+the current loop, the axial mode): the loop gain that puts the peak sensitivity at Ms = 1.80,
+and the shape (KI/KP = 49.9 1/s, KD/KP = 13.5 ms) with the smallest integrated error after a
+13 kN load step (one roughing tooth, 160 ‰) among those with Mt ≤ 1.5. On the model: 39.3 Hz
+crossover, 41.6° phase margin, 9.2 dB gain margin, Ms 1.80, Mt 1.50. The derivative filter
+is off: the velocity of a 10⁶-increment encoder
 differenced at 1 kHz moves KD·ė by under 1 ‰, the resolution of 0x6071, and a filter only
 costs phase. See docs/configuration.md.
 """
@@ -69,9 +69,9 @@ class PidParams:
         anti_windup: hold u_I while saturated (conditional integration).
     """
 
-    kp_permille_per_mm: float = 8810.0
-    ki_permille_per_mm_per_s: float = 446_000.0
-    kd_permille_s_per_mm: float = 122.0
+    kp_permille_per_mm: float = 9010.0
+    ki_permille_per_mm_per_s: float = 449_000.0
+    kd_permille_s_per_mm: float = 121.0
     derivative_on: str = "error"
     derivative_filter_hz: float | None = None
     torque_limit_permille: float = 2800.0
