@@ -249,7 +249,7 @@ def kd_bound(params: AsmpidParams, plants: tuple[LoopPlant, ...] | None = None) 
 def _describe(result: ShapeScore) -> str:
     shape = ", ".join(f"{key} {value:.4g}" for key, value in result.shape.items())
     return (f"{shape}; factor {result.factor:.4f}; Ms {result.ms:.3f}, Mt {result.mt:.3f}; "
-            f"IAE {result.iae_mm_s * 1e3:.1f} µm·s, peak {result.peak_error_mm * 1e3:.2f} µm")
+            f"IAE {result.iae_mm_s * 1e3:.3f} µm·s, peak {result.peak_error_mm * 1e3:.2f} µm")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
