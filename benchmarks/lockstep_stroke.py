@@ -30,7 +30,7 @@ from typing import Any
 from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import Setpoint
 from dbc import load_contract, load_machine
-from tools.bench import BenchOptions, LockstepBench, run_bench
+from rig.lockstep import BenchOptions, LockstepBench, run_bench
 from transports.lockstep import LockstepBus
 
 SKELETON_PATH = Path(__file__).resolve().parents[2] / "shared" / "bench" / "skeleton_lockstep.py"

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from controller_fw.config import FirmwareConfig
-from tools.realtime_bench import SessionOptions, run_session
+from rig.session import SessionOptions, run_session
 
 GOAL_P99_US: Final = 100
 GOAL_MISS_RATE: Final = 0.0001

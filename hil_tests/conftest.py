@@ -21,7 +21,7 @@ from dbc import load_machine
 from hil_tests.rig import TARGETS, Rig, RigSpec, RigUnsupported
 from hil_tests.rigs import make_rig
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 NEEDS = {
     "injection": "fault injection",

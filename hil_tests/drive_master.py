@@ -29,10 +29,10 @@ from dbc.cia301 import FunctionCode, NmtCommand, NmtState, cob_id, node_of
 from drive_emulator.drive import ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from hil_tests.rig import RigSpec
-from tools.bench import BenchOptions
-from tools.host_state import session_queue_depth
-from tools.log_io import transport_lost
-from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
+from rig.host_state import session_queue_depth
+from rig.lockstep import BenchOptions
+from rig.log_io import transport_lost
+from rig.session import RealtimeSession, SessionOptions, choose_bus
 from transports.lockstep import LockstepBus, free_channel
 
 SDO_TIMEOUT_PERIODS = 500

@@ -37,8 +37,8 @@ from dbc import MachineDescription, contract_for, load_machine
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.drive import ServoDrive
 from drive_emulator.faults import Fault, FaultInjector
-from tools.bench import BenchOptions, LockstepBench
-from tools.realtime_summary import host_starved
+from rig.lockstep import BenchOptions, LockstepBench
+from rig.realtime_summary import host_starved
 from transports.frames import data_frame
 
 TARGETS = ("lockstep", "realtime", "external")

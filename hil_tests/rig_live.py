@@ -1,6 +1,6 @@
 """The two rig targets that run on the wall clock: ``realtime`` and ``external``.
 
-Both are a real-time bench session (:class:`~tools.realtime_bench.RealtimeSession`): the
+Both are a real-time bench session (:class:`~rig.session.RealtimeSession`): the
 firmware runs as its own process (``broach control``, with its scheduling and overrun
 policy) with the test's machine description and configuration, and this process listens on
 the bus and commands the firmware over it (CTRL_COMMAND). ``realtime`` starts the emulated
@@ -19,8 +19,8 @@ from typing import Any
 import can
 
 from hil_tests.rig import ListeningRig, RigSpec
-from tools.bench import BenchOptions
-from tools.realtime_bench import RealtimeSession, SessionOptions, choose_bus
+from rig.lockstep import BenchOptions
+from rig.session import RealtimeSession, SessionOptions, choose_bus
 
 
 class SessionRig(ListeningRig):

@@ -8,7 +8,7 @@ from controller_fw.config_file import load_config
 from dbc import load_machine
 from hil_tests.rig import LockstepRig, Rig, RigSpec
 from hil_tests.rig_live import ExternalRig, RealtimeRig
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 
 def make_rig(spec: RigSpec, options: BenchOptions) -> Rig:

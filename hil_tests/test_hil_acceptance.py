@@ -10,8 +10,8 @@ import pytest
 from hil_tests.measure import CycleMeter
 from hil_tests.rig import STARVED, Rig, RigSpec, bring_up_s, close_unfinished, session_faults
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions
-from tools.realtime_summary import host_starved
+from rig.lockstep import BenchOptions
+from rig.realtime_summary import host_starved
 
 CYCLES = 2
 CYCLES_S = 90.0  # the CYCLES machine cycles, 24 s each, with room

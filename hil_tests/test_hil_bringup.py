@@ -29,7 +29,7 @@ from dbc.cia301 import (
 from dbc.cia402 import PowerState, state_from_statusword
 from dbc.codec import FrameCodec
 from hil_tests.rig import STARVED, Rig, bring_up_s, close_unfinished
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 
 def _running(rig: Rig) -> bool:

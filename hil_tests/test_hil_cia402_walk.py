@@ -31,7 +31,7 @@ from dbc.cia402 import (
 )
 from hil_tests.drive_master import DriveMaster, open_master
 from hil_tests.rig import RigSpec
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 STATE_TIMEOUT_S = 2.0  # a brake's release or engage delay and a stop ramp fit in it
 HEARTBEAT_LOSS = 0x8130

@@ -10,7 +10,7 @@ from drive_emulator.faults import Fault, FaultKind
 from hil_tests.measure import CycleMeter
 from hil_tests.rig import Rig
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 pytestmark = pytest.mark.injection
 CLAMP_STEP = 2

@@ -21,7 +21,7 @@ from drive_emulator.faults import Fault, FaultKind
 from hil_tests.faults_harness import inject_and_watch, run_to_mid_cut
 from hil_tests.rig import Rig
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 pytestmark = pytest.mark.injection
 STROKE_LIMIT_MM = 1235.0 + 3.0

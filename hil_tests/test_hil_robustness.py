@@ -11,7 +11,7 @@ import pytest
 from hil_tests.measure import CycleMeter
 from hil_tests.rig import Rig
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions, PlantVariation
+from rig.lockstep import BenchOptions, PlantVariation
 
 pytestmark = pytest.mark.physics
 DRAWS = 8

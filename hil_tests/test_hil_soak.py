@@ -12,7 +12,7 @@ from controller_fw.control.asmpid import AsmpidParams
 from dbc import load_contract
 from hil_tests.rig import Rig
 from hil_tests.summary import HilSummary
-from tools.bench import BenchOptions
+from rig.lockstep import BenchOptions
 
 CYCLES = 100
 MEMORY_GROWTH_LIMIT_MB = 30.0

@@ -20,9 +20,9 @@ from controller_fw.control import (
 )
 from controller_fw.control.asmpid import AsmpidParams
 from controller_fw.errors import ConfigError
-from tools.bench import CONTROLLERS, BenchOptions, run_bench
+from rig.lockstep import CONTROLLERS, BenchOptions, run_bench
+from rig.trace import load_columns
 from tools.cli import build_parser, main
-from tools.trace import load_columns
 from tools.tuning.study import StudySettings
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from dbc import load_machine
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, cob_id
-from tools.bench import BenchOptions, BenchResult, run_bench
+from rig.lockstep import BenchOptions, BenchResult, run_bench
 
 CONTROLLER_NODE_ID = load_machine().bus.controller_node_id
 

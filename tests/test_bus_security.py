@@ -27,9 +27,8 @@ from typing import Any
 import can
 import pytest
 
-import tools.host_state as host_state
-from tools.cli import main as broach
-from tools.host_state import (
+import rig.host_state as host_state
+from rig.host_state import (
     LOCK_FILE,
     QLEN_RECORD_FILE,
     MachineLock,
@@ -38,6 +37,7 @@ from tools.host_state import (
     runtime_directory,
     session_queue_depth,
 )
+from tools.cli import main as broach
 from tools.log_io import BusOpenError
 from transports import unixcan_wire as wire
 from transports.unixcan import ENV_DIRECTORY, ENV_SHARED_GROUP, UnixCanBus, UnixCanDirectoryError
@@ -319,7 +319,7 @@ def test_a_killed_holder_frees_the_lock_and_is_named_while_it_runs(tmp_path: Pat
     path = tmp_path / LOCK_FILE
     child = subprocess.Popen(
         [sys.executable, "-c", "import sys; from pathlib import Path; "
-         "from tools.host_state import MachineLock; "
+         "from rig.host_state import MachineLock; "
          f"MachineLock(Path({str(path)!r})).acquire(0.0); print('held', flush=True); "
          "sys.stdin.read()", "holder-marker"],
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -387,7 +387,7 @@ def _killed_session(sysctl: Path, state_dir: Path) -> None:
     """A session that raised the value and was then killed with SIGKILL."""
     child = subprocess.Popen(
         [sys.executable, "-c", "import sys; from pathlib import Path; "
-         "from tools.host_state import raise_unix_dgram_qlen; "
+         "from rig.host_state import raise_unix_dgram_qlen; "
          f"c = raise_unix_dgram_qlen(256, Path({str(sysctl)!r}), Path({str(state_dir)!r})); "
          "print(c.after, flush=True); sys.stdin.read()"],
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -469,9 +469,10 @@ def test_every_session_kind_opens_its_bus_with_the_same_queue_depth(
         seen.append(qlen(sysctl))  # what a socket created now would get
         raise BusOpenError("stand-in bus: not opened")
 
-    module = {"emulate": "emulate_cmd", "control": "control_cmd", "dashboard": "dashboard",
-              "replay": "replay", "bench": "realtime_bench"}[command]
-    target = importlib.import_module(f"tools.{module}")
+    module = {"emulate": "tools.emulate_cmd", "control": "tools.control_cmd",
+              "dashboard": "tools.dashboard", "replay": "tools.replay",
+              "bench": "rig.session"}[command]
+    target = importlib.import_module(module)
     if command == "bench":  # its check that the bus opens keeps no socket: not counted
         monkeypatch.setattr("tools.bench_cmd.open_bus",
                             lambda args: SimpleNamespace(shutdown=lambda: None))

@@ -15,9 +15,9 @@ from dbc import frame_bits_nominal, frame_bits_worst_case, load_contract, load_m
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from dbc.emcy import emcy_meaning, error_register_text
 from drive_emulator.drive import ERROR_CODES
-from tools.bench import BenchOptions, LockstepBench, run_bench
+from rig.lockstep import BenchOptions, LockstepBench, run_bench
+from rig.log_io import load_log
 from tools.dashboard import ModelListener
-from tools.log_io import load_log
 
 MM_PER_INC = 5e-6
 NM_PER_PERMILLE = 0.075

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from tools.bench import BenchOptions, run_bench
-from tools.log_io import load_log
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import load_log
 
 ROWS, COLUMNS = 30, 100
 ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b\][^\x07]*\x07|\x1b[()][A-Za-z0-9]|\x1b[=>]")

@@ -17,7 +17,7 @@ from dbc import DBC_PATH, load_machine
 from dbc.cia301 import FunctionCode, SdoAbortCode, cob_id
 from dbc.dbc_file import SI_DBC_PATH, render_dbc
 from dbc.eds import eds_path
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
 
 MACHINE = load_machine()
 SDO_KINDS = ("SDO_TX", "SDO_RX")

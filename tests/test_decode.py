@@ -12,10 +12,10 @@ import numpy.typing as npt
 import pytest
 
 from dbc import DBC_PATH, load_contract, load_machine
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import load_log
 from tools.cli import main
 from tools.decode import decode_log, si_factor, wide_columns
-from tools.log_io import load_log
 
 Trace = dict[str, npt.NDArray[np.float64]]
 

@@ -12,6 +12,7 @@ import pytest
 from controller_fw.errors import FirmwareError
 from dbc.errors import ContractError
 from drive_emulator.errors import EmulatorError
+from rig.errors import RigError
 from tools.errors import ToolError
 from transports.errors import TransportError
 
@@ -19,13 +20,14 @@ ROOTS: dict[str, type[Exception]] = {
     "controller_fw": FirmwareError,
     "dbc": ContractError,
     "drive_emulator": EmulatorError,
+    "rig": RigError,
     "tools": ToolError,
     "transports": TransportError,
 }
 SIGNALS = {
-    "tools.realtime_bench.StopRequestedError",  # a signal ends a session's wait
+    "rig.session.StopRequestedError",  # a signal ends a session's wait
     "tools.tuning.tuner.BudgetExhaustedError",  # the tuner's budget is spent
-    "tools.bench._WriteFailed",  # carries a log writer's OSError to run_bench
+    "rig.lockstep._WriteFailed",  # carries a log writer's OSError to run_bench
 }
 """Exceptions that carry control flow inside a module, not errors a caller sees."""
 

@@ -22,7 +22,7 @@ from dbc.machine_file import MACHINE_PATH, with_rpdo_deadline
 from dbc.machine_file import load_machine as load_file
 from drive_emulator.faults import Fault, FaultInjector, FaultKind
 from drive_emulator.machine import drive_configs, workpiece
-from tools.bench import BenchOptions, LockstepBench
+from rig.lockstep import BenchOptions, LockstepBench
 
 MACHINE = load_machine()
 CONTRACT = contract_for(MACHINE)

@@ -29,7 +29,7 @@ from controller_fw.status import MESSAGES_KEPT, Phase, Status
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, SdoClientCommand, cob_id
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from drive_emulator.attach import EmulatedDrives
-from tools.bench import BenchOptions, LockstepBench
+from rig.lockstep import BenchOptions, LockstepBench
 from transports import unixcan_wire as wire
 from transports.clock import WallClock
 from transports.lockstep import LockstepBus

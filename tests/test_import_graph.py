@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("benchmarks", "bus_observer", "controller_fw", "dbc", "drive_emulator", "hil_tests",
-            "tools", "transports")
+            "rig", "tools", "transports")
 
 
 def _module_name(path: Path) -> str:
@@ -132,3 +132,24 @@ def test_the_firmware_never_imports_the_emulator() -> None:
                       if module.startswith("controller_fw") for target in targets
                       if target.split(".")[0] in ("drive_emulator", "tools", "hil_tests"))
     assert crossing == []
+
+
+def _crossing(importers: tuple[str, ...], forbidden: tuple[str, ...]) -> list[tuple[str, str]]:
+    """The edges from a module of the packages ``importers`` into the packages ``forbidden``."""
+    return sorted((module, target) for module, targets in GRAPH.items()
+                  if module.split(".")[0] in importers for target in targets
+                  if target.split(".")[0] in forbidden)
+
+
+def test_the_rig_stands_below_the_command_line() -> None:
+    """``rig`` builds and runs the machine; the command line is above it, never below."""
+    assert _crossing(("rig",), ("tools", "hil_tests", "benchmarks")) == []
+
+
+def test_the_hil_suite_and_the_benchmarks_get_their_machine_from_the_rig() -> None:
+    assert _crossing(("hil_tests", "benchmarks"), ("tools",)) == []
+
+
+def test_the_packages_below_the_rig_never_import_it() -> None:
+    below = ("bus_observer", "controller_fw", "dbc", "drive_emulator", "transports")
+    assert _crossing(below, ("rig", "tools", "hil_tests", "benchmarks")) == []

@@ -15,9 +15,10 @@ import can
 import pytest
 from can.io.asc import ASCReader
 
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import wall_start_time
 from tools.cli import main
-from tools.log_io import start_time_arg, wall_start_time
+from tools.log_io import start_time_arg
 
 FIXED = "2026-03-02T08:15:30.250Z"
 FIXED_START = datetime(2026, 3, 2, 8, 15, 30, 250_000, tzinfo=UTC)

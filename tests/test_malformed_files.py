@@ -17,10 +17,10 @@ import can
 import numpy as np
 import pytest
 
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import LogError, load_log
 from tools import dashboard
-from tools.bench import BenchOptions, run_bench
 from tools.cli import main
-from tools.log_io import LogError, load_log
 
 NO_BUS = ["-i", "socketcan", "-c", "nosuch0"]
 

@@ -17,8 +17,7 @@ from typing import Any
 import can
 import pytest
 
-from tools.cli import main
-from tools.log_io import (
+from rig.log_io import (
     OutputError,
     check_output_file,
     dated_writer,
@@ -26,7 +25,8 @@ from tools.log_io import (
     prepare_run_dir,
     write_json_atomic,
 )
-from tools.trace import load_columns
+from rig.trace import load_columns
+from tools.cli import main
 
 STROKE = ["--stroke-only", "--stroke-mm", "80", "--duration", "0.5"]
 NO_BUS = ["-i", "socketcan", "-c", "nosuch0"]
@@ -92,7 +92,7 @@ def test_a_read_only_folder_is_refused_before_the_run(
     def read_only(*args: Any, dir: str | None = None, **kwargs: Any) -> tuple[int, str]:
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), dir)
 
-    monkeypatch.setattr("tools.log_io.tempfile.mkstemp", read_only)
+    monkeypatch.setattr("rig.log_io.tempfile.mkstemp", read_only)
     run = tmp_path / "ro"
     assert _exit_code(["bench", *STROKE, "--out", str(run)]) == 2
     err = capsys.readouterr().err
@@ -151,7 +151,7 @@ class _FullDisk(can.Listener):
 def test_a_full_disk_stops_the_run_with_logs_and_summary_saying_why(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setattr("tools.bench.dated_writer",
+    monkeypatch.setattr("rig.lockstep.dated_writer",
                         lambda path, start: _FullDisk(dated_writer(path, start)))
     run = tmp_path / "full"
     code = _exit_code(["bench", *STROKE, "--out", str(run)])
@@ -175,13 +175,13 @@ def test_a_full_disk_stops_the_run_with_logs_and_summary_saying_why(
 def test_a_summary_that_cannot_be_written_is_named_too(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setattr("tools.bench.dated_writer",
+    monkeypatch.setattr("rig.lockstep.dated_writer",
                         lambda path, start: _FullDisk(dated_writer(path, start)))
 
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr("tools.log_io.os.fsync", full)
+    monkeypatch.setattr("rig.log_io.os.fsync", full)
     run = tmp_path / "full"
     assert _exit_code(["bench", *STROKE, "--out", str(run)]) == 2
     err = capsys.readouterr().err
@@ -200,7 +200,7 @@ def test_a_json_summary_is_whole_or_the_previous_one(
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr("tools.log_io.os.fsync", full)
+    monkeypatch.setattr("rig.log_io.os.fsync", full)
     with pytest.raises(OutputError, match=f"cannot write {path}: No space left on device"):
         write_json_atomic(path, {"services": 2})
     assert json.loads(path.read_text()) == {"services": 1}  # never 0 bytes
@@ -241,7 +241,7 @@ def _session(out_dir: Path, recorder_error: BaseException | None) -> Any:
     ``recorder_error``."""
     from types import SimpleNamespace
 
-    from tools.realtime_bench import RealtimeSession, SessionOptions
+    from rig.session import RealtimeSession, SessionOptions
 
     session = RealtimeSession(SessionOptions(out_dir=out_dir, interface="virtual",
                                              channel="output-safety"))
@@ -264,12 +264,12 @@ def test_a_realtime_log_stopped_by_a_full_disk_is_a_fault_in_the_summary(
 
 def test_a_realtime_summary_that_cannot_be_written_is_named(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from tools.realtime_bench import SessionError
+    from rig.session import SessionError
 
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr("tools.log_io.os.fsync", full)
+    monkeypatch.setattr("rig.log_io.os.fsync", full)
     session = _session(tmp_path, None)
     with pytest.raises(SessionError, match=f"cannot write {tmp_path / 'summary.json'}: No space"):
         session.stop()
@@ -281,7 +281,7 @@ def test_a_realtime_session_clears_the_earlier_run_it_may_overwrite(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """With ``--force`` an earlier run's files (another log format, its report, the
     children's output) are gone before the new session writes: none passes for the new one."""
-    from tools.realtime_bench import RealtimeSession, SessionError, SessionOptions
+    from rig.session import RealtimeSession, SessionError, SessionOptions
 
     earlier = ["can.blf", "summary.json", "prototype-report.md", "firmware.out",
                "emulator.json"]
@@ -291,7 +291,7 @@ def test_a_realtime_session_clears_the_earlier_run_it_may_overwrite(
     def no_bus(**kwargs: Any) -> can.BusABC:
         raise can.CanInitializationError("no bus in this test")
 
-    monkeypatch.setattr("tools.realtime_bench.can.Bus", no_bus)
+    monkeypatch.setattr("rig.session.can.Bus", no_bus)
     session = RealtimeSession(SessionOptions(out_dir=tmp_path, interface="virtual",
                                              channel="output-safety", lock_timeout_s=None))
     with pytest.raises(SessionError, match="cannot open virtual:output-safety"):
@@ -305,7 +305,8 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
         failure: str) -> None:
     """An output error ends ``broach bench --realtime`` with exit 2, as in lockstep."""
-    import tools.realtime_bench as realtime_bench
+    import rig.session as realtime_bench
+    import tools.realtime_cmd as realtime_cmd
 
     def session(options: Any) -> dict[str, Any]:
         if failure == "summary":
@@ -315,8 +316,8 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
         return {"faults": ["output error: ..."], "stopped_by": "output error",
                 "output_error": f"the recording of {options.out_dir / 'can.log'} stopped"}
 
-    monkeypatch.setattr(realtime_bench, "run_session", session)
-    monkeypatch.setattr(realtime_bench, "print_summary", lambda *args: None)
+    monkeypatch.setattr(realtime_cmd, "run_session", session)
+    monkeypatch.setattr(realtime_cmd, "print_summary", lambda *args: None)
     run = tmp_path / "run"
     code = main(["bench", "--realtime", "--interface", "virtual", "--channel", "rt-output",
                  "--out", str(run)])
@@ -329,7 +330,7 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
 def test_a_full_disk_stops_the_recording_but_not_the_listeners(tmp_path: Path) -> None:
     """The session's recorder: its log stops at the first failed write (named in ``error``);
     its listeners (a HIL rig's bus model) still get every frame, in order."""
-    from tools.realtime_log import BusRecorder
+    from rig.realtime_log import BusRecorder
 
     channel = f"recorder-{os.getpid()}"
     sender = can.Bus(interface="virtual", channel=channel)

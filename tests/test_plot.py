@@ -10,7 +10,7 @@ import numpy.typing as npt
 import pytest
 from matplotlib.figure import Figure
 
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
 from tools.cli import main
 from tools.plot import build_figures, load_trace, plot_run
 

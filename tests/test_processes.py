@@ -32,9 +32,9 @@ from dbc.cia301 import SYNC_COB_ID, FunctionCode, cob_id
 from dbc.cia402 import CMD_QUICK_STOP, SW_FAULT, PowerState, state_from_statusword
 from dbc.machine_file import with_stroke
 from drive_emulator.emcy import EMCY_HEARTBEAT, EMCY_SYNC_LOST
-from tools.procs import group_members, vcan0_present
-from tools.realtime_bench import RealtimeSession, SessionOptions, run_session
-from tools.realtime_summary import STARVED_STALL_MS, host_starved
+from rig.procs import group_members, vcan0_present
+from rig.realtime_summary import STARVED_STALL_MS, host_starved
+from rig.session import RealtimeSession, SessionOptions, run_session
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(900)]  # room to queue behind others
 
@@ -44,7 +44,7 @@ STANDSTILL_M_S = 0.0005
 RINGING_M_S = 0.005
 SESSION_TIMEOUT_S = 120.0
 START_TIMEOUT_S = 60.0
-LOCK_TIMEOUT_S = 600.0  # real-time sessions take turns (tools.host_state.MachineLock)
+LOCK_TIMEOUT_S = 600.0  # real-time sessions take turns (rig.host_state.MachineLock)
 COMMUNICATION_LOSS = (EMCY_SYNC_LOST, EMCY_HEARTBEAT)
 ATTEMPTS = 3
 MAX_MISSED_RATE = 0.01

@@ -10,10 +10,10 @@ import pytest
 from rich.console import Console
 
 import tools.progress
-from tools.bench import BenchOptions, run_bench
+from rig.cycle_ends import CHECK_EVERY_CYCLES
+from rig.lockstep import BenchOptions, run_bench
 from tools.cli import build_parser
 from tools.progress import (
-    CHECK_EVERY_CYCLES,
     BenchProgress,
     ProgressState,
     bench_progress,

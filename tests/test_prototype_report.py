@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from dbc import load_machine
-from tools.bench import BenchOptions, LockstepBench, run_bench
+from rig.lockstep import BenchOptions, LockstepBench, run_bench
+from rig.trace import Trace
 from tools.cli import main
 from tools.ram_stress import paper_ram_section
-from tools.trace import Trace
 from tools.tuning.report import (
     NO_LIFT,
     Array,

@@ -22,10 +22,11 @@ from controller_fw.timing import TimingStats
 from dbc import load_contract
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from drive_emulator.attach import EmulatorConfig, default_drives
-from tools import realtime_bench
+from rig import session as realtime_bench
+from rig.procs import ProcessGroup
+from rig.realtime_summary import host_stalls, host_starved
+from tools import realtime_cmd
 from tools.cli import build_parser, main
-from tools.procs import ProcessGroup
-from tools.realtime_summary import host_stalls, host_starved
 from transports.clock import Histogram, WallClock
 
 PERIOD_NS = 1_000_000
@@ -318,7 +319,7 @@ from drive_emulator import loop_kernel
 from drive_emulator.attach import default_drives
 from drive_emulator.drive import compile_drive_kernels
 from drive_emulator.plant import kernel
-from tools.bench import BenchOptions, LockstepBench
+from rig.lockstep import BenchOptions, LockstepBench
 
 def signatures():
     return sorted(str(s) for f in (loop_kernel.loops_kernel, kernel.advance_kernel)
@@ -466,7 +467,7 @@ def test_bench_realtime_runs_the_controller_it_is_given(
         seen.append(options)
         raise realtime_bench.SessionError("captured")
 
-    monkeypatch.setattr(realtime_bench, "run_session", capture)
+    monkeypatch.setattr(realtime_cmd, "run_session", capture)
     monkeypatch.setattr("tools.bench_cmd.open_bus", lambda args: can.Bus(interface="virtual"))
     code = _exit_code(["bench", "--realtime", "--controller", "pid", "--out",
                        str(tmp_path / "run"), "--interface", "virtual", "--channel", "x"])

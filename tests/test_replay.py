@@ -13,9 +13,9 @@ import can
 import numpy as np
 import pytest
 
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import load_log
 from tools.cli import main
-from tools.log_io import load_log
 from tools.replay import replay
 
 RECEIVE_TIMEOUT_S = 30.0

@@ -9,8 +9,8 @@ from typing import Any
 import can
 import pytest
 
-from tools.bench import BenchOptions, run_bench
-from tools.log_io import plain_copy
+from rig.lockstep import BenchOptions, run_bench
+from rig.log_io import plain_copy
 
 FORMATS = (".log", ".blf")
 TIMESTAMP_TOLERANCE_S = 1e-6  # candump keeps µs

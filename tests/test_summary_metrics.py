@@ -10,13 +10,8 @@ import pytest
 from dbc import load_machine
 from dbc.machine import STEP_IDLE, STEP_PAUSED
 from dbc.machine_file import variant
-from tools.summary import (
-    SETTLING_BAND_MM,
-    stroke_end_metrics,
-    stroke_summary,
-    window_means,
-)
-from tools.trace import Trace
+from rig.summary import SETTLING_BAND_MM, stroke_end_metrics, stroke_summary, window_means
+from rig.trace import Trace
 
 PERIOD_S = 1e-3
 MACHINE = variant(load_machine(), stroke_only=True)

@@ -18,7 +18,7 @@ from controller_fw.status import Phase
 from controller_fw.supervision import Supervisor
 from dbc import load_contract, load_machine
 from dbc.cia402 import PowerState
-from tools.bench import BenchOptions, LockstepBench
+from rig.lockstep import BenchOptions, LockstepBench
 
 CUT_STEP = "cut"
 STANDSTILL_MM_S = 0.5

@@ -19,8 +19,8 @@ from controller_fw.telemetry import (
 )
 from dbc.cia402 import SW_WARNING
 from dbc.machine import STEP_HOMING, STEP_IDLE
-from tools.bench import BenchOptions, LockstepBench
-from tools.trace import Trace
+from rig.lockstep import BenchOptions, LockstepBench
+from rig.trace import Trace
 
 
 @dataclass

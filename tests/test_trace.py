@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tools.trace as trace_module
+import rig.trace as trace_module
 from controller_fw.firmware import Firmware
 from dbc import load_machine
-from tools.trace import FLUSH_ROWS, Trace
+from rig.trace import FLUSH_ROWS, Trace
 from transports.lockstep import LockstepBus
 
 CAPACITY = 2 * FLUSH_ROWS + 37

@@ -11,7 +11,7 @@ import pytest
 
 from controller_fw.config_file import load_config
 from controller_fw.control import AsmpidParams, CascadeParams, PidParams
-from tools.bench import BenchOptions, run_bench
+from rig.lockstep import BenchOptions, run_bench
 from tools.tuning.cache import EvaluationCache, task_key
 from tools.tuning.engines import SerialEngine
 from tools.tuning.objective import RunMetrics, RunTask, Weights, run_cost, set_cost

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import math
 import signal
-import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -160,37 +159,6 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-class StopRequest:
-    """Set by SIGINT or SIGTERM inside :func:`interrupts_at_cycle_ends`."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-
-@contextmanager
-def interrupts_at_cycle_ends() -> Iterator[StopRequest]:
-    """Within the block Ctrl-C and SIGTERM only ask the loop to stop at its next cycle end.
-
-    A loop that writes several logs per frame would otherwise be interrupted between two of
-    its writers; it checks :attr:`StopRequest.requested` once per cycle instead. Outside the
-    main thread (where Python delivers no signals) the block changes nothing.
-    """
-    stop = StopRequest()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-
-    def request(signum: int, frame: FrameType | None) -> None:
-        stop.requested = True
-
-    previous = {sig: signal.signal(sig, request) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 STROKE_MAX_MM = 5000.0

@@ -14,6 +14,9 @@ from rich.table import Table
 
 from controller_fw.errors import FirmwareError
 from dbc import load_machine
+from rig.lockstep import CONTROLLERS, BenchOptions, run_bench
+from rig.log_io import OutputError, prepare_run_dir, wall_start_time
+from rig.session import choose_bus
 from tools.args import (
     LOG_FORMATS,
     CommandError,
@@ -26,18 +29,9 @@ from tools.args import (
     seed,
     sigterm_as_interrupt,
 )
-from tools.bench import CONTROLLERS, BenchOptions, run_bench
-from tools.log_io import (
-    BusOpenError,
-    OutputError,
-    open_bus,
-    out_dir_arg,
-    prepare_run_dir,
-    start_time_arg,
-    wall_start_time,
-)
+from tools.log_io import BusOpenError, open_bus, out_dir_arg, start_time_arg
 from tools.progress import bench_progress
-from tools.realtime_bench import add_realtime_arguments, choose_bus, run_from_args
+from tools.realtime_cmd import add_realtime_arguments, run_from_args
 
 LOCKSTEP_ONLY = {"--plot": "plot", "--start-time": "start_time"}
 """Options of a lockstep run that a real-time session cannot honour (option: attribute)."""

@@ -2,7 +2,8 @@
 
 Each module has ``register(subparsers)``, which adds its parser and sets ``handler`` to a
 function ``(args, console) -> exit code``. A handler returns its code or raises
-:class:`~tools.args.CommandError` / :class:`~tools.args.UsageError` (exit 2, named) or
+:class:`~tools.args.CommandError` / :class:`~tools.args.UsageError` (exit 2, named), lets
+a :class:`~rig.errors.RigError` through (exit 2, named, as a CommandError) or raises
 KeyboardInterrupt (exit 130); :mod:`tools.args` lists the codes.
 
 Standard output that is not a terminal (a log, a pipe, CI) gets a console wide enough that
@@ -21,6 +22,7 @@ from typing import Final
 
 from rich.console import Console
 
+from rig.errors import RigError
 from tools.args import (
     EXIT_INTERRUPTED,
     EXIT_USAGE,
@@ -96,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         command_parser.print_usage(sys.stderr)
         print(f"{command_parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except CommandError as exc:
+    except (CommandError, RigError) as exc:  # a run's output stopped, a file unreadable
         print(f"{command_parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -28,8 +28,8 @@ from controller_fw.control import (
 )
 from drive_emulator.machine import drive_configs
 from drive_emulator.plant import AxisParams
+from rig.lockstep import CONTROLLERS, BenchOptions, run_bench
 from tools.args import UsageError
-from tools.bench import CONTROLLERS, BenchOptions, run_bench
 from tools.bench_cmd import add_run_options, options_from_args
 from tools.loop_analysis import (
     MS_TARGET,

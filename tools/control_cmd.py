@@ -25,6 +25,9 @@ from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunn
 from controller_fw.status import Phase
 from dbc import MachineDescription
 from dbc.machine_file import with_rpdo_deadline
+from rig.host_state import session_queue_depth
+from rig.log_io import OutputError, check_output_file, write_json_atomic
+from rig.procs import die_with_parent
 from tools.args import (
     EXIT_INTERRUPTED,
     CommandError,
@@ -41,18 +44,7 @@ from tools.args import (
     tpdo_wait_us,
 )
 from tools.emulate_cmd import add_realtime_options, bus_stats
-from tools.host_state import session_queue_depth
-from tools.log_io import (
-    BusOpenError,
-    OutputError,
-    add_bus_options,
-    bus_config,
-    check_output_file,
-    describe_bus,
-    open_bus,
-    write_json_atomic,
-)
-from tools.procs import die_with_parent
+from tools.log_io import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
 
 DEFAULT_PRIORITY: Final = 80
 

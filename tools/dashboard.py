@@ -30,20 +30,17 @@ from rich.live import Live
 from bus_observer.model import BusModel
 from bus_observer.views import Snapshot
 from dbc import ContractError, load_contract
+from rig.host_state import session_queue_depth
+from rig.log_io import LogError, check_log_path, read_log, transport_lost
 from tools.args import positive_float
 from tools.dashboard_view import render
-from tools.host_state import session_queue_depth
 from tools.log_io import (
     BusOpenError,
-    LogError,
     add_bus_options,
     bitrate_bit_s,
     bus_config,
-    check_log_path,
     describe_bus,
     open_bus,
-    read_log,
-    transport_lost,
 )
 from transports.clock import LISTENER_PRIORITY, enter_realtime
 

@@ -37,9 +37,10 @@ from rich.console import Console
 
 from dbc import CodecError, Contract, ContractError, Number, contract_for, load_contract
 from dbc.objects import OBJECTS
+from rig.errors import RigError
+from rig.log_io import read_log
 from tools.args import add_machine_options
 from tools.errors import ToolError
-from tools.log_io import read_log
 
 _CONTROLLER_SI: Final[dict[tuple[str, str], tuple[float, str]]] = {
     ("CTRL_STATUS", "TrackingError"): (1e-3, "m"),
@@ -278,7 +279,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         else:
             with args.output.open("w", newline="") as out:
                 count = write_csv(frames, out, contract, args.format, args.si)
-    except (ToolError, ContractError) as exc:
+    except (ToolError, RigError, ContractError) as exc:
         print(f"broach decode: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of standard output (head, less) has had enough

@@ -28,6 +28,9 @@ from dbc import DescriptionError
 from drive_emulator.attach import EmulatorConfig, attach, default_drives
 from drive_emulator.errors import FaultConfigError
 from drive_emulator.fault_plan import FaultPlan
+from rig.host_state import session_queue_depth
+from rig.log_io import OutputError, check_output_file, write_json_atomic
+from rig.procs import die_with_parent
 from tools.args import (
     CommandError,
     UsageError,
@@ -37,18 +40,7 @@ from tools.args import (
     seed,
     sync_loss_factor,
 )
-from tools.host_state import session_queue_depth
-from tools.log_io import (
-    BusOpenError,
-    OutputError,
-    add_bus_options,
-    bus_config,
-    check_output_file,
-    describe_bus,
-    open_bus,
-    write_json_atomic,
-)
-from tools.procs import die_with_parent
+from tools.log_io import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
 from transports.clock import RealtimeGrant
 
 STOP_SIGNALS: Final = {signal.SIGINT, signal.SIGTERM}

@@ -7,26 +7,21 @@ library::
 
     ToolError
      ├── CommandError               the command cannot run as asked; exit 2 (tools.args)
-     │    ├── UsageError            an option value refused, after the usage line (tools.args)
-     │    └── OutputStopped         a run's output failed; what was written stays (tools.bench)
-     ├── LogError                   a CAN log cannot be read (tools.log_io)
+     │    └── UsageError            an option value refused, after the usage line (tools.args)
      ├── BusOpenError               the bus the options describe cannot be opened (tools.log_io)
-     ├── OutputError                a run folder cannot be written (tools.log_io)
      ├── PlotError                  figures cannot be drawn or written (tools.plot)
-     ├── SummaryError, ValueError   a summary.json that is not one (tools.summary)
-     ├── TraceError, ValueError     a trace.npz that is not one (tools.trace)
-     ├── RuntimeDirError, RuntimeError   the per-user runtime directory is unsafe (tools.host_state)
-     ├── SessionError, RuntimeError      a real-time session failed (tools.realtime_bench)
-     │    └── SessionOutputError    its run folder could not be written
      ├── EngineError, RuntimeError  an evaluation engine failed (tools.tuning.engines)
      ├── TuningError, ValueError    tuning settings refused (tools.tuning.tuner)
      ├── SpaceError, ValueError     a parameter space refused (tools.tuning.space)
      ├── CacheError, ValueError     an evaluation cache unreadable (tools.tuning.cache)
      └── ResumeError, ValueError    a run folder that cannot be resumed (tools.tuning.session)
 
-Not errors, and so outside the tree: ``StopRequestedError`` (a signal ends a session's wait),
-``BudgetExhaustedError`` (the tuner's budget is spent) and ``_WriteFailed`` (tools.bench: a log
-writer's OSError carried to the end of the run), which carry control flow.
+Not an error, and so outside the tree: ``BudgetExhaustedError`` (the tuner's budget is spent),
+which carries control flow.
+
+What the tools stand on raises its own: a run, a session, its logs, trace and summary raise
+``rig.errors.RigError`` (its tree is drawn in ``rig/errors.py``); ``broach`` reports one that
+reaches it as a :class:`~tools.args.CommandError` (exit 2, named).
 """
 
 from __future__ import annotations

@@ -33,9 +33,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.console import Console
 
+from rig.summary import SummaryError, load_summary
+from rig.trace import AXIS_COLUMNS, TraceError, load_columns
 from tools.errors import ToolError
-from tools.summary import SummaryError, load_summary
-from tools.trace import AXIS_COLUMNS, TraceError, load_columns
 
 Array = npt.NDArray[np.float64]
 Columns = Mapping[str, Array]

@@ -1,6 +1,7 @@
 """A progress line for long lockstep runs in a terminal: where the machine is and how fast.
 
-The bench loop calls :meth:`BenchProgress.on_cycles` every :data:`CHECK_EVERY_CYCLES` control
+The bench loop calls :meth:`BenchProgress.on_cycles` every
+:data:`rig.cycle_ends.CHECK_EVERY_CYCLES` control
 periods (a mask on the cycle counter it keeps anyway). The call reads the wall clock and
 returns at once until :data:`SHOW_AFTER_S` has passed, then redraws the line at most
 :data:`UPDATES_PER_S` times per second; it reads the firmware's state and never touches the
@@ -23,8 +24,6 @@ from rich.text import Text
 from controller_fw.firmware import Firmware
 from controller_fw.status import Phase
 
-CHECK_EVERY_CYCLES = 256
-"""How often the loop calls the progress (a power of two: the loop tests a mask)."""
 SHOW_AFTER_S = 2.0
 """Wall time before the line appears: a short run prints nothing extra."""
 UPDATES_PER_S = 4.0
@@ -67,7 +66,7 @@ def progress_text(state: ProgressState) -> str:
 
 
 class RunningBench(Protocol):
-    """What the progress reads of a lockstep bench (``tools.bench.LockstepBench``)."""
+    """What the progress reads of a lockstep bench (``rig.lockstep.LockstepBench``)."""
 
     @property
     def firmware(self) -> Firmware: ...
@@ -108,7 +107,7 @@ class BenchProgress:
         self.updates = 0
 
     def on_cycles(self, bench: RunningBench) -> None:
-        """Called by the loop every :data:`CHECK_EVERY_CYCLES` cycles; redraws when due."""
+        """Called by the loop every ``CHECK_EVERY_CYCLES`` cycles; redraws when due."""
         now_s = self.clock_s()
         if now_s < self.next_update_s:
             return

@@ -32,18 +32,16 @@ import can
 from rich.console import Console
 
 from dbc import frame_bits_nominal
-from tools.host_state import session_queue_depth
+from rig.host_state import session_queue_depth
+from rig.log_io import LogError, load_log, plain_copy
 from tools.log_io import (
     DEFAULT_BITRATE_BIT_S,
     BusOpenError,
-    LogError,
     add_bus_options,
     bitrate_bit_s,
     bus_config,
     describe_bus,
-    load_log,
     open_bus,
-    plain_copy,
 )
 
 SKIP_GAPS_ABOVE_S = 3600.0  # MessageSync's cap on a recorded silence

@@ -9,10 +9,10 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from rig.summary import SummaryError, load_summary
+from rig.trace import TraceError, load_columns
 from tools.args import CommandError, UsageError, positive_float
 from tools.ram_stress import PULL_OFFSET_M, WALL_M, RamSection, paper_ram_section
-from tools.summary import SummaryError, load_summary
-from tools.trace import TraceError, load_columns
 from tools.tuning.report import (
     RAM_YIELD_MPA,
     SAFETY_FACTOR,

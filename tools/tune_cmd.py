@@ -11,6 +11,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from rig.lockstep import CONTROLLERS
 from tools.args import (
     EXIT_INTERRUPTED,
     STROKE_MAX_MM,
@@ -20,7 +21,6 @@ from tools.args import (
     seed,
     sigterm_as_interrupt,
 )
-from tools.bench import CONTROLLERS
 from tools.tuning.engines import ENGINE_NAMES, Engine, EngineError, make_engine
 from tools.tuning.scenarios import tuning_scenarios
 from tools.tuning.session import ResumeError, SweepFiles, tune_in_folder

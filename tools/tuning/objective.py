@@ -29,7 +29,7 @@ import numpy as np
 from controller_fw.control import ControllerConfig, ControllerParams
 from controller_fw.errors import ConfigError
 from drive_emulator.plant.checks import PlantError
-from tools.bench import BenchOptions, BenchResult, run_bench
+from rig.lockstep import BenchOptions, BenchResult, run_bench
 from tools.tuning.scenarios import Scenario
 
 

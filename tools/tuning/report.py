@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tools.bench import BenchResult
+from rig.lockstep import BenchResult
+from rig.trace import load_columns
 from tools.ram_stress import PAPER_STRESS_MPA, RamSection, compare, describe, paper_ram_section
-from tools.trace import load_columns
 
 Array = npt.NDArray[np.float64]
 

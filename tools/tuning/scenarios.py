@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tools.bench import BenchOptions, PlantVariation
+from rig.lockstep import BenchOptions, PlantVariation
 
 FULL_STROKE_MM = 1235.0
 TUNING_STREAM = 0

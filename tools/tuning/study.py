@@ -41,7 +41,7 @@ from controller_fw.control import (
     ControllerParams,
     default_params,
 )
-from tools.bench import BenchResult
+from rig.lockstep import BenchResult
 from tools.tuning.cache import EvaluationCache, task_key
 from tools.tuning.engines import Engine
 from tools.tuning.objective import (

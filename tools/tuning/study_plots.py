@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from tools.bench import BenchResult
+from rig.lockstep import BenchResult
 from tools.tuning.objective import RunMetrics
 from tools.tuning.scenarios import Scenario
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from dbc import AxisSpec, MachineDescription, contract_for
 from dbc.codec import FrameCodec
-from tools.log_io import read_log
+from rig.log_io import read_log
 from transports.clock import LISTENER_PRIORITY, enter_realtime
 
 Predicate = Callable[[can.Message], bool]

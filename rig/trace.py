@@ -28,7 +28,7 @@ import numpy.typing as npt
 from controller_fw.firmware import Firmware
 from dbc.machine import MachineDescription
 from drive_emulator.drive import ServoDrive
-from tools.errors import ToolError
+from rig.errors import RigError
 
 Array = npt.NDArray[np.float64]
 
@@ -190,7 +190,7 @@ class Trace:
             cutting_axis_index=np.array(-1 if self._cutting is None else self._cutting))
 
 
-class TraceError(ToolError, ValueError):
+class TraceError(RigError, ValueError):
     """A ``trace.npz`` that cannot be read as a bench trace; the message names the file."""
 
 

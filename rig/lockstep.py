@@ -29,11 +29,11 @@ from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from drive_emulator.plant import PlantVariation
-from tools.args import CommandError, StopRequest, interrupts_at_cycle_ends, metres
-from tools.log_io import OutputError, dated_writer, write_json_atomic
-from tools.progress import CHECK_EVERY_CYCLES
-from tools.summary import stroke_end_metrics, stroke_summary
-from tools.trace import Trace
+from rig.cycle_ends import CHECK_EVERY_CYCLES, StopRequest, interrupts_at_cycle_ends
+from rig.errors import RigError
+from rig.log_io import OutputError, dated_writer, write_json_atomic
+from rig.summary import stroke_end_metrics, stroke_summary
+from rig.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
 
 COMPUTE_OFFSET_NS = 600_000
@@ -103,8 +103,9 @@ class BenchOptions:
         """The machine these options run: the stroke and speeds given, and the cutting axis
         alone unless ``machine_cycle``."""
         return variant(self.machine, stroke_only=not self.machine_cycle,
-                       stroke_m=metres(self.stroke_mm), cut_speed_m_s=metres(self.cut_speed_mm_s),
-                       return_speed_m_s=metres(self.return_speed_mm_s))
+                       stroke_m=_metres(self.stroke_mm),
+                       cut_speed_m_s=_metres(self.cut_speed_mm_s),
+                       return_speed_m_s=_metres(self.return_speed_mm_s))
 
     def firmware_config(self) -> FirmwareConfig:
         """The firmware configuration with the cycles and controller given."""
@@ -231,9 +232,9 @@ class LockstepBench:
         return time.perf_counter() - started
 
 
-class OutputStopped(CommandError):  # noqa: N818 - it says why the run stopped
+class OutputStopped(RigError):  # noqa: N818 - it says why the run stopped
     """A run stopped because one of its files could not be written (a full disk, a read-only
-    folder): a command exits 2 naming the file. What ran is in the run folder as far as it
+    folder): ``broach`` exits 2 naming the file. What ran is in the run folder as far as it
     could be written; ``summary`` is the run's summary (with ``"stopped_by"`` and
     ``"output_error"``) and ``message`` names the file and what became of the others."""
 
@@ -271,7 +272,7 @@ class _Log:
 
 def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchResult:
     """Run the bench; write its folder when ``options.out_dir`` is set; ``progress`` (e.g.
-    :meth:`tools.progress.BenchProgress.on_cycles`) is called as the loop goes.
+    the command line's progress line) is called as the loop goes.
 
     Interrupted (Ctrl-C or SIGTERM, taken at the end of a cycle), the logs are closed
     complete, the summary and trace of what ran are written with ``"interrupted": true``,
@@ -401,6 +402,10 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
         "faults": faults,
     })
     return summary
+
+
+def _metres(value_mm: float | None) -> float | None:
+    return None if value_mm is None else value_mm / 1e3
 
 
 def _energy_kj(trace: Trace) -> float:

@@ -1,4 +1,4 @@
-"""The figures of a real-time bench session: summary.json and the table ``broach`` prints.
+"""The figures of a real-time bench session: its summary.json, and whether the host starved it.
 
 The summary joins what each part wrote: the firmware's figures and the loop's timing
 (``firmware.json``), the drives' states and EMCYs (``emulator.json``), the speeds measured
@@ -16,15 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from rich.console import Console
-from rich.table import Table
-
 from dbc import MachineDescription, contract_for
 from dbc.cia301 import SYNC_COB_ID
 from dbc.emcy import emcy_meaning
-from tools.log_io import LogError, read_log
-from tools.procs import vcan0_present
-from tools.realtime_log import axis_moves_from_log
+from rig.log_io import LogError, read_log
+from rig.procs import vcan0_present
+from rig.realtime_log import axis_moves_from_log
 
 TIMING_KEYS: Final = (
     "cycles", "deadlines", "overruns", "missed_deadline_rate", "missed_tpdo_cycles",
@@ -178,7 +175,7 @@ def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str
 def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
     nan = float("nan")
     # the log has the drives' encoder positions only: the ripple is the encoder's (lockstep
-    # runs give the true ram's and the 20 ms averaged one too, tools.summary)
+    # runs give the true ram's and the 20 ms averaged one too, rig.summary)
     figures: dict[str, Any] = {"cut_speed_mean_mm_s": nan, "cut_speed_ripple_encoder_pct": nan,
                                "return_speed_mean_mm_s": nan, "main_moves": {}}
     axis = machine.cutting_axis
@@ -196,51 +193,6 @@ def _speeds(log_path: Path, machine: MachineDescription) -> dict[str, Any]:
         figures["return_speed_mean_mm_s"] = moves["down"].plateau_speed_mm_s
     figures["main_moves"] = {name: move.as_dict() for name, move in moves.items()}
     return figures
-
-
-def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> None:
-    """The session's table."""
-    table = Table(title=f"Real-time bench on {summary['interface']}:{summary['channel']}")
-    table.add_column("figure")
-    table.add_column("value", justify="right")
-    timing = summary.get("timing") or {}
-    system = summary["system"]
-    rows = [
-        ("machine cycles completed", f"{summary['machine_cycles_completed']} of "
-                                     f"{summary['cycles_requested'] or 'endless'}"),
-        ("firmware phase / ended by", f"{summary['phase']} / {summary['stopped_by']}"),
-        ("cut speed (log, plateau)", f"{summary['cut_speed_mean_mm_s']:.2f} mm/s"),
-        ("return speed (log, plateau)", f"{summary['return_speed_mean_mm_s']:.2f} mm/s"),
-    ]
-    if timing:
-        rows += [
-            ("SYNC jitter p50 / p99 / p99.9 / max",
-             f"{timing['sync_jitter_p50_us']} / {timing['sync_jitter_p99_us']} / "
-             f"{timing['sync_jitter_p999_us']} / {timing['sync_jitter_max_us']} µs"),
-            ("missed deadlines", f"{timing['overruns']} of {timing['deadlines']} "
-                                 f"({100 * timing['missed_deadline_rate']:.3f} %)"),
-            ("cycles with a late or missing TPDO", str(timing["missed_tpdo_cycles"])),
-        ]
-    stalls = summary.get("host_stalls") or {}
-    rows.append(("longest stall: firmware / emulator", " / ".join(
-        "-" if ms is None else f"{ms:.1f}" for ms in (
-            stalls.get("firmware_longest_missed_ms"), stalls.get("emulator_longest_gap_ms"))
-    ) + " ms"))
-    for part in ("firmware", "emulator"):
-        grant = system[f"{part}_scheduling"]
-        if grant:
-            text = f"SCHED_FIFO {grant['sched_fifo_priority']}" if grant[
-                "sched_fifo_priority"] is not None else "SCHED_OTHER"
-            rows.append((f"{part} scheduling", "; ".join([text, *grant["notes"]])))
-    qlen = system["unix_max_dgram_qlen"]
-    if qlen:
-        rows.append(("unix datagram queue", qlen["note"]))
-    rows.append(("CAN log", f"{summary['log'].get('frames', 0)} frames"))
-    rows.append(("faults", ", ".join(summary["faults"]) or "none"))
-    for name, value in rows:
-        table.add_row(name, value)
-    console.print(table)
-    console.print(f"run folder: {out_dir}")
 
 
 STARVED_FAULTS = ("consecutive missed deadlines", "RPDO timeout", "SYNC lost", "heartbeat lost",

@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 
 from dbc.machine import STEP_PAUSED
-from tools.errors import ToolError
-from tools.trace import Trace
+from rig.errors import RigError
+from rig.trace import Trace
 
 PLATEAU_TOLERANCE_MM_S = 0.01
 
 
-class SummaryError(ToolError, ValueError):
+class SummaryError(RigError, ValueError):
     """A ``summary.json`` that cannot be read as a run's summary; the message names the file."""
 
 

@@ -8,7 +8,7 @@
   channel directory once it is empty.
 
 What a session changes on the host and keeps per user (the lock, the queue depth) is in
-:mod:`tools.host_state`.
+:mod:`rig.host_state`.
 """
 
 from __future__ import annotations

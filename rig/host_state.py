@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Final
 
-from tools.errors import ToolError
+from rig.errors import RigError
 
 QLEN_PATH: Final = Path("/proc/sys/net/unix/max_dgram_qlen")
 SESSION_QLEN: Final = 4096
@@ -46,7 +46,7 @@ HOLDER_MAX_BYTES: Final = 4096
 _OPEN_PRIVATE: Final = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
 
 
-class RuntimeDirError(ToolError, RuntimeError):
+class RuntimeDirError(RigError, RuntimeError):
     """The per-user runtime directory or a file in it is unsafe or unusable; the message names
     the path, what is wrong and what to do."""
 

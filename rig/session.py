@@ -1,9 +1,11 @@
-"""``broach bench --realtime``: emulator and firmware as separate processes at the SYNC rate.
+"""A real-time session: emulator and firmware as separate processes at the SYNC rate.
+
+What ``broach bench --realtime`` runs and the realtime HIL rig stands on.
 
 A session puts the CAN log recorder on the bus (a thread of this process), starts
 ``broach emulate`` and waits until its drives are up (unless the drives are external: real
 ones, or an emulator started elsewhere), then starts ``broach control`` (and
-``broach dashboard`` when asked and available), all children in one process group that dies
+``broach dashboard`` when asked), all children in one process group that dies
 with this process. Both programs get the session's machine description and firmware
 configuration as files in the run folder (``machine.toml``, ``firmware.toml``). It runs until
 the firmware ends (N machine cycles done, a fault, its ``--duration``) or it is stopped, then
@@ -17,7 +19,6 @@ datagram queue deepened for the session where permitted.
 
 from __future__ import annotations
 
-import argparse
 import os
 import secrets
 import select
@@ -25,44 +26,34 @@ import signal
 import subprocess
 import sys
 import threading
-from dataclasses import dataclass, field, replace
-from datetime import datetime
+from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Any, Final
 
 import can
-from rich.console import Console
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import dump_config
-from controller_fw.errors import FirmwareError
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
-from tools.args import (
-    LOG_FORMATS,
-    CommandError,
-    config_from_args,
-    feedback_loss_cycles,
-    machine_from_args,
-    max_overruns,
-    rpdo_deadline_ms,
-    sync_loss_factor,
-)
-from tools.errors import ToolError
-from tools.host_state import (
+from rig.errors import RigError
+from rig.host_state import (
     SESSION_QLEN,
     MachineLock,
     QlenChange,
     RuntimeDirError,
     raise_unix_dgram_qlen,
 )
-from tools.log_io import OutputError, remove_run_files, transport_lost, write_json_atomic
-from tools.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
-from tools.realtime_log import BusRecorder, Predicate
-from tools.realtime_summary import SessionFacts, print_summary, session_summary
+from rig.log_io import OutputError, remove_run_files, transport_lost, write_json_atomic
+from rig.procs import ProcessGroup, remove_unixcan_channel, vcan0_present
+from rig.realtime_log import BusRecorder, Predicate
+from rig.realtime_summary import SessionFacts, session_summary
 from transports.unixcan import default_directory
 
+CLI_MODULE: Final = "tools.cli"
+"""The program a session starts its processes with (``python -m tools.cli emulate``,
+``control``, ``dashboard``): the command line, run as a child, never imported here."""
 MACHINE_FILE: Final = "machine.toml"
 CONFIG_FILE: Final = "firmware.toml"
 SESSION_FILES: Final = ("emulator.json", "firmware.json", "emulator.ready", "emulator.out",
@@ -74,7 +65,7 @@ CHILD_STOP_TIMEOUT_S: Final = 5.0
 POLL_S: Final = 0.05
 
 
-class SessionError(ToolError, RuntimeError):
+class SessionError(RigError, RuntimeError):
     """A bench session could not be started; the message says which part and why."""
 
 
@@ -172,7 +163,7 @@ class RealtimeSession:
         return self.out_dir / name
 
     def _cli(self, command: str, *args: str) -> list[str]:
-        return [sys.executable, "-m", "tools.cli", command, "--interface", self.interface,
+        return [sys.executable, "-m", CLI_MODULE, command, "--interface", self.interface,
                 "--channel", self.channel, *args]
 
     # ---------------------------------------------------------------------------- start
@@ -272,11 +263,6 @@ class RealtimeSession:
         raise SessionError(f"the emulator was not up within {READY_TIMEOUT_S:g} s")
 
     def _start_dashboard(self) -> None:
-        from tools.cli import COMMAND_MODULES
-
-        if "tools.dashboard" not in COMMAND_MODULES:
-            self.notes.append("--dashboard: this installation has no `broach dashboard`")
-            return
         self.group.spawn("dashboard", self._cli("dashboard"), own_group=False)
 
     # ---------------------------------------------------------------------------- watch
@@ -414,85 +400,3 @@ def run_session(options: SessionOptions, timeout_s: float | None = None) -> dict
     finally:
         summary = session.stop()
     return summary
-
-
-def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--realtime`` and its bus and dashboard options, for ``broach bench``."""
-    group = parser.add_argument_group("real time (--realtime)")
-    group.add_argument("--realtime", action="store_true",
-                       help="run emulator and firmware as separate processes at the SYNC rate "
-                       "against the wall clock (--duration is then wall time)")
-    group.add_argument("--interface", default=None,
-                       help="python-can interface (default: socketcan on vcan0 if present, "
-                       "else unixcan)")
-    group.add_argument("--channel", default=None,
-                       help="channel (default: vcan0, or a fresh unixcan channel)")
-    group.add_argument("--dashboard", action="store_true",
-                       help="also show the dashboard on the session's bus")
-    group.add_argument("--sync-loss-factor", type=sync_loss_factor, default=20.0, metavar="F",
-                       help="drives: SYNC missing for F periods is SYNC loss (default 20, "
-                       "for hosts that are not real-time; the drives' own is 3)")
-    group.add_argument("--max-overruns", type=max_overruns, default=20, metavar="N",
-                       help="firmware: N missed deadlines in a row fault it (default 20)")
-    group.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=20, metavar="MS",
-                       help="drives: no RPDO for MS ms is an RPDO timeout (default 20, as "
-                       "--max-overruns; the firmware's own is 10)")
-    group.add_argument("--feedback-loss-cycles", type=feedback_loss_cycles,
-                       default=20, metavar="N",
-                       help="firmware: N cycles without a drive's cyclic TPDO stop the machine "
-                       "(default 20; its own is 10)")
-
-
-def run_from_args(args: argparse.Namespace, console: Console) -> int:
-    """``broach bench --realtime``: run a session, print its table; 1 on a fault."""
-    if args.cycles < 0:
-        console.print(f"[red]--cycles must be >= 0, got {args.cycles}")
-        return 2
-    formats = LOG_FORMATS[args.log_format]
-    out_dir = args.out or Path("runs") / f"bench-rt-{datetime.now():%Y%m%d-%H%M%S}"
-    interface, channel = choose_bus(args.interface, args.channel)
-    try:
-        machine = machine_from_args(args)
-        firmware = replace(config_from_args(args), cycles=args.cycles)
-        if getattr(args, "controller", None) is not None:  # as in lockstep: the option wins
-            firmware = replace(firmware, controller=replace(firmware.controller,
-                                                            type=args.controller))
-    except (ValueError, FirmwareError) as exc:  # DescriptionError, ConfigError: named
-        console.print(f"[red]{exc}")
-        return 2
-    options = SessionOptions(
-        out_dir=out_dir, interface=interface, channel=channel, machine=machine,
-        firmware=firmware, seed=args.seed, material_factor=args.material_factor,
-        duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
-        sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
-        rpdo_deadline_ms=args.rpdo_deadline_ms, feedback_loss_cycles=args.feedback_loss_cycles,
-    )
-    interrupted = False
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        nonlocal interrupted
-        if not interrupted:  # the first signal ends the wait; teardown is not interrupted
-            interrupted = True
-            raise StopRequestedError
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        console.print(f"real-time bench on {interface}:{channel}, run folder {out_dir}")
-        summary = run_session(options)
-    except SessionOutputError as exc:  # an output error, as in lockstep
-        raise CommandError(str(exc)) from exc
-    except SessionError as exc:
-        console.print(f"[red]{exc}")
-        return 1
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    print_summary(console, summary, out_dir)
-    if summary.get("stopped_by") == "duration reached" and args.duration is not None:
-        console.print(f"stopped at {args.duration:g} s (--duration)")
-    if summary.get("output_error"):  # the log stopped short: an output error, as in lockstep
-        raise CommandError(f"{summary['output_error']}; the figures are in "
-                           f"{out_dir / 'summary.json'}")
-    if interrupted:
-        return 130
-    return 1 if summary["faults"] else 0
