@@ -1,12 +1,15 @@
 """The firmware against the wall clock: SYNC at absolute deadlines, across processes.
 
-:class:`RealtimeRunner` owns the loop around :class:`~controller_fw.firmware.Firmware`'s two
-calls. Period ``k`` has its deadline at ``start + k·T``, never "after the feedback arrived":
+:class:`RealtimeRunner` runs :class:`~controller_fw.firmware.Firmware` with the one cycle
+runner (:class:`~controller_fw.runner.CycleRunner`) under the wall wait policy,
+:class:`WallWait`. Period ``k`` has its deadline at ``start + k·T``, never "after the feedback
+arrived":
 
 1. until ``spin_ns`` before the deadline the loop sleeps inside the bus's own receive (so the
    socket queue is drained while it waits), then it spins to the deadline;
 2. :meth:`Firmware.sync` sends SYNC; the loop then waits for the cyclic TPDO of every drive
-   it has heard from, until all are in or ``tpdo_wait_ns`` after SYNC (never later than
+   it has heard from, until all are in or the compute offset after SYNC (the machine
+   description's ``bus.compute_offset_us``, or ``tpdo_wait_ns``; never later than
    ``compute_reserve_ns`` before the next deadline);
 3. :meth:`Firmware.cycle` reads the frames the loop collected and writes the commands.
 
@@ -43,6 +46,7 @@ import can
 
 from controller_fw.config import FirmwareConfig
 from controller_fw.firmware import Firmware
+from controller_fw.runner import CycleRunner
 from controller_fw.status import Phase
 from controller_fw.timing import TimingStats
 from dbc.machine import MachineDescription
@@ -63,7 +67,7 @@ class RealtimeOptions:
         max_sync_late_ns: a SYNC that cannot go out within this of its deadline is skipped
             (the loop waits for the next slot), so SYNCs stay on their grid.
         tpdo_wait_ns: run ``cycle()`` at the latest this long after SYNC (earlier once every
-            expected cyclic TPDO is in).
+            expected cyclic TPDO is in); None: the machine description's compute offset.
         compute_reserve_ns: never wait for TPDOs closer than this to the next deadline.
         max_consecutive_overruns: missed deadlines in a row that fault the firmware.
         priority: SCHED_FIFO priority to ask for; None stays SCHED_OTHER.
@@ -85,7 +89,7 @@ class RealtimeOptions:
 
     spin_ns: int = 200_000
     max_sync_late_ns: int = 500_000
-    tpdo_wait_ns: int = 600_000
+    tpdo_wait_ns: int | None = None
     compute_reserve_ns: int = 250_000
     max_consecutive_overruns: int = 10
     priority: int | None = 80
@@ -103,7 +107,8 @@ class RealtimeOptions:
     def __post_init__(self) -> None:
         for name in ("spin_ns", "max_sync_late_ns", "tpdo_wait_ns", "compute_reserve_ns",
                      "done_linger_ns", "stop_linger_ns", "timing_every_cycles", "gc_slack_ns"):
-            if getattr(self, name) < 0:
+            value = getattr(self, name)
+            if value is not None and value < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_consecutive_overruns < 1:
             raise ValueError("max_consecutive_overruns must be >= 1, "
@@ -169,6 +174,85 @@ class FrameBuffer(can.BusABC):
         super().shutdown()
 
 
+class WallWait:
+    """The wall-clock wait policy: sleep in the bus's receive, spin to the deadline, and after
+    SYNC collect the drives' cyclic TPDOs for the firmware's view until all are in or the
+    cut-off (a TPDO after it is counted late and not passed on)."""
+
+    def __init__(self, bus: can.BusABC, view: FrameBuffer, clock: WallClock,
+                 stats: TimingStats, tpdo_nodes: dict[int, int], options: RealtimeOptions) -> None:
+        self.bus, self.view, self.clock, self.stats = bus, view, clock, stats
+        self.max_late_ns = options.max_sync_late_ns
+        self.reserve_ns = options.compute_reserve_ns
+        self.spin_ns = options.spin_ns
+        self.cycle_start_ns = 0
+        """When the wait for the last cycle's answers ended (its ``cycle()`` began)."""
+        self._tpdo_nodes = tpdo_nodes
+        self._heard: set[int] = set()
+        self._expected: set[int] = set()
+        self._on_time: set[int] = set()
+        self._late: set[int] = set()
+        self._after_cutoff = True
+
+    def until(self, deadline_ns: int) -> int:
+        """Take frames until ``spin_ns`` before the deadline, then spin to it."""
+        self._pump_until(deadline_ns - self.spin_ns, until_complete=False)
+        return self.clock.sleep_until_ns(deadline_ns, self.spin_ns)
+
+    def synced(self, deadline_ns: int, now_ns: int, skipped: int) -> None:
+        """Close the last cycle's TPDO count and record the SYNC."""
+        self._close_tpdo_cycle()
+        self.stats.record_sync(deadline_ns, now_ns, slots=1 + skipped)
+
+    def feedback(self, sync_ns: int, cutoff_ns: int) -> None:
+        """Take frames until every expected TPDO is in or the cut-off, then what is queued."""
+        self._pump_until(cutoff_ns, until_complete=True)
+        self._drain()
+        self._after_cutoff = True
+        self.cycle_start_ns = self.clock.now_ns()
+
+    def _take(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            return  # no drive's frame: the firmware takes classical 11-bit data frames only
+        node = self._tpdo_nodes.get(msg.arbitration_id)
+        if node is not None:
+            self._heard.add(node)
+            if not self._after_cutoff:
+                self._on_time.add(node)
+            elif node not in self._on_time:
+                self._late.add(node)
+                return  # sampled at an earlier SYNC than the firmware would take it for
+        self.view.put(msg)
+
+    def _pump_until(self, until_ns: int, until_complete: bool) -> None:
+        bus, clock = self.bus, self.clock
+        while True:
+            if until_complete and self._expected <= self._on_time:
+                return
+            remaining_ns = until_ns - clock.now_ns()
+            if remaining_ns <= 0:
+                return
+            msg = bus.recv(remaining_ns / 1e9)
+            if msg is not None:
+                self._take(msg)
+
+    def _drain(self) -> None:
+        bus = self.bus
+        for _ in range(MAX_DRAIN_FRAMES):
+            msg = bus.recv(0.0)
+            if msg is None:
+                return
+            self._take(msg)
+
+    def _close_tpdo_cycle(self) -> None:
+        if self._expected:
+            self.stats.record_tpdos(self._on_time, self._late, self._expected)
+        self._expected = set(self._heard)
+        self._on_time = set()
+        self._late = set()
+        self._after_cutoff = False
+
+
 class RealtimeRunner:
     """Runs one :class:`Firmware` at its period against the wall clock on ``bus``."""
 
@@ -182,13 +266,9 @@ class RealtimeRunner:
         self.firmware = Firmware(self.view, self.clock, machine, config, write_pdos=write_pdos)
         self.period_ns = self.firmware.period_ns
         self.stats = TimingStats(self.period_ns, window_cycles=self.options.timing_every_cycles)
-        self._tpdo_nodes = {drive.feedback_cob_id: drive.node_id
-                            for drive in self.firmware.drives}
-        self._heard: set[int] = set()
-        self._expected: set[int] = set()
-        self._on_time: set[int] = set()
-        self._late: set[int] = set()
-        self._after_cutoff = True
+        self.wait = WallWait(bus, self.view, self.clock, self.stats,
+                             {drive.feedback_cob_id: drive.node_id
+                              for drive in self.firmware.drives}, self.options)
         self._timing_codec = self.firmware.contract.codec("CTRL_TIMING")
         self._lock = threading.Lock()
         self._requests: list[str] = []
@@ -241,37 +321,20 @@ class RealtimeRunner:
         )
 
     def _loop(self) -> str:
-        clock, fw, stats, opts = self.clock, self.firmware, self.stats, self.options
+        clock, fw, stats, opts, wait = (self.clock, self.firmware, self.stats, self.options,
+                                        self.wait)
         period = self.period_ns
-        start_ns = clock.now_ns() + period
-        fw.next_deadline_ns = start_ns
+        runner = CycleRunner(fw, wait, clock.now_ns() + period, opts.tpdo_wait_ns)
         end_at_ns: int | None = None
         stopped_by = "running"
-        max_end_ns = None if opts.max_duration_ns is None else start_ns + opts.max_duration_ns
-        slot = 0
+        max_end_ns = (None if opts.max_duration_ns is None
+                      else runner.start_ns + opts.max_duration_ns)
         while True:
-            skipped = 0
-            while True:  # a SYNC more than max_sync_late_ns late waits for the next slot
-                deadline = start_ns + slot * period
-                self._pump_until(deadline - opts.spin_ns, until_complete=False)
-                now = clock.sleep_until_ns(deadline, opts.spin_ns)
-                late_ns = now - deadline
-                if late_ns <= opts.max_sync_late_ns:
-                    break
-                slot += late_ns // period + 1
-                skipped += late_ns // period + 1
-            self._close_tpdo_cycle()
-            stats.record_sync(deadline, now, slots=1 + skipped)
-            fw.sync()
-            self._pump_until(min(now + opts.tpdo_wait_ns,
-                                 deadline + period - opts.compute_reserve_ns), until_complete=True)
-            self._drain()
-            self._after_cutoff = True
-            cycle_start = clock.now_ns()
-            fw.cycle()
+            now = runner.step()
             cycle_end = clock.now_ns()
-            stats.record_cycle(deadline, now, cycle_start, cycle_end)
-            run_length = stats.record_deadline(cycle_end <= deadline + period, skipped)
+            deadline = runner.deadline_ns
+            stats.record_cycle(deadline, now, wait.cycle_start_ns, cycle_end)
+            run_length = stats.record_deadline(cycle_end <= deadline + period, runner.skipped)
             if run_length >= opts.max_consecutive_overruns and fw.status.fault is None:
                 fw.fail(f"{run_length} consecutive missed deadlines of the "
                         f"{period / 1e6:g} ms loop")
@@ -284,7 +347,6 @@ class RealtimeRunner:
             if end_at_ns is not None and cycle_end >= end_at_ns:
                 return stopped_by
             self._collect_in_slack(deadline + period - opts.spin_ns)
-            slot += 1
 
     def _end_condition(self, now_ns: int, stopped_by: str, end_at_ns: int | None,
                        max_end_ns: int | None) -> tuple[str, int | None]:
@@ -318,48 +380,6 @@ class RealtimeRunner:
             if phase in STOPPED_PHASES and (requested or not through):
                 return (stopped_by if requested else "fault", now_ns + opts.stop_linger_ns)
         return stopped_by, end_at_ns
-
-    # --------------------------------------------------------------------------- frames
-    def _take(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-            return  # no drive's frame: the firmware takes classical 11-bit data frames only
-        node = self._tpdo_nodes.get(msg.arbitration_id)
-        if node is not None:
-            self._heard.add(node)
-            if not self._after_cutoff:
-                self._on_time.add(node)
-            elif node not in self._on_time:
-                self._late.add(node)
-                return  # sampled at an earlier SYNC than the firmware would take it for
-        self.view.put(msg)
-
-    def _pump_until(self, until_ns: int, until_complete: bool) -> None:
-        bus, clock = self.bus, self.clock
-        while True:
-            if until_complete and self._expected <= self._on_time:
-                return
-            remaining_ns = until_ns - clock.now_ns()
-            if remaining_ns <= 0:
-                return
-            msg = bus.recv(remaining_ns / 1e9)
-            if msg is not None:
-                self._take(msg)
-
-    def _drain(self) -> None:
-        bus = self.bus
-        for _ in range(MAX_DRAIN_FRAMES):
-            msg = bus.recv(0.0)
-            if msg is None:
-                return
-            self._take(msg)
-
-    def _close_tpdo_cycle(self) -> None:
-        if self._expected:
-            self.stats.record_tpdos(self._on_time, self._late, self._expected)
-        self._expected = set(self._heard)
-        self._on_time = set()
-        self._late = set()
-        self._after_cutoff = False
 
     def _collect_in_slack(self, latest_ns: int) -> None:
         if gc.get_count()[0] < self.options.gc_threshold:

@@ -109,6 +109,10 @@ class BusSpec:
     Attributes:
         bitrate_bit_s: bus bit rate.
         sync_period_us: SYNC and control period; every drive's 0x1006.
+        compute_offset_us: the controller reads the drives' answers and computes this long
+            after SYNC (earlier on the wall clock once every cyclic TPDO is in): a TPDO later
+            than this misses its cycle. Capped at 60 % of the SYNC period (the rest is the
+            cycle's compute and send time).
         controller_node_id: node-ID of the NMT master (its heartbeat, its own frames).
         controller_heartbeat_ms: the master's heartbeat period.
         drive_heartbeat_ms: each drive's heartbeat producer time, written to 0x1017.
@@ -119,6 +123,7 @@ class BusSpec:
     """
 
     sync_period_us: int = 1000
+    compute_offset_us: int = 600
     bitrate_bit_s: int = 1_000_000
     controller_node_id: int = MAX_NODE_ID
     controller_heartbeat_ms: int = 100
@@ -130,6 +135,9 @@ class BusSpec:
         if not 250 <= self.sync_period_us <= 10_000:
             raise DescriptionError(
                 f"sync_period_us must be 250..10000 µs, got {self.sync_period_us}")
+        if not 0 <= self.compute_offset_us <= 10_000:
+            raise DescriptionError(
+                f"compute_offset_us must be 0..10000 µs, got {self.compute_offset_us}")
         if not 10_000 <= self.bitrate_bit_s <= 1_000_000:
             raise DescriptionError(
                 f"bitrate_bit_s must be 10000..1000000, got {self.bitrate_bit_s}")
@@ -153,6 +161,12 @@ class BusSpec:
     def period_s(self) -> float:
         """The SYNC period, s."""
         return self.sync_period_us / 1e6
+
+    @property
+    def compute_offset_ns(self) -> int:
+        """When after SYNC the controller computes, ns: ``compute_offset_us``, at most 60 %
+        of the SYNC period."""
+        return min(self.compute_offset_us * 1000, self.period_ns * 6 // 10)
 
 
 @dataclass(frozen=True)

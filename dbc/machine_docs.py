@@ -22,7 +22,8 @@ _POSITIVE, _NON_NEGATIVE = "> 0", ">= 0"
 RANGES: Final = {
     "MachineDescription": {"axes": "unique names and node-IDs, not the controller's; at most "
                                    "one cutting axis; no two PDOs on one COB-ID"},
-    "BusSpec": {"sync_period_us": "250..10000", "bitrate_bit_s": "10000..1000000",
+    "BusSpec": {"sync_period_us": "250..10000", "compute_offset_us": "0..10000",
+                "bitrate_bit_s": "10000..1000000",
                 "controller_node_id": "1..127", "controller_heartbeat_ms": "1..65535",
                 "drive_heartbeat_ms": "1..65535", "master_heartbeat_timeout_ms": "0..65535",
                 "drive_heartbeat_timeout_ms": "1..65535"},

@@ -22,6 +22,7 @@ import numpy as np
 from controller_fw.config import FirmwareConfig
 from controller_fw.control import CONTROLLER_NAMES
 from controller_fw.firmware import Firmware
+from controller_fw.runner import CycleRunner, VirtualWait
 from controller_fw.status import Phase
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import variant
@@ -36,11 +37,6 @@ from rig.summary import stroke_end_metrics, stroke_summary
 from rig.trace import Trace
 from transports.lockstep import LockstepBus, free_channel
 
-COMPUTE_OFFSET_NS = 600_000
-"""The firmware computes this long after SYNC (as the real-time runner waits for TPDOs), so
-frames delayed by less than this still make the cycle. The drives are serviced again at that
-point only while a fault injector may be holding frames back: otherwise nothing can reach them
-in between, and one plant call per period gives the same result."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
 
@@ -134,14 +130,16 @@ class BenchResult:
 
 
 class LockstepBench:
-    """Firmware, the drives and a logger on one lockstep channel."""
+    """Firmware, the drives and a logger on one lockstep channel, run by the firmware's
+    :class:`~controller_fw.runner.CycleRunner` under the virtual wait policy: while the
+    firmware waits for the compute offset (the machine description's), the drives take SYNC,
+    step their plants and answer; the logger takes the cycle's frames after it."""
 
     def __init__(self, options: BenchOptions, with_drive: bool = True) -> None:
         self.options = options
         self.machine = machine = options.machine_description()
         config = options.firmware_config()
         self.period_ns = machine.bus.period_ns
-        self.compute_offset_ns = min(COMPUTE_OFFSET_NS, self.period_ns * 6 // 10)
         self.channel = free_channel("bench")
         self.fw_bus = LockstepBus(channel=self.channel)
         self.log_bus = LockstepBus(channel=self.channel)
@@ -156,6 +154,8 @@ class LockstepBench:
                 self.drives.append(self._drive(drive_config))
         self.firmware = Firmware(self.fw_bus, self.clock, machine, config,
                                  write_pdos=options.write_pdos)
+        self.runner = CycleRunner(self.firmware, VirtualWait(self.clock, self),
+                                  self.clock.now_ns())
         duration_s = options.duration_s
         if duration_s is None:
             cycles = max(config.cycles, 1)
@@ -182,22 +182,31 @@ class LockstepBench:
         for bus in self.buses:
             bus.shutdown()
 
-    def step(self, writers: list[can.Listener] | None = None) -> int:
-        """Run one control period: SYNC, drives, firmware, logger; return the time, ns."""
-        now_ns = self.clock.advance_to_ns(self.cycles * self.period_ns)
-        self.cycles += 1
-        fw = self.firmware
-        fw.sync()
+    @property
+    def compute_offset_ns(self) -> int:
+        """When after SYNC the firmware computes (the machine description's), ns."""
+        return self.runner.compute_offset_ns
+
+    def after_sync(self, sync_ns: int) -> None:
+        """The drives take SYNC, step their plants and answer (the trace samples the plants)."""
         drives = self.drives
         for drive in drives:
             drive.service()
         if drives and self.trace.capacity:
             self.trace.sample_plant(drives)
-        self.clock.advance_to_ns(now_ns + self.compute_offset_ns)
-        for drive in drives:
+
+    def before_compute(self, cutoff_ns: int) -> None:
+        """At the compute offset the drives are serviced again only while a fault injector may
+        be holding frames back: otherwise nothing can reach them in between, and one plant
+        call per period gives the same result."""
+        for drive in self.drives:
             if drive.injector is not None:
                 drive.service()
-        fw.cycle()
+
+    def step(self, writers: list[can.Listener] | None = None) -> int:
+        """Run one control period: SYNC, drives, firmware, logger; return the time, ns."""
+        now_ns = self.runner.step()
+        self.cycles += 1
         frames = self.log_bus.drain()
         if writers:
             for msg in frames:

@@ -239,7 +239,9 @@ class RealtimeSession:
         opts = self.options
         args = ["--summary", str(self._path("firmware.json")),
                 "--machine", str(self._path(MACHINE_FILE)),
-                "--config", str(self._path(CONFIG_FILE))]
+                "--config", str(self._path(CONFIG_FILE)),
+                # the firmware computes at the machine's offset after SYNC, as in lockstep
+                "--tpdo-wait-us", str(opts.machine.bus.compute_offset_ns // 1000)]
         if opts.duration_s is not None:
             args += ["--duration", repr(opts.duration_s)]
         if opts.max_overruns is not None:
