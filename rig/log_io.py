@@ -2,7 +2,7 @@
 
 Logs are read with :func:`can.LogReader` (``.asc``, ``.blf``, ``.csv``, ``.db``, ``.log``,
 ``.mf4``, ``.trc``, and any of them gzipped). Opening a bus from command-line options is the
-command line's (``tools.log_io``).
+command line's (``tools.bus.options``).
 
 Logs of a run in virtual time (the lockstep bench) are written with :func:`dated_writer`: the
 frames keep their times relative to the start of the run, and the log carries the date of

@@ -37,8 +37,8 @@ from rig.host_state import (
     runtime_directory,
     session_queue_depth,
 )
+from tools.bus.options import BusOpenError
 from tools.cli import main as broach
-from tools.log_io import BusOpenError
 from transports import unixcan_wire as wire
 from transports.unixcan import ENV_DIRECTORY, ENV_SHARED_GROUP, UnixCanBus, UnixCanDirectoryError
 
@@ -469,8 +469,8 @@ def test_every_session_kind_opens_its_bus_with_the_same_queue_depth(
         seen.append(qlen(sysctl))  # what a socket created now would get
         raise BusOpenError("stand-in bus: not opened")
 
-    module = {"emulate": "tools.emulate_cmd", "control": "tools.control_cmd",
-              "dashboard": "tools.dashboard", "replay": "tools.replay",
+    module = {"emulate": "tools.session.emulate_cmd", "control": "tools.control_cmd",
+              "dashboard": "tools.dashboard.command", "replay": "tools.bus.replay",
               "bench": "rig.session"}[command]
     target = importlib.import_module(module)
     if command == "bench":  # its check that the bus opens keeps no socket: not counted

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from dbc import bus_load, default_schedule, frame_bits_worst_case, load_contract
-from tools.busload_cmd import schedule
+from tools.bus.busload_cmd import schedule
 from tools.cli import main
 
 

@@ -17,7 +17,7 @@ from dbc.emcy import emcy_meaning, error_register_text
 from drive_emulator.drive import ERROR_CODES
 from rig.lockstep import BenchOptions, LockstepBench, run_bench
 from rig.log_io import load_log
-from tools.dashboard import ModelListener
+from tools.dashboard.command import ModelListener
 
 MM_PER_INC = 5e-6
 NM_PER_PERMILLE = 0.075

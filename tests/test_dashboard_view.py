@@ -15,8 +15,8 @@ from bus_observer.model import BusModel
 from bus_observer.views import Snapshot
 from dbc import load_machine
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
-from tools.dashboard import LogFeeder, ModelListener
-from tools.dashboard_view import SPARK, render, spark_chart, sparkline
+from tools.dashboard.command import LogFeeder, ModelListener
+from tools.dashboard.view import SPARK, render, spark_chart, sparkline
 
 CONTROLLER_NODE_ID = load_machine().bus.controller_node_id
 CTRL_STATUS_ID = cob_id(FunctionCode.TPDO1, CONTROLLER_NODE_ID)

@@ -14,8 +14,8 @@ import pytest
 from dbc import DBC_PATH, load_contract, load_machine
 from rig.lockstep import BenchOptions, run_bench
 from rig.log_io import load_log
+from tools.bus.decode import decode_log, si_factor, wide_columns
 from tools.cli import main
-from tools.decode import decode_log, si_factor, wide_columns
 
 Trace = dict[str, npt.NDArray[np.float64]]
 

@@ -290,8 +290,8 @@ def test_the_real_time_bench_prints_the_dashboard_command_for_its_own_bus(
 def test_a_real_time_run_stopped_by_duration_ends_with_0(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     ended = {"faults": [], "stopped_by": "duration reached"}
-    monkeypatch.setattr("tools.realtime_cmd.run_session", lambda options: ended)
-    monkeypatch.setattr("tools.realtime_cmd.print_summary", lambda *args: None)
+    monkeypatch.setattr("tools.session.realtime_cmd.run_session", lambda options: ended)
+    monkeypatch.setattr("tools.session.realtime_cmd.print_summary", lambda *args: None)
     argv = ["bench", "--realtime", "--interface", "unixcan", "--channel", "cell-3",
             "--duration", "2.5"]
     assert main(argv) == 0

@@ -17,8 +17,8 @@ from can.io.asc import ASCReader
 
 from rig.lockstep import BenchOptions, run_bench
 from rig.log_io import wall_start_time
+from tools.bus.options import start_time_arg
 from tools.cli import main
-from tools.log_io import start_time_arg
 
 FIXED = "2026-03-02T08:15:30.250Z"
 FIXED_START = datetime(2026, 3, 2, 8, 15, 30, 250_000, tzinfo=UTC)

@@ -15,7 +15,7 @@ from dbc import MachineDescription, contract_for, load_machine
 from dbc.machine_file import MACHINE_PATH, loads_machine, with_sync_period
 from rig.lockstep import BenchOptions, BenchResult, run_bench
 from rig.log_io import read_log
-from tools.decode import decode_frames, write_csv
+from tools.bus.decode import decode_frames, write_csv
 from tools.plot import build_figures, load_trace
 
 STEPS = ("clamp", "lift_down", "engage", "cut", "retrieve", "return", "unclamp", "lift_up")

@@ -19,8 +19,8 @@ import pytest
 
 from rig.lockstep import BenchOptions, run_bench
 from rig.log_io import LogError, load_log
-from tools import dashboard
 from tools.cli import main
+from tools.dashboard import command as dashboard
 
 NO_BUS = ["-i", "socketcan", "-c", "nosuch0"]
 

@@ -306,7 +306,7 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
         failure: str) -> None:
     """An output error ends ``broach bench --realtime`` with exit 2, as in lockstep."""
     import rig.session as realtime_bench
-    import tools.realtime_cmd as realtime_cmd
+    import tools.session.realtime_cmd as realtime_cmd
 
     def session(options: Any) -> dict[str, Any]:
         if failure == "summary":

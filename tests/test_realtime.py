@@ -25,8 +25,8 @@ from drive_emulator.attach import EmulatorConfig, default_drives
 from rig import session as realtime_bench
 from rig.procs import ProcessGroup
 from rig.realtime_summary import host_stalls, host_starved
-from tools import realtime_cmd
 from tools.cli import build_parser, main
+from tools.session import realtime_cmd
 from transports.clock import Histogram, WallClock
 
 PERIOD_NS = 1_000_000

@@ -15,8 +15,8 @@ import pytest
 
 from rig.lockstep import BenchOptions, run_bench
 from rig.log_io import load_log
+from tools.bus.replay import replay
 from tools.cli import main
-from tools.replay import replay
 
 RECEIVE_TIMEOUT_S = 30.0
 ATTEMPTS = 3

@@ -29,9 +29,9 @@ from tools.args import (
     seed,
     sigterm_as_interrupt,
 )
-from tools.log_io import BusOpenError, open_bus, out_dir_arg, start_time_arg
+from tools.bus.options import BusOpenError, open_bus, out_dir_arg, start_time_arg
 from tools.progress import bench_progress
-from tools.realtime_cmd import add_realtime_arguments, run_from_args
+from tools.session.realtime_cmd import add_realtime_arguments, run_from_args
 
 LOCKSTEP_ONLY = {"--plot": "plot", "--start-time": "start_time"}
 """Options of a lockstep run that a real-time session cannot honour (option: attribute)."""

@@ -43,8 +43,8 @@ from tools.args import (
     spin_us,
     tpdo_wait_us,
 )
-from tools.emulate_cmd import add_realtime_options, bus_stats
-from tools.log_io import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
+from tools.bus.options import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
+from tools.session.emulate_cmd import add_realtime_options, bus_stats
 
 DEFAULT_PRIORITY: Final = 80
 

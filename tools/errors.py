@@ -8,7 +8,7 @@ library::
     ToolError
      ├── CommandError               the command cannot run as asked; exit 2 (tools.args)
      │    └── UsageError            an option value refused, after the usage line (tools.args)
-     ├── BusOpenError               the bus the options describe cannot be opened (tools.log_io)
+     ├── BusOpenError               the bus of the options cannot be opened (tools.bus.options)
      ├── PlotError                  figures cannot be drawn or written (tools.plot)
      ├── EngineError, RuntimeError  an evaluation engine failed (tools.tuning.engines)
      ├── TuningError, ValueError    tuning settings refused (tools.tuning.tuner)

@@ -34,7 +34,7 @@ from rich.console import Console
 from dbc import frame_bits_nominal
 from rig.host_state import session_queue_depth
 from rig.log_io import LogError, load_log, plain_copy
-from tools.log_io import (
+from tools.bus.options import (
     DEFAULT_BITRATE_BIT_S,
     BusOpenError,
     add_bus_options,

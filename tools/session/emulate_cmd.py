@@ -40,7 +40,7 @@ from tools.args import (
     seed,
     sync_loss_factor,
 )
-from tools.log_io import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
+from tools.bus.options import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
 from transports.clock import RealtimeGrant
 
 STOP_SIGNALS: Final = {signal.SIGINT, signal.SIGTERM}

@@ -33,8 +33,7 @@ from dbc import ContractError, load_contract
 from rig.host_state import session_queue_depth
 from rig.log_io import LogError, check_log_path, read_log, transport_lost
 from tools.args import positive_float
-from tools.dashboard_view import render
-from tools.log_io import (
+from tools.bus.options import (
     BusOpenError,
     add_bus_options,
     bitrate_bit_s,
@@ -42,6 +41,7 @@ from tools.log_io import (
     describe_bus,
     open_bus,
 )
+from tools.dashboard.view import render
 from transports.clock import LISTENER_PRIORITY, enter_realtime
 
 RECEIVE_TIMEOUT_S = 0.1

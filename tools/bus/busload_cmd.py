@@ -21,7 +21,7 @@ from rich.table import Table
 from dbc import BusLoad, Contract, ContractError, ScheduledFrame, bus_load
 from dbc.busload import MAX_EVERY_N_SYNCS, sync_multiple
 from tools.args import add_machine_options, positive_float
-from tools.decode import contract_of
+from tools.bus.decode import contract_of
 
 LOAD_LIMIT_PCT = 60.0
 DEFAULT_PERIOD_US = 1000.0
