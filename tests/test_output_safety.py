@@ -305,12 +305,12 @@ def test_bench_realtime_output_errors_exit_2_naming_the_path(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
         failure: str) -> None:
     """An output error ends ``broach bench --realtime`` with exit 2, as in lockstep."""
-    import rig.session as realtime_bench
+    import rig.session as rig_session
     import tools.session.realtime_cmd as realtime_cmd
 
     def session(options: Any) -> dict[str, Any]:
         if failure == "summary":
-            raise realtime_bench.SessionOutputError(
+            raise rig_session.SessionOutputError(
                 f"cannot write {options.out_dir / 'summary.json'}: No space left on device; "
                 "the session's figures are lost")
         return {"faults": ["output error: ..."], "stopped_by": "output error",

@@ -22,7 +22,7 @@ from controller_fw.timing import TimingStats
 from dbc import load_contract
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtCommand, NmtState, cob_id
 from drive_emulator.attach import EmulatorConfig, default_drives
-from rig import session as realtime_bench
+from rig import session as rig_session
 from rig.procs import ProcessGroup
 from rig.realtime_summary import host_stalls, host_starved
 from tools.cli import build_parser, main
@@ -420,7 +420,7 @@ def no_session(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("a real-time session was started")
 
-    monkeypatch.setattr(realtime_bench.RealtimeSession, "start", refuse)
+    monkeypatch.setattr(rig_session.RealtimeSession, "start", refuse)
     monkeypatch.setattr(ProcessGroup, "spawn", refuse)
 
 
@@ -461,11 +461,11 @@ def test_bench_realtime_refuses_lockstep_only_options(
 def test_bench_realtime_runs_the_controller_it_is_given(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """``--controller`` reaches the session's firmware configuration, as in lockstep."""
-    seen: list[realtime_bench.SessionOptions] = []
+    seen: list[rig_session.SessionOptions] = []
 
-    def capture(options: realtime_bench.SessionOptions) -> None:
+    def capture(options: rig_session.SessionOptions) -> None:
         seen.append(options)
-        raise realtime_bench.SessionError("captured")
+        raise rig_session.SessionError("captured")
 
     monkeypatch.setattr(realtime_cmd, "run_session", capture)
     monkeypatch.setattr("tools.bench_cmd.open_bus", lambda args: can.Bus(interface="virtual"))
@@ -486,12 +486,12 @@ def test_what_bench_realtime_accepts_its_children_accept(extreme: int, tmp_path:
     for option, values in ends.items():
         argv += [option, values[extreme]]
     args = build_parser().parse_args(argv)
-    options = realtime_bench.SessionOptions(
+    options = rig_session.SessionOptions(
         out_dir=tmp_path, seed=args.seed, material_factor=args.material_factor,
         duration_s=args.duration, sync_loss_factor=args.sync_loss_factor,
         max_overruns=args.max_overruns, rpdo_deadline_ms=args.rpdo_deadline_ms,
         feedback_loss_cycles=args.feedback_loss_cycles)
-    session = realtime_bench.RealtimeSession(options)
+    session = rig_session.RealtimeSession(options)
     bus = ["-i", "virtual", "-c", "x"]
     control = build_parser().parse_args(["control", *bus, *session._control_args()])
     emulate = build_parser().parse_args(["emulate", *bus, *session._emulate_args()])
