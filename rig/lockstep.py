@@ -1,9 +1,10 @@
-"""``broach bench``: the machine in lockstep, every frame over CAN.
+"""The machine in lockstep, every frame over CAN: what ``broach bench`` runs.
 
 Controller, the drives of the machine description and their plants step one period at a time
-in one thread on a ``lockstep`` bus; every frame goes through ``can.BusABC`` and the contract's
-codec, and a logger on the same bus writes the CAN log with python-can's writers. The same seed
-gives the same log, byte for byte.
+in one thread on a ``lockstep`` bus, driven by the firmware's cycle runner
+(:class:`~controller_fw.runner.CycleRunner`) under the virtual wait policy; every frame goes
+through ``can.BusABC`` and the contract's codec, and a logger on the same bus writes the CAN
+log with python-can's writers. The same seed gives the same log, byte for byte.
 """
 
 from __future__ import annotations
