@@ -199,13 +199,11 @@ class WallWait:
         self._pump_until(deadline_ns - self.spin_ns, until_complete=False)
         return self.clock.sleep_until_ns(deadline_ns, self.spin_ns)
 
-    def synced(self, deadline_ns: int, now_ns: int, skipped: int) -> None:
-        """Close the last cycle's TPDO count and record the SYNC."""
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        """Close the last cycle's TPDO count, record the SYNC, then take frames until every
+        expected TPDO is in or the cut-off, then what is queued."""
         self._close_tpdo_cycle()
-        self.stats.record_sync(deadline_ns, now_ns, slots=1 + skipped)
-
-    def feedback(self, sync_ns: int, cutoff_ns: int) -> None:
-        """Take frames until every expected TPDO is in or the cut-off, then what is queued."""
+        self.stats.record_sync(deadline_ns, sync_ns, slots=1 + skipped)
         self._pump_until(cutoff_ns, until_complete=True)
         self._drain()
         self._after_cutoff = True

@@ -17,7 +17,8 @@ The period and the compute offset are the machine description's (``bus.sync_peri
 
 - :class:`VirtualWait`: virtual time (lockstep). Waiting is advancing the
   :class:`~transports.clock.VirtualClock`; what lives in the same virtual time (the emulated
-  drives, their plants) runs in a :class:`VirtualWorld`'s hooks while the firmware waits;
+  drives, their plants) runs in its :meth:`~VirtualWait.feedback` while the firmware waits
+  (``rig.lockstep`` overrides it);
 - ``controller_fw.realtime.WallWait``: the wall clock. It sleeps inside the bus's receive
   until shortly before the deadline, then spins, and collects the drives' cyclic TPDOs
   until all are in or the cut-off.
@@ -47,57 +48,33 @@ class WaitPolicy(Protocol):
         """Wait for ``deadline_ns``; return the time now, ns."""
         ...
 
-    def synced(self, deadline_ns: int, now_ns: int, skipped: int) -> None:
-        """The cycle of ``deadline_ns`` starts at ``now_ns``, ``skipped`` slots skipped before
-        it; SYNC goes out next."""
-        ...
-
-    def feedback(self, sync_ns: int, cutoff_ns: int) -> None:
-        """After SYNC at ``sync_ns``: wait for the drives' answers, until ``cutoff_ns``."""
-        ...
-
-
-class VirtualWorld(Protocol):
-    """What runs in virtual time beside the firmware (the emulated drives and their plants)."""
-
-    def after_sync(self, sync_ns: int) -> None:
-        """SYNC went out at ``sync_ns``: the world takes it and answers."""
-        ...
-
-    def before_compute(self, cutoff_ns: int) -> None:
-        """The clock is at the compute offset; the firmware reads next."""
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        """SYNC of ``deadline_ns`` went out at ``sync_ns``, ``skipped`` slots skipped before
+        it: wait for the drives' answers, until ``cutoff_ns``."""
         ...
 
 
 class VirtualWait:
-    """Virtual time: waiting is advancing the clock, and the world runs in between.
+    """Virtual time: waiting is advancing the clock.
 
-    The clock never runs late, so no slot is ever skipped and no reserve is needed.
+    The clock never runs late, so no slot is ever skipped and no reserve is needed. What lives
+    in the same virtual time answers SYNC in :meth:`feedback`, which a subclass overrides (the
+    emulated drives and their plants of ``rig.lockstep``); here nothing else lives.
     """
 
     max_late_ns = 0
     reserve_ns = 0
 
-    def __init__(self, clock: VirtualClock, world: VirtualWorld | None = None) -> None:
+    def __init__(self, clock: VirtualClock) -> None:
         self.clock = clock
-        self.world = world
 
     def until(self, deadline_ns: int) -> int:
         """Advance the clock to the deadline."""
         return self.clock.advance_to_ns(deadline_ns)
 
-    def synced(self, deadline_ns: int, now_ns: int, skipped: int) -> None:
-        """Nothing to note: virtual time is never late."""
-
-    def feedback(self, sync_ns: int, cutoff_ns: int) -> None:
-        """Let the world answer SYNC, advance the clock to the cut-off, let it act again."""
-        world = self.world
-        if world is None:
-            self.clock.advance_to_ns(cutoff_ns)
-            return
-        world.after_sync(sync_ns)
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        """Advance the clock to the cut-off."""
         self.clock.advance_to_ns(cutoff_ns)
-        world.before_compute(cutoff_ns)
 
 
 class CycleRunner:
@@ -128,21 +105,22 @@ class CycleRunner:
         """Run one cycle: wait, SYNC, wait for the answers, read → update → write; return the
         cycle's timestamp, ns."""
         wait, period, fw = self.wait, self.period_ns, self.firmware
+        deadline = self.start_ns + self.slot * period
+        now = wait.until(deadline)
         skipped = 0
-        while True:
-            deadline = self.start_ns + self.slot * period
-            now = wait.until(deadline)
-            late_ns = now - deadline
-            if late_ns <= wait.max_late_ns:
-                break
-            missed = late_ns // period + 1
+        while now - deadline > wait.max_late_ns:  # too late for its slot: wait for the next
+            missed = (now - deadline) // period + 1
             self.slot += missed
             skipped += missed
-        wait.synced(deadline, now, skipped)
+            deadline = self.start_ns + self.slot * period
+            now = wait.until(deadline)
         fw.sync()
-        wait.feedback(now, min(now + self.compute_offset_ns,
-                               deadline + period - wait.reserve_ns))
+        cutoff = now + self.compute_offset_ns
+        latest = deadline + period - wait.reserve_ns
+        wait.feedback(deadline, now, skipped, cutoff if cutoff < latest else latest)
         fw.cycle()
         self.slot += 1
-        self.deadline_ns, self.sync_ns, self.skipped = deadline, now, skipped
+        self.deadline_ns = deadline
+        self.sync_ns = now
+        self.skipped = skipped
         return now

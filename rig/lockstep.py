@@ -36,6 +36,7 @@ from rig.errors import RigError
 from rig.log_io import OutputError, dated_writer, write_json_atomic
 from rig.summary import stroke_end_metrics, stroke_summary
 from rig.trace import Trace
+from transports.clock import VirtualClock
 from transports.lockstep import LockstepBus, free_channel
 
 BOOT_ALLOWANCE_S = 5.0
@@ -130,6 +131,30 @@ class BenchResult:
         return self.drives[0]
 
 
+class LockstepWait(VirtualWait):
+    """The virtual wait policy with the emulated drives in it: while the firmware waits for
+    the compute offset, the drives take SYNC, step their plants and answer (the trace samples
+    the plants at SYNC)."""
+
+    def __init__(self, clock: VirtualClock, drives: list[ServoDrive], trace: Trace) -> None:
+        super().__init__(clock)
+        self.drives, self.trace = drives, trace
+
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        """Service the drives, advance to the cut-off; there the drives are serviced again
+        only while a fault injector may be holding frames back: otherwise nothing can reach
+        them in between, and one plant call per period gives the same result."""
+        drives = self.drives
+        for drive in drives:
+            drive.service()
+        if drives and self.trace.capacity:
+            self.trace.sample_plant(drives)
+        self.clock.advance_to_ns(cutoff_ns)
+        for drive in drives:
+            if drive.injector is not None:
+                drive.service()
+
+
 class LockstepBench:
     """Firmware, the drives and a logger on one lockstep channel, run by the firmware's
     :class:`~controller_fw.runner.CycleRunner` under the virtual wait policy: while the
@@ -155,14 +180,15 @@ class LockstepBench:
                 self.drives.append(self._drive(drive_config))
         self.firmware = Firmware(self.fw_bus, self.clock, machine, config,
                                  write_pdos=options.write_pdos)
-        self.runner = CycleRunner(self.firmware, VirtualWait(self.clock, self),
-                                  self.clock.now_ns())
         duration_s = options.duration_s
         if duration_s is None:
             cycles = max(config.cycles, 1)
             duration_s = self.firmware.sequencer.planned_cycle_s * 1.2 * cycles + BOOT_ALLOWANCE_S
         self.max_cycles = round(duration_s * 1e9 / self.period_ns)
         self.trace = Trace(self.max_cycles if options.trace else 0, machine)
+        self.runner = CycleRunner(self.firmware,
+                                  LockstepWait(self.clock, self.drives, self.trace),
+                                  self.clock.now_ns())
         self.cycles = 0
         self.keep_frames = False
         self.frames: list[can.Message] = []
@@ -188,35 +214,23 @@ class LockstepBench:
         """When after SYNC the firmware computes (the machine description's), ns."""
         return self.runner.compute_offset_ns
 
-    def after_sync(self, sync_ns: int) -> None:
-        """The drives take SYNC, step their plants and answer (the trace samples the plants)."""
-        drives = self.drives
-        for drive in drives:
-            drive.service()
-        if drives and self.trace.capacity:
-            self.trace.sample_plant(drives)
-
-    def before_compute(self, cutoff_ns: int) -> None:
-        """At the compute offset the drives are serviced again only while a fault injector may
-        be holding frames back: otherwise nothing can reach them in between, and one plant
-        call per period gives the same result."""
-        for drive in self.drives:
-            if drive.injector is not None:
-                drive.service()
-
     def step(self, writers: list[can.Listener] | None = None) -> int:
         """Run one control period: SYNC, drives, firmware, logger; return the time, ns."""
         now_ns = self.runner.step()
         self.cycles += 1
         frames = self.log_bus.drain()
-        if writers:
-            for msg in frames:
-                if self.keep_frames:
-                    self.frames.append(msg)
-                for writer in writers:
-                    writer.on_message_received(msg)
-        elif self.keep_frames:
+        if self.keep_frames:
             self.frames += frames
+        if not writers:
+            return now_ns
+        if len(writers) == 1:  # the usual case: one log, or one listener
+            write = writers[0].on_message_received
+            for msg in frames:
+                write(msg)
+            return now_ns
+        for msg in frames:  # frame by frame, so that every log stops at the same frame
+            for writer in writers:
+                writer.on_message_received(msg)
         return now_ns
 
     def run(self, writers: list[can.Listener], stop: StopRequest | None = None,
@@ -231,13 +245,15 @@ class LockstepBench:
         stop = stop or StopRequest()
         started = time.perf_counter()
         progress_mask = CHECK_EVERY_CYCLES - 1
+        run, done, ended = Phase.RUN, Phase.DONE, (Phase.DONE, Phase.FAULT, Phase.ESTOP)
         while self.cycles < self.max_cycles and not stop.requested:
             now_ns = self.step(writers)
-            if status.phase is Phase.RUN or status.phase is Phase.DONE:
+            phase = status.phase
+            if phase is run or phase is done:
                 trace.record(now_ns / 1e9, fw)
             if progress is not None and not self.cycles & progress_mask:
                 progress(self)
-            if status.phase in (Phase.DONE, Phase.FAULT, Phase.ESTOP):
+            if phase in ended:
                 break
         return time.perf_counter() - started
 

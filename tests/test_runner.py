@@ -28,16 +28,16 @@ def _machine(sync_period_us: int = 1000, compute_offset_us: int = 600) -> Machin
     return dataclasses.replace(machine, bus=bus)
 
 
-class _World:
-    """Notes what runs when, by the virtual clock."""
+class _World(VirtualWait):
+    """The virtual policy with a world that notes what runs when, by the virtual clock."""
 
     def __init__(self, clock: VirtualClock, seen: list[tuple[str, int]]) -> None:
-        self.clock, self.seen = clock, seen
+        super().__init__(clock)
+        self.seen = seen
 
-    def after_sync(self, sync_ns: int) -> None:
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
         self.seen.append(("after_sync", self.clock.now_ns()))
-
-    def before_compute(self, cutoff_ns: int) -> None:
+        super().feedback(deadline_ns, sync_ns, skipped, cutoff_ns)
         self.seen.append(("before_compute", self.clock.now_ns()))
 
 
@@ -66,7 +66,7 @@ def test_the_virtual_policy_runs_sync_world_and_cycle_at_the_description_s_times
     fw = Firmware(bus, clock, _machine(period_us, offset_us))
     seen: list[tuple[str, int]] = []
     _recorded(fw, clock, seen)
-    runner = CycleRunner(fw, VirtualWait(clock, _World(clock, seen)), clock.now_ns())
+    runner = CycleRunner(fw, _World(clock, seen), clock.now_ns())
     assert runner.compute_offset_ns == expected_us * 1000
     stamps = [runner.step() for _ in range(3)]
     period, offset = period_us * 1000, expected_us * 1000
@@ -92,10 +92,8 @@ class _LateOnce:
         extra = self.late_ns if deadline_ns == self.late_at_ns else 0
         return self.clock.advance_to_ns(max(deadline_ns + extra, self.clock.now_ns()))
 
-    def synced(self, deadline_ns: int, now_ns: int, skipped: int) -> None:
-        self.synced_at.append((deadline_ns, now_ns, skipped))
-
-    def feedback(self, sync_ns: int, cutoff_ns: int) -> None:
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        self.synced_at.append((deadline_ns, sync_ns, skipped))
         self.cutoffs.append(cutoff_ns)
         self.clock.advance_to_ns(max(cutoff_ns, self.clock.now_ns()))
 
