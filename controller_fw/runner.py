@@ -81,7 +81,6 @@ class CycleRunner:
     """Runs :class:`Firmware` one period at a time under a wait policy.
 
     Attributes:
-        slot: the next cycle's slot (its deadline is ``start_ns + slot·period_ns``).
         deadline_ns, sync_ns, skipped: the last cycle's deadline, its one timestamp and the
             slots skipped before it.
     """
@@ -97,30 +96,46 @@ class CycleRunner:
                                   if compute_offset_ns is None else compute_offset_ns)
         self.start_ns = start_ns
         firmware.next_deadline_ns = start_ns
-        self.slot = 0
         self.deadline_ns = self.sync_ns = start_ns
         self.skipped = 0
+        self._next_ns = start_ns
+        self._max_late_ns = wait.max_late_ns
+        self._latest_after_ns = self.period_ns - wait.reserve_ns
+        """The wait for the answers ends at the latest this long after the deadline."""
+
+    @property
+    def slot(self) -> int:
+        """The next cycle's slot: its deadline is ``start_ns + slot·period_ns``."""
+        return (self._next_ns - self.start_ns) // self.period_ns
 
     def step(self) -> int:
         """Run one cycle: wait, SYNC, wait for the answers, read → update → write; return the
         cycle's timestamp, ns."""
-        wait, period, fw = self.wait, self.period_ns, self.firmware
-        deadline = self.start_ns + self.slot * period
+        wait = self.wait
+        deadline = self._next_ns
         now = wait.until(deadline)
         skipped = 0
-        while now - deadline > wait.max_late_ns:  # too late for its slot: wait for the next
-            missed = (now - deadline) // period + 1
-            self.slot += missed
-            skipped += missed
-            deadline = self.start_ns + self.slot * period
-            now = wait.until(deadline)
+        if now - deadline > self._max_late_ns:
+            deadline, now, skipped = self._next_slot(deadline, now)
+        fw = self.firmware
         fw.sync()
         cutoff = now + self.compute_offset_ns
-        latest = deadline + period - wait.reserve_ns
+        latest = deadline + self._latest_after_ns
         wait.feedback(deadline, now, skipped, cutoff if cutoff < latest else latest)
         fw.cycle()
-        self.slot += 1
+        self._next_ns = deadline + self.period_ns
         self.deadline_ns = deadline
         self.sync_ns = now
         self.skipped = skipped
         return now
+
+    def _next_slot(self, deadline_ns: int, now_ns: int) -> tuple[int, int, int]:
+        """Too late for its slot: the SYNC waits for the next slot on the grid (again while
+        late); the deadline, the time and the slots skipped."""
+        period, skipped = self.period_ns, 0
+        while now_ns - deadline_ns > self._max_late_ns:
+            missed = (now_ns - deadline_ns) // period + 1
+            skipped += missed
+            deadline_ns += missed * period
+            now_ns = self.wait.until(deadline_ns)
+        return deadline_ns, now_ns, skipped
