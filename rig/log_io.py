@@ -1,10 +1,8 @@
-"""CAN logs and buses for the tools: read any python-can log, open a bus from CLI options.
+"""CAN logs and run folders: read any python-can log, write dated logs and whole summaries.
 
 Logs are read with :func:`can.LogReader` (``.asc``, ``.blf``, ``.csv``, ``.db``, ``.log``,
-``.mf4``, ``.trc``, and any of them gzipped), buses are opened with python-can's own command-line
-options (:func:`can.cli.add_bus_arguments`): ``--interface``, ``--channel``, ``--bitrate``,
-``--bus-kwargs``; what is not given comes from ``CAN_INTERFACE``, ``CAN_CHANNEL``,
-``CAN_BITRATE`` or python-can's configuration file, as for every python-can program.
+``.mf4``, ``.trc``, and any of them gzipped). Opening a bus from command-line options is the
+command line's (``tools.bus.options``).
 
 Logs of a run in virtual time (the lockstep bench) are written with :func:`dated_writer`: the
 frames keep their times relative to the start of the run, and the log carries the date of
@@ -18,33 +16,25 @@ and its JSON summaries are written whole or not at all (:func:`write_json_atomic
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
 import tempfile
 from collections.abc import Iterator
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Final
 
 import can
-from can.cli import add_bus_arguments, create_bus_from_namespace
 from can.io.asc import ASCWriter
 from can.io.blf import BLFWriter
 from can.io.canutils import CanutilsLogWriter
 
-from tools.errors import ToolError
-
-DEFAULT_BITRATE_BIT_S = 1_000_000  # the contract's bitrate (DBC comment, DESIGN §4)
+from rig.errors import RigError
 
 
-class LogError(ToolError):
+class LogError(RigError):
     """A log file cannot be read."""
-
-
-class BusOpenError(ToolError):
-    """The bus the options describe cannot be opened."""
 
 
 def readable_suffixes() -> list[str]:
@@ -146,61 +136,12 @@ def load_log(path: Path) -> list[can.Message]:
     return list(read_log(path))
 
 
-def add_bus_options(parser: argparse.ArgumentParser) -> None:
-    """Add python-can's bus options (``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``...)."""
-    add_bus_arguments(parser)
-
-
-def describe_bus(args: argparse.Namespace) -> str:
-    """``interface:channel`` of the options, as given or as python-can's configuration has it."""
-    config = bus_config(args)
-    return f"{config.get('interface', '?')}:{config.get('channel', '?')}"
-
-
-def bus_config(args: argparse.Namespace) -> dict[str, Any]:
-    """The bus configuration python-can resolves from the options, environment and config file."""
-    given = {key: getattr(args, key) for key in ("interface", "channel", "bitrate")
-             if getattr(args, key, None) is not None}
-    try:
-        return dict(can.util.load_config(config=given))
-    except (can.CanError, ValueError, NotImplementedError):
-        return given
-
-
-def bitrate_bit_s(args: argparse.Namespace) -> int:
-    """The bitrate of the options or configuration; the contract's 1 Mbit/s when none is set."""
-    value = bus_config(args).get("bitrate")
-    try:
-        return int(value) if value else DEFAULT_BITRATE_BIT_S
-    except (TypeError, ValueError):
-        return DEFAULT_BITRATE_BIT_S
-
-
 def transport_lost(bus: can.BusABC | None) -> int | None:
     """Frames the transport dropped before this receiver (``unixcan`` counts them as sequence
     gaps in ``bus.stats``), or None on a bus that does not count."""
     stats = getattr(bus, "stats", None)
     lost = getattr(stats, "receive_gaps", None)
     return lost if isinstance(lost, int) else None
-
-
-def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
-    """Open the bus the options describe.
-
-    Raises:
-        BusOpenError: It cannot be opened; the message names the interface, channel and cause.
-    """
-    if not bus_config(args).get("interface"):
-        raise BusOpenError("no CAN interface given: pass -i/--interface and -c/--channel, or set "
-                           "CAN_INTERFACE and CAN_CHANNEL (or python-can's configuration file)")
-    try:
-        bus: can.BusABC = create_bus_from_namespace(args, **kwargs)
-    except argparse.ArgumentError as exc:
-        cause = exc.__cause__ or exc
-        raise BusOpenError(f"cannot open the CAN bus {describe_bus(args)}: {cause}") from cause
-    except Exception as exc:  # interfaces raise their own error types
-        raise BusOpenError(f"cannot open the CAN bus {describe_bus(args)}: {exc}") from exc
-    return bus
 
 
 def plain_copy(msg: can.Message) -> can.Message:
@@ -218,20 +159,6 @@ def plain_copy(msg: can.Message) -> can.Message:
         error_state_indicator=msg.error_state_indicator,
         check=False,
     )
-
-
-def start_time_arg(text: str) -> datetime:
-    """An ISO 8601 time (``2026-01-01T08:00:00+01:00``; without an offset: UTC), to whole ms.
-
-    Raises:
-        argparse.ArgumentTypeError: not an ISO 8601 time.
-    """
-    try:
-        when = datetime.fromisoformat(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"not an ISO 8601 time: {text!r} (e.g. 2026-01-01T08:00:00Z)") from None
-    return whole_ms(when if when.tzinfo is not None else when.replace(tzinfo=UTC))
 
 
 def whole_ms(when: datetime) -> datetime:
@@ -305,15 +232,8 @@ def dated_writer(path: Path, start: datetime) -> can.Listener:
 
 
 # ------------------------------------------------------------------------------ output files
-class OutputError(ToolError):
+class OutputError(RigError):
     """An output file or folder cannot be written; the message names the path and why."""
-
-
-def out_dir_arg(text: str) -> Path:
-    """``--out``: a run folder; the empty string is refused (it would mean the current folder)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("out must name a run folder, got ''")
-    return Path(text)
 
 
 def _why(exc: OSError) -> str:

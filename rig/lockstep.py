@@ -1,9 +1,10 @@
-"""``broach bench``: the machine in lockstep, every frame over CAN.
+"""The machine in lockstep, every frame over CAN: what ``broach bench`` runs.
 
 Controller, the drives of the machine description and their plants step one period at a time
-in one thread on a ``lockstep`` bus; every frame goes through ``can.BusABC`` and the contract's
-codec, and a logger on the same bus writes the CAN log with python-can's writers. The same seed
-gives the same log, byte for byte.
+in one thread on a ``lockstep`` bus, driven by the firmware's cycle runner
+(:class:`~controller_fw.runner.CycleRunner`) under the virtual wait policy; every frame goes
+through ``can.BusABC`` and the contract's codec, and a logger on the same bus writes the CAN
+log with python-can's writers. The same seed gives the same log, byte for byte.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from controller_fw.config import FirmwareConfig
 from controller_fw.control import CONTROLLER_NAMES
 from controller_fw.firmware import Firmware
+from controller_fw.runner import CycleRunner, VirtualWait
 from controller_fw.status import Phase
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import variant
@@ -29,18 +31,14 @@ from drive_emulator.config import DriveConfig
 from drive_emulator.drive import ERROR_CODES, ServoDrive, compile_drive_kernels
 from drive_emulator.machine import drive_configs, workpiece
 from drive_emulator.plant import PlantVariation
-from tools.args import CommandError, StopRequest, interrupts_at_cycle_ends, metres
-from tools.log_io import OutputError, dated_writer, write_json_atomic
-from tools.progress import CHECK_EVERY_CYCLES
-from tools.summary import stroke_end_metrics, stroke_summary
-from tools.trace import Trace
+from rig.cycle_ends import CHECK_EVERY_CYCLES, StopRequest, interrupts_at_cycle_ends
+from rig.errors import RigError
+from rig.log_io import OutputError, dated_writer, write_json_atomic
+from rig.summary import stroke_end_metrics, stroke_summary
+from rig.trace import Trace
+from transports.clock import VirtualClock
 from transports.lockstep import LockstepBus, free_channel
 
-COMPUTE_OFFSET_NS = 600_000
-"""The firmware computes this long after SYNC (as the real-time runner waits for TPDOs), so
-frames delayed by less than this still make the cycle. The drives are serviced again at that
-point only while a fault injector may be holding frames back: otherwise nothing can reach them
-in between, and one plant call per period gives the same result."""
 BOOT_ALLOWANCE_S = 5.0
 CONTROLLERS = CONTROLLER_NAMES
 
@@ -103,8 +101,9 @@ class BenchOptions:
         """The machine these options run: the stroke and speeds given, and the cutting axis
         alone unless ``machine_cycle``."""
         return variant(self.machine, stroke_only=not self.machine_cycle,
-                       stroke_m=metres(self.stroke_mm), cut_speed_m_s=metres(self.cut_speed_mm_s),
-                       return_speed_m_s=metres(self.return_speed_mm_s))
+                       stroke_m=_metres(self.stroke_mm),
+                       cut_speed_m_s=_metres(self.cut_speed_mm_s),
+                       return_speed_m_s=_metres(self.return_speed_mm_s))
 
     def firmware_config(self) -> FirmwareConfig:
         """The firmware configuration with the cycles and controller given."""
@@ -132,15 +131,41 @@ class BenchResult:
         return self.drives[0]
 
 
+class LockstepWait(VirtualWait):
+    """The virtual wait policy with the emulated drives in it: while the firmware waits for
+    the compute offset, the drives take SYNC, step their plants and answer (the trace samples
+    the plants at SYNC)."""
+
+    def __init__(self, clock: VirtualClock, drives: list[ServoDrive], trace: Trace) -> None:
+        super().__init__(clock)
+        self.drives, self.trace = drives, trace
+
+    def feedback(self, deadline_ns: int, sync_ns: int, skipped: int, cutoff_ns: int) -> None:
+        """Service the drives, advance to the cut-off; there the drives are serviced again
+        only while a fault injector may be holding frames back: otherwise nothing can reach
+        them in between, and one plant call per period gives the same result."""
+        drives = self.drives
+        for drive in drives:
+            drive.service()
+        if drives and self.trace.capacity:
+            self.trace.sample_plant(drives)
+        self.clock.advance_to_ns(cutoff_ns)
+        for drive in drives:
+            if drive.injector is not None:
+                drive.service()
+
+
 class LockstepBench:
-    """Firmware, the drives and a logger on one lockstep channel."""
+    """Firmware, the drives and a logger on one lockstep channel, run by the firmware's
+    :class:`~controller_fw.runner.CycleRunner` under the virtual wait policy: while the
+    firmware waits for the compute offset (the machine description's), the drives take SYNC,
+    step their plants and answer; the logger takes the cycle's frames after it."""
 
     def __init__(self, options: BenchOptions, with_drive: bool = True) -> None:
         self.options = options
         self.machine = machine = options.machine_description()
         config = options.firmware_config()
         self.period_ns = machine.bus.period_ns
-        self.compute_offset_ns = min(COMPUTE_OFFSET_NS, self.period_ns * 6 // 10)
         self.channel = free_channel("bench")
         self.fw_bus = LockstepBus(channel=self.channel)
         self.log_bus = LockstepBus(channel=self.channel)
@@ -161,6 +186,9 @@ class LockstepBench:
             duration_s = self.firmware.sequencer.planned_cycle_s * 1.2 * cycles + BOOT_ALLOWANCE_S
         self.max_cycles = round(duration_s * 1e9 / self.period_ns)
         self.trace = Trace(self.max_cycles if options.trace else 0, machine)
+        self.runner = CycleRunner(self.firmware,
+                                  LockstepWait(self.clock, self.drives, self.trace),
+                                  self.clock.now_ns())
         self.cycles = 0
         self.keep_frames = False
         self.frames: list[can.Message] = []
@@ -181,31 +209,28 @@ class LockstepBench:
         for bus in self.buses:
             bus.shutdown()
 
+    @property
+    def compute_offset_ns(self) -> int:
+        """When after SYNC the firmware computes (the machine description's), ns."""
+        return self.runner.compute_offset_ns
+
     def step(self, writers: list[can.Listener] | None = None) -> int:
         """Run one control period: SYNC, drives, firmware, logger; return the time, ns."""
-        now_ns = self.clock.advance_to_ns(self.cycles * self.period_ns)
+        now_ns = self.runner.step()
         self.cycles += 1
-        fw = self.firmware
-        fw.sync()
-        drives = self.drives
-        for drive in drives:
-            drive.service()
-        if drives and self.trace.capacity:
-            self.trace.sample_plant(drives)
-        self.clock.advance_to_ns(now_ns + self.compute_offset_ns)
-        for drive in drives:
-            if drive.injector is not None:
-                drive.service()
-        fw.cycle()
         frames = self.log_bus.drain()
-        if writers:
-            for msg in frames:
-                if self.keep_frames:
-                    self.frames.append(msg)
-                for writer in writers:
-                    writer.on_message_received(msg)
-        elif self.keep_frames:
+        if self.keep_frames:
             self.frames += frames
+        if not writers:
+            return now_ns
+        if len(writers) == 1:  # the usual case: one log, or one listener
+            write = writers[0].on_message_received
+            for msg in frames:
+                write(msg)
+            return now_ns
+        for msg in frames:  # frame by frame, so that every log stops at the same frame
+            for writer in writers:
+                writer.on_message_received(msg)
         return now_ns
 
     def run(self, writers: list[can.Listener], stop: StopRequest | None = None,
@@ -220,20 +245,22 @@ class LockstepBench:
         stop = stop or StopRequest()
         started = time.perf_counter()
         progress_mask = CHECK_EVERY_CYCLES - 1
+        run, done, ended = Phase.RUN, Phase.DONE, (Phase.DONE, Phase.FAULT, Phase.ESTOP)
         while self.cycles < self.max_cycles and not stop.requested:
             now_ns = self.step(writers)
-            if status.phase is Phase.RUN or status.phase is Phase.DONE:
+            phase = status.phase
+            if phase is run or phase is done:
                 trace.record(now_ns / 1e9, fw)
             if progress is not None and not self.cycles & progress_mask:
                 progress(self)
-            if status.phase in (Phase.DONE, Phase.FAULT, Phase.ESTOP):
+            if phase in ended:
                 break
         return time.perf_counter() - started
 
 
-class OutputStopped(CommandError):  # noqa: N818 - it says why the run stopped
+class OutputStopped(RigError):  # noqa: N818 - it says why the run stopped
     """A run stopped because one of its files could not be written (a full disk, a read-only
-    folder): a command exits 2 naming the file. What ran is in the run folder as far as it
+    folder): ``broach`` exits 2 naming the file. What ran is in the run folder as far as it
     could be written; ``summary`` is the run's summary (with ``"stopped_by"`` and
     ``"output_error"``) and ``message`` names the file and what became of the others."""
 
@@ -271,7 +298,7 @@ class _Log:
 
 def run_bench(options: BenchOptions, progress: Progress | None = None) -> BenchResult:
     """Run the bench; write its folder when ``options.out_dir`` is set; ``progress`` (e.g.
-    :meth:`tools.progress.BenchProgress.on_cycles`) is called as the loop goes.
+    the command line's progress line) is called as the loop goes.
 
     Interrupted (Ctrl-C or SIGTERM, taken at the end of a cycle), the logs are closed
     complete, the summary and trace of what ran are written with ``"interrupted": true``,
@@ -401,6 +428,10 @@ def _summary(bench: LockstepBench, wall_s: float) -> dict[str, Any]:
         "faults": faults,
     })
     return summary
+
+
+def _metres(value_mm: float | None) -> float | None:
+    return None if value_mm is None else value_mm / 1e3
 
 
 def _energy_kj(trace: Trace) -> float:
