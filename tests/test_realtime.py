@@ -26,6 +26,7 @@ from rig import session as rig_session
 from rig.procs import ProcessGroup
 from rig.realtime_summary import host_stalls, host_starved
 from tools.cli import build_parser, main
+from tools.control_cmd import realtime_options
 from tools.session import realtime_cmd
 from transports.clock import Histogram, WallClock
 
@@ -532,3 +533,12 @@ def test_a_failed_session_counts_as_starved_only_when_its_own_figures_say_so(
     session: dict[str, object], starved: bool
 ) -> None:
     assert host_starved(session) is starved
+
+
+def test_broach_control_waits_for_tpdos_as_long_as_the_description_says_unless_told() -> None:
+    """Without --tpdo-wait-us the loop takes the machine description's compute offset (the
+    runner reads bus.compute_offset_us); the option overrides it."""
+    bus = ["control", "-i", "virtual", "-c", "x"]
+    assert realtime_options(build_parser().parse_args(bus)).tpdo_wait_ns is None
+    told = build_parser().parse_args([*bus, "--tpdo-wait-us", "300"])
+    assert realtime_options(told).tpdo_wait_ns == 300_000

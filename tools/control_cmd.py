@@ -70,8 +70,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     loop = parser.add_argument_group("loop timing")
     loop.add_argument("--spin-us", type=spin_us, default=200,
                       help="busy-wait before each deadline, µs (default 200)")
-    loop.add_argument("--tpdo-wait-us", type=tpdo_wait_us, default=600,
-                      help="latest cycle() after SYNC when TPDOs are missing, µs (default 600)")
+    loop.add_argument("--tpdo-wait-us", type=tpdo_wait_us, default=None,
+                      help="latest cycle() after SYNC when TPDOs are missing, µs (default: the "
+                           "machine description's bus.compute_offset_us)")
     loop.add_argument("--max-overruns", type=max_overruns, default=10,
                       help="consecutive missed deadlines that fault the firmware (default 10)")
     loop.add_argument("--rpdo-deadline-ms", type=rpdo_deadline_ms, default=None, metavar="MS",
@@ -106,7 +107,8 @@ def machine_and_config(args: argparse.Namespace) -> tuple[MachineDescription, Fi
 def realtime_options(args: argparse.Namespace) -> RealtimeOptions:
     """The loop options the command line describes."""
     return RealtimeOptions(
-        spin_ns=args.spin_us * 1000, tpdo_wait_ns=args.tpdo_wait_us * 1000,
+        spin_ns=args.spin_us * 1000,
+        tpdo_wait_ns=None if args.tpdo_wait_us is None else args.tpdo_wait_us * 1000,
         max_consecutive_overruns=args.max_overruns,
         priority=None if args.no_rt else args.priority,
         cpus=tuple(args.cpu) if args.cpu else None,
