@@ -477,8 +477,8 @@ def test_every_session_kind_opens_its_bus_with_the_same_queue_depth(
         monkeypatch.setattr("tools.bench_cmd.open_bus",
                             lambda args: SimpleNamespace(shutdown=lambda: None))
         monkeypatch.setattr(target.can, "Bus", open_bus)
-    else:
-        monkeypatch.setattr(target, "open_bus", open_bus)
+    else:  # every command opens its bus through tools.bus.options.open_session_bus
+        monkeypatch.setattr("tools.bus.options.open_bus", open_bus)
     argv = {
         "emulate": ["emulate", "-i", "unixcan", "-c", "q", "--no-rt",
                     "--parameter-dir", str(tmp_path / "parameters")],

@@ -25,8 +25,7 @@ from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunn
 from controller_fw.status import Phase
 from dbc import MachineDescription
 from dbc.machine_file import with_rpdo_deadline
-from rig.host_state import session_queue_depth
-from rig.log_io import OutputError, check_output_file, write_json_atomic
+from rig.log_io import OutputError, write_json_atomic
 from rig.procs import die_with_parent
 from tools.args import (
     EXIT_INTERRUPTED,
@@ -43,8 +42,13 @@ from tools.args import (
     spin_us,
     tpdo_wait_us,
 )
-from tools.bus.options import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
-from tools.session.emulate_cmd import add_realtime_options, bus_stats
+from tools.bus.options import (
+    BusOpenError,
+    add_bus_options,
+    describe_bus,
+    open_session_bus,
+)
+from tools.session.emulate_cmd import add_realtime_options, bus_stats, check_summary_option
 
 DEFAULT_PRIORITY: Final = 80
 
@@ -135,14 +139,9 @@ def run(args: argparse.Namespace, console: Console) -> int:
         options = realtime_options(args)
     except (FirmwareError, ValueError) as exc:  # a bad file, key or option value
         raise UsageError(str(exc)) from exc
-    if args.summary is not None:  # refused now, not after the session
-        try:
-            check_output_file(args.summary)
-        except OutputError as exc:
-            raise UsageError(f"--summary: {exc}") from exc
+    check_summary_option(args)
     try:
-        with session_queue_depth(bus_config(args).get("interface"), "broach control"):
-            bus = open_bus(args)
+        bus = open_session_bus(args, "control")
     except BusOpenError as exc:
         raise CommandError(str(exc)) from exc
     where = describe_bus(args)

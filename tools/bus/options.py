@@ -16,6 +16,7 @@ from typing import Any
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
 
+from rig.host_state import session_queue_depth
 from rig.log_io import whole_ms
 from tools.errors import ToolError
 
@@ -73,6 +74,18 @@ def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
     except Exception as exc:  # interfaces raise their own error types
         raise BusOpenError(f"cannot open the CAN bus {describe_bus(args)}: {exc}") from exc
     return bus
+
+
+def open_session_bus(args: argparse.Namespace, command: str) -> can.BusABC:
+    """Open the bus of ``broach <command>``, a process that takes part in a 1 kHz session:
+    :func:`open_bus` inside :func:`rig.host_state.session_queue_depth` (on ``unixcan`` its
+    socket gets the receive queue a session needs).
+
+    Raises:
+        BusOpenError: as :func:`open_bus`.
+    """
+    with session_queue_depth(bus_config(args).get("interface"), f"broach {command}"):
+        return open_bus(args)
 
 
 def start_time_arg(text: str) -> datetime:

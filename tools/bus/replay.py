@@ -32,16 +32,14 @@ import can
 from rich.console import Console
 
 from dbc import frame_bits_nominal
-from rig.host_state import session_queue_depth
 from rig.log_io import LogError, load_log, plain_copy
 from tools.bus.options import (
     DEFAULT_BITRATE_BIT_S,
     BusOpenError,
     add_bus_options,
     bitrate_bit_s,
-    bus_config,
     describe_bus,
-    open_bus,
+    open_session_bus,
 )
 
 SKIP_GAPS_ABOVE_S = 3600.0  # MessageSync's cap on a recorded silence
@@ -190,8 +188,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         print(f"broach replay: error: {exc}", file=sys.stderr)
         return 2
     try:
-        with session_queue_depth(bus_config(args).get("interface"), "broach replay"):
-            bus = open_bus(args)
+        bus = open_session_bus(args, "replay")
     except BusOpenError as exc:
         print(f"broach replay: error: {exc}", file=sys.stderr)
         return 2

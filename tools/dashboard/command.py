@@ -30,16 +30,14 @@ from rich.live import Live
 from bus_observer.model import BusModel
 from bus_observer.views import Snapshot
 from dbc import ContractError, load_contract
-from rig.host_state import session_queue_depth
 from rig.log_io import LogError, check_log_path, read_log, transport_lost
 from tools.args import positive_float
 from tools.bus.options import (
     BusOpenError,
     add_bus_options,
     bitrate_bit_s,
-    bus_config,
     describe_bus,
-    open_bus,
+    open_session_bus,
 )
 from tools.dashboard.view import render
 from transports.clock import LISTENER_PRIORITY, enter_realtime
@@ -239,8 +237,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         worker, source = LogFeeder(args.replay, listener, not args.fast), str(args.replay)
     else:
         try:
-            with session_queue_depth(bus_config(args).get("interface"), "broach dashboard"):
-                bus = open_bus(args)
+            bus = open_session_bus(args, "dashboard")
         except BusOpenError as exc:
             print(f"broach dashboard: error: {exc}", file=sys.stderr)
             return 2

@@ -28,7 +28,6 @@ from dbc import DescriptionError
 from drive_emulator.attach import EmulatorConfig, attach, default_drives
 from drive_emulator.errors import FaultConfigError
 from drive_emulator.fault_plan import FaultPlan
-from rig.host_state import session_queue_depth
 from rig.log_io import OutputError, check_output_file, write_json_atomic
 from rig.procs import die_with_parent
 from tools.args import (
@@ -40,7 +39,12 @@ from tools.args import (
     seed,
     sync_loss_factor,
 )
-from tools.bus.options import BusOpenError, add_bus_options, bus_config, describe_bus, open_bus
+from tools.bus.options import (
+    BusOpenError,
+    add_bus_options,
+    describe_bus,
+    open_session_bus,
+)
 from transports.clock import RealtimeGrant
 
 STOP_SIGNALS: Final = {signal.SIGINT, signal.SIGTERM}
@@ -66,6 +70,19 @@ def add_realtime_options(parser: argparse.ArgumentParser, default_priority: int)
     group.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
     group.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     group.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+
+
+def check_summary_option(args: argparse.Namespace) -> None:
+    """Refuse a ``--summary`` that cannot be written now, not after the session.
+
+    Raises:
+        UsageError: the file cannot be written; the message names the option and the cause.
+    """
+    if args.summary is not None:
+        try:
+            check_output_file(args.summary)
+        except OutputError as exc:
+            raise UsageError(f"--summary: {exc}") from exc
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -133,14 +150,9 @@ def run(args: argparse.Namespace, console: Console) -> int:
         cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
         fault_plan=fault_plan,
     )
-    if args.summary is not None:  # refused now, not after the session
-        try:
-            check_output_file(args.summary)
-        except OutputError as exc:
-            raise UsageError(f"--summary: {exc}") from exc
+    check_summary_option(args)
     try:
-        with session_queue_depth(bus_config(args).get("interface"), "broach emulate"):
-            bus = open_bus(args)
+        bus = open_session_bus(args, "emulate")
     except BusOpenError as exc:
         raise CommandError(str(exc)) from exc
     where = describe_bus(args)
