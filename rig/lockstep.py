@@ -221,16 +221,10 @@ class LockstepBench:
         frames = self.log_bus.drain()
         if self.keep_frames:
             self.frames += frames
-        if not writers:
-            return now_ns
-        if len(writers) == 1:  # the usual case: one log, or one listener
-            write = writers[0].on_message_received
-            for msg in frames:
-                write(msg)
-            return now_ns
-        for msg in frames:  # frame by frame, so that every log stops at the same frame
-            for writer in writers:
-                writer.on_message_received(msg)
+        if writers:
+            for msg in frames:  # frame by frame, so that every log stops at the same frame
+                for writer in writers:
+                    writer.on_message_received(msg)
         return now_ns
 
     def run(self, writers: list[can.Listener], stop: StopRequest | None = None,
