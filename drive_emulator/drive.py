@@ -12,6 +12,7 @@ values sampled at the SYNC; without SYNC the control cycle free-runs every
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from functools import partial
 
@@ -52,12 +53,27 @@ from transports.acceptance import standard_id_filters
 from transports.clock import Clock
 from transports.frames import data_frame
 
-__all__ = ["ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook", "ServoDrive",
-           "compile_drive_kernels"]
+__all__ = ["DRIVE_PATH_ENV", "ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook",
+           "ServoDrive", "compile_drive_kernels", "lean_path_enabled"]
 
 CW_HOMING_START = 1 << 4
+DRIVE_PATH_ENV = "BROACH_DRIVE_PATH"
 FrameHandler = Callable[[bytearray], None]
 _OE = PowerState.OPERATION_ENABLED
+
+
+def lean_path_enabled() -> bool:
+    """Whether new drives take the lean cyclic path at a SYNC (:meth:`ServoDrive._on_sync_lean`):
+    yes, unless the environment variable ``BROACH_DRIVE_PATH`` is ``reference`` (the full path
+    at every SYNC, which the lean one must equal frame for frame).
+
+    Raises:
+        ValueError: ``BROACH_DRIVE_PATH`` is set to anything but ``lean`` or ``reference``.
+    """
+    path = os.environ.get(DRIVE_PATH_ENV, "lean")
+    if path not in ("lean", "reference"):
+        raise ValueError(f"{DRIVE_PATH_ENV} must be 'lean' or 'reference', got {path!r}")
+    return path == "lean"
 
 
 def compile_drive_kernels(config: DriveConfig) -> None:
@@ -105,12 +121,14 @@ class ServoDrive:
         self.sdo = SdoServer(store, config.sdo_timeout_ms * 1_000_000)
         self.watchdogs = Watchdogs(config.sync_loss_factor)
         self.injector: ServiceHook | None = None
+        self.lean = lean_path_enabled()
         self._accepted_ids: frozenset[int] = frozenset()
         self.encoder_error_inc: Callable[[], float] | None = None
         self.nmt = NmtSlave(self)
         self.controlword = 0
         self.brake_engaged = True
         self.sync_count = 0
+        self.lean_syncs = 0  # SYNCs answered wholly on the lean cyclic path
         self.sync_period_s = 0.0
         self.frames_ignored = 0
         self.bus_off = False
@@ -228,7 +246,7 @@ class ServoDrive:
         state = self.nmt.state
         if state is not NmtState.STOPPED:
             dispatch[cob_id(FunctionCode.SDO_RX, node_id)] = self._on_sdo
-            dispatch[sync_id] = self._on_sync
+            dispatch[sync_id] = self._on_sync_lean if self.lean else self._on_sync
         if state is NmtState.OPERATIONAL:
             for rpdo_id, rx in self.pdos.rx.items():
                 dispatch.setdefault(rpdo_id, partial(self._on_rpdo, rx))
@@ -331,6 +349,41 @@ class ServoDrive:
         self._control_cycle(now_ns, synced=True)
         if operational:
             self.pdos.transmit_on_sync(data[0] if counter_overflow else None)
+
+    def _on_sync_lean(self, data: bytearray) -> None:
+        """:meth:`_on_sync` for a drive in operational with no error active (the lean cyclic
+        path): the same steps, each of the protections and the motion functions in its lean
+        form when it applies (:meth:`Supervisor.quiet_cycle`, :meth:`MotionControl.cyclic_cycle`)
+        and in its full form otherwise, the samples read at once."""
+        counter_overflow = self.sync_counter_overflow
+        if (len(data) != (1 if counter_overflow else 0) or self.errors.active
+                or self.nmt.state is not NmtState.OPERATIONAL
+                or self.encoder_error_inc is not None):
+            self._on_sync(data)
+            return
+        now_ns = self.service_ns
+        self.sync_count += 1
+        if self.watchdogs.sync_received(now_ns, True):
+            self.errors.cause_gone(EMCY_SYNC_LOST)
+        pdos = self.pdos
+        pdos.latch()
+        dt_ns = now_ns - self.cycle_ns
+        self.cycle_ns = now_ns
+        angle_rad, speed_rad_s, load_m, i2t_load = self.model.cycle_samples()
+        self.cycle_speed_rad_s = speed_rad_s
+        self.cycle_load_m = load_m
+        position_inc = self.cycle_position_inc = angle_rad * self.inc_per_rad + self._offset_inc
+        lean = self.supervisor.quiet_cycle(dt_ns, speed_rad_s, position_inc, i2t_load)
+        if not lean:
+            self.supervisor.cycle(dt_ns)
+        if self.motion.cyclic_cycle(now_ns, dt_ns, speed_rad_s, position_inc, load_m):
+            if lean:
+                self.lean_syncs += 1
+        else:
+            self.motion.cycle(now_ns, True, dt_ns)
+        if pdos.tx_event:
+            pdos.transmit_events(now_ns)
+        pdos.transmit_on_sync(data[0] if counter_overflow else None)
 
     def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
         if rx.timed_out:

@@ -113,8 +113,8 @@ class MotionControl:
         store = self.drive.store
         self._values = store.values
         self._nm_per_permille = store.get(0x6076, 0) / 1e6
-        self._low_inc = store.get(0x607D, 1)
-        self._high_inc = store.get(0x607D, 2)
+        self._low_inc = float(store.get(0x607D, 1))  # the limits' increments, as positions
+        self._high_inc = float(store.get(0x607D, 2))
         self._soft_limits = self._low_inc < self._high_inc
         inc_per_rad = self.drive.inc_per_rad
         self._slow_down_rad_s2 = store.get(0x6084, 0) / inc_per_rad
@@ -196,6 +196,45 @@ class MotionControl:
         if loops.torque_limited or self.position_limited:
             bits |= SW_INTERNAL_LIMIT
         self.status = bits
+
+    def cyclic_cycle(self, now_ns: int, dt_ns: int, speed_rad_s: float,
+                     position_inc: float, load_m: float) -> bool:
+        """:meth:`cycle` after a SYNC in CST or CSP, operation enabled and the brake open,
+        without halt, I²t fold-back or a limit in the way (the lean cyclic path): True when
+        so, and done; False, with nothing changed, when :meth:`cycle` must run instead."""
+        drive = self.drive
+        values, stage = self._values, self._stage
+        mode = values[_MODE]
+        if (mode != self.active_mode or (mode != MODE_CST and mode != MODE_CSP)
+                or drive.device.state is not _OE or stage.stage is not _ON
+                or drive.controlword & CW_HALT or drive.supervisor.foldback):
+            return False
+        if mode == MODE_CST:
+            if self._override:
+                return False
+            if load_m >= self._positive_switch_m or load_m <= self._negative_switch_m or (
+                    self._soft_limits and not self._low_inc < position_inc < self._high_inc):
+                return False
+        loops = self._loops
+        limit_nm = values[_MAX_TORQUE] * self._nm_per_permille
+        if speed_rad_s > self._corner_rad_s or speed_rad_s < -self._corner_rad_s:
+            limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed_rad_s))
+        loops.limit_nm = limit_nm
+        self.slow_down = False
+        drive.brake_engaged = stage.brake_applied or drive.dio.brake_forced
+        self.target_reached = False
+        bits = SW_OP_MODE_12
+        if mode == MODE_CST:
+            self.position_limited = False
+            loops.torque((values[_TARGET_TORQUE] + values[_TORQUE_OFFSET]) * self._nm_per_permille)
+        else:
+            self._csp(True, dt_ns)
+            if drive.supervisor.following_error:
+                bits |= SW_OP_MODE_13
+        if loops.torque_limited or self.position_limited:
+            bits |= SW_INTERNAL_LIMIT
+        self.status = bits
+        return True
 
     def _enter_mode(self, mode: int) -> None:
         drive = self.drive

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia402 import MODE_CSP
 from drive_emulator.axis_drive import AxisDrive
+from drive_emulator.brake import Stage
 from drive_emulator.emcy import (
     EMCY_ENCODER,
     EMCY_FOLLOWING_ERROR,
@@ -151,6 +152,40 @@ class Supervisor:
             self._following_ns = 0
             if not drive.faulted:  # bit 13 stays up while the fault it caused does
                 self.following_error = False
+
+    def quiet_cycle(self, dt_ns: int, speed_rad_s: float, position_inc: float,
+                    i2t_load: float) -> bool:
+        """:meth:`cycle` on the drive's samples when no check has anything to do (the lean
+        cyclic path): True when so, and done; False, with nothing changed, when one might
+        and :meth:`cycle` must run instead."""
+        if speed_rad_s > self._overspeed_rad_s or speed_rad_s < -self._overspeed_rad_s:
+            return False
+        last = self._last_position_inc
+        if last is None:
+            return False
+        step = position_inc - last
+        allowed = self._jump_inc_per_ns * (dt_ns + self._substep_ns) + ENCODER_JUMP_MARGIN_INC
+        if step > allowed or step < -allowed or i2t_load > self._i2t_warning or self.warning:
+            return False
+        drive = self.drive
+        powered = drive.stage.stage is Stage.ON
+        stall = self._stall_rad_s
+        if powered and drive.loops.torque_limited and -stall < speed_rad_s < stall:
+            return False
+        following = powered and drive.motion.active_mode == MODE_CSP
+        if following:
+            window = self._window_inc
+            if (window != FOLLOWING_ERROR_OFF
+                    and abs(drive.motion.following_error_inc) > window):
+                return False
+        elif self._following_ns or self.following_error:
+            return False
+        self._last_position_inc = position_inc
+        self._stalled_ns = 0
+        if following:
+            self._following_ns = 0
+            self.following_error = False
+        return True
 
     def _check_following_error(self, dt_ns: int) -> None:
         window = self._window_inc

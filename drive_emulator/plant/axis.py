@@ -351,6 +351,13 @@ class AxisModel:
 
     # -- outputs -------------------------------------------------------------------------
 
+    def cycle_samples(self) -> tuple[float, float, float, float]:
+        """What a drive's control cycle samples, in one read: motor angle (rad), motor speed
+        (rad/s), load position (m) and the I²t load (the four properties' values)."""
+        state = self._state
+        return (float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
+                float(state[kn.S_I2T]))
+
     @property
     def motor_angle_rad(self) -> float:
         """Motor shaft angle, rad."""
