@@ -11,7 +11,9 @@ from runs that alternate with the skeleton's in this process, each bench run div
 geometric mean of the skeleton runs on either side, so that the load of a shared machine
 cancels; the best of ``--repeat`` is printed with the range. The cost per part of one machine
 cycle (drives, firmware, trace, logger, and the lockstep bus inside the drives' and the
-firmware's calls) is timed around each part's calls, which adds a little to every part.
+firmware's calls) is timed around each part's calls, which adds a little to every part; on
+the pure build only (the compiled build's methods cannot be wrapped). The first line says
+which build runs (setup.py: ``BROACH_COMPILE=1`` at install compiles the hot path).
 
     python benchmarks/lockstep_stroke.py [--seed N] [--repeat K]
 """
@@ -30,6 +32,7 @@ from typing import Any
 from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import Setpoint
 from dbc import load_contract, load_machine
+from rig.build import build_kind
 from rig.lockstep import BenchOptions, LockstepBench, run_bench
 from transports.lockstep import LockstepBus
 
@@ -147,6 +150,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1,
                         help="stroke runs (best is kept) and ratio rounds")
     args = parser.parse_args()
+    print(f"build: {build_kind()} (python -m rig.build)")
     best = None
     for _ in range(max(args.repeat, 1)):
         result = run_bench(BenchOptions(seed=args.seed))
@@ -169,9 +173,12 @@ def main() -> None:
     print(f"  speed                 {cycle['realtime_factor']:.1f} x real time "
           f"(goal 50x, floor 20x: {cycle['realtime_factor'] / 20:.2f} of the floor)")
     print(f"  per control cycle     {cycle['us_per_cycle']:.1f} us")
-    costs = part_costs_us(args.seed)
-    print("  per part, us per cycle (timed around each part's calls):  " + ", ".join(
-        f"{part} {costs[part]:.1f}" for part in PARTS))
+    if build_kind() == "pure":
+        costs = part_costs_us(args.seed)
+        print("  per part, us per cycle (timed around each part's calls):  " + ", ".join(
+            f"{part} {costs[part]:.1f}" for part in PARTS))
+    else:  # a compiled class's methods cannot be wrapped in a timer
+        print("  per part: measured on the pure build only (python -m rig.build --clean)")
     print(f"controller compute (decode + ASMPID + encode) over {len(timings)} cycles:")
     print(f"  median {statistics.median(timings):.2f} us, p99 {p99:.2f} us "
           f"(target <= 50 us median: {statistics.median(timings) / 50:.3f} of it)")
