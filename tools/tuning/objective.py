@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -70,7 +70,11 @@ class RunMetrics:
         saturated_cycles: cycles with the torque command at the controller's limit.
         completed: share of the planned run that was simulated (1.0 when it finished).
         faults: the run's faults (empty when none).
-        wall_s: wall time of the run, s (not part of any cost).
+        wall_s: wall time of the evaluation in its worker (build, run, figures), s.
+        cpu_s: CPU time of the evaluation in its worker's thread, s.
+
+    ``wall_s`` and ``cpu_s`` are timing: not part of any cost, and left out of the
+    comparison of two metrics (equal figures are equal metrics whatever they took).
     """
 
     tracking_error_peak_mm: float
@@ -83,7 +87,8 @@ class RunMetrics:
     saturated_cycles: int
     completed: float
     faults: tuple[str, ...] = ()
-    wall_s: float = 0.0
+    wall_s: float = field(default=0.0, compare=False)
+    cpu_s: float = field(default=0.0, compare=False)
 
     @property
     def overshoot_mm(self) -> float:
@@ -136,7 +141,6 @@ def metrics_from_result(result: BenchResult, torque_limit_permille: float) -> Ru
         saturated_cycles=saturated,
         completed=completed,
         faults=tuple(str(f) for f in s["faults"]),
-        wall_s=float(s["wall_s"]),
     )
 
 
@@ -152,14 +156,22 @@ def run_task(task: RunTask) -> BenchResult:
 
 
 def evaluate_run(task: RunTask) -> RunMetrics:
-    """Run ``task`` and return its metrics; pure and picklable, for every engine."""
-    started = time.perf_counter()
+    """Run ``task`` and return its metrics; pure and picklable, for every engine.
+
+    The metrics carry the evaluation's wall time and CPU time, both measured here, in the
+    worker. The CPU time is the calling thread's (``time.thread_time``): a lockstep run is
+    single-threaded, and a worker that is a thread of a larger process (Dask's threads)
+    would count its neighbours' work in the process's CPU time.
+    """
+    started_s, started_cpu_s = time.perf_counter(), time.thread_time()
     try:
         result = run_task(task)
     except (ConfigError, PlantError, ArithmeticError) as exc:
-        return replace(failed_metrics(f"{type(exc).__name__}: {exc}"),
-                       wall_s=time.perf_counter() - started)
-    return metrics_from_result(result, task.params.torque_limit_permille)
+        metrics = failed_metrics(f"{type(exc).__name__}: {exc}")
+    else:
+        metrics = metrics_from_result(result, task.params.torque_limit_permille)
+    return replace(metrics, wall_s=time.perf_counter() - started_s,
+                   cpu_s=time.thread_time() - started_cpu_s)
 
 
 @dataclass(frozen=True)
