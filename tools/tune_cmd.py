@@ -124,6 +124,8 @@ def print_result(console: Console, result: TuneResult, files: SweepFiles | None)
     console.print(table)
     console.print(f"{result.evaluations} evaluations: {result.runs_executed} runs executed, "
                   f"{result.runs_cached} from the checkpoint")
+    if result.throughput is not None:
+        console.print(result.throughput.text())
     if files is not None:
         console.print(f"tuned configuration: {files.config}\nreport: {files.report_md}")
 

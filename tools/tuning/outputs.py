@@ -16,6 +16,7 @@ from typing import Any
 from controller_fw.config_file import format_value, loads_config
 from controller_fw.control import ControllerParams
 from tools.tuning.objective import RunMetrics, Weights, run_cost
+from tools.tuning.throughput import Throughput, markdown_lines
 from tools.tuning.tuner import TuneResult, TuneSettings
 
 FIGURES = (
@@ -65,7 +66,8 @@ def run_row(metrics: RunMetrics, weights: Weights) -> dict[str, Any]:
 
 
 def report(result: TuneResult, settings: TuneSettings) -> dict[str, Any]:
-    """The sweep as plain values: settings, tuned fields, costs, figures per scenario."""
+    """The sweep as plain values: settings, tuned fields, costs, figures per scenario, and
+    its throughput (``throughput``: timing, the one entry a seed does not decide)."""
     w = settings.weights
     space = result.space
     return {
@@ -93,11 +95,19 @@ def report(result: TuneResult, settings: TuneSettings) -> dict[str, Any]:
                                              result.best_runs, strict=True)],
         "history": [{"index": e.index, "stage": e.stage, "cost": e.cost,
                      "feasible": e.feasible, "values": e.values} for e in result.history],
+        "throughput": None if result.throughput is None else result.throughput.to_json(),
     }
 
 
 def _cell(value: Any, digits: int) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
+
+
+def throughput_lines(record: dict[str, Any] | None) -> list[str]:
+    """The throughput paragraph of a markdown report (none when not measured)."""
+    if record is None:
+        return []
+    return markdown_lines(Throughput.from_json(record))
 
 
 def markdown(data: dict[str, Any]) -> str:
@@ -110,6 +120,7 @@ def markdown(data: dict[str, Any]) -> str:
         f"executed, {data['runs_cached']} taken from the cache.", "",
         f"Objective: **{data['objective_start']:.4f}** at the starting parameters, "
         f"**{data['objective_tuned']:.4f}** tuned ({data['improvement']:.1%} lower).", "",
+        *throughput_lines(data.get("throughput")),
         "| parameter | low | high | start | tuned |", "|---|---:|---:|---:|---:|",
     ]
     lines += [f"| {p['field']} | {p['low']:.4g} | {p['high']:.4g} | {p['start']:.4g} | "

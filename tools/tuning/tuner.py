@@ -44,6 +44,7 @@ from tools.tuning.space import (
     UnitVector,
     space_for,
 )
+from tools.tuning.throughput import Throughput, ThroughputMeter
 
 POLISH_METHODS = ("Nelder-Mead", "Powell")
 MIN_POPULATION = 5
@@ -144,6 +145,8 @@ class TuneResult:
     runs_executed: int
     runs_cached: int
     history: list[Evaluation]
+    throughput: Throughput | None = field(default=None, compare=False)
+    """Runs per minute of the sweep (timing: not decided by the seed)."""
 
     @property
     def improvement(self) -> float:
@@ -169,6 +172,7 @@ class Tuner:
         self.history: list[Evaluation] = []
         self.runs_executed = 0
         self.runs_cached = 0
+        self.meter = ThroughputMeter(self.engine.name, self.engine.workers)
         self._best: tuple[float, int, list[RunMetrics]] = (math.inf, -1, [])
         self._start: tuple[float, list[RunMetrics]] | None = None
         self._stage = "de"
@@ -195,12 +199,15 @@ class Tuner:
                 todo.update((task_key(t), t) for t in self._tasks(p))
         missing = {k: t for k, t in todo.items() if self.cache.get(k) is None}
         self.runs_cached += len(todo) - len(missing)
+        self.meter.cached(len(todo) - len(missing))
+        self.meter.batch(len(missing))
         done = len(self.history) + (len(todo) - len(missing)) / len(self.scenarios)
         self._report(done)
         for key, metrics in zip(missing, self.engine.map(evaluate_run, list(missing.values())),
                                 strict=True):
             self.cache.put(key, metrics)
             self.runs_executed += 1
+            self.meter.executed(metrics)
             done += 1 / len(self.scenarios)
             self._report(done)
         costs = []
@@ -297,7 +304,7 @@ class Tuner:
             start_cost=self._start[0], best_cost=best_cost, start_runs=self._start[1],
             best_runs=best_runs, evaluations=len(self.history),
             runs_executed=self.runs_executed, runs_cached=self.runs_cached,
-            history=self.history,
+            history=self.history, throughput=self.meter.result(),
         )
 
 
