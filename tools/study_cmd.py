@@ -103,6 +103,11 @@ def print_study(console: Console, result: StudyResult) -> None:
         table.add_row(*cells)
     console.print(table)
     console.print(result.statement)
+    for part in ("tuning", "held_out", "total"):
+        if part in result.throughput:
+            label = {"tuning": "tuning sweeps", "held_out": "held-out runs",
+                     "total": "whole study"}[part]
+            console.print(f"{label}: {result.throughput[part].text()}")
     for name, path in result.files.items():
         console.print(f"{name}: {path}")
 

@@ -62,6 +62,7 @@ from tools.tuning.scenarios import (
 )
 from tools.tuning.session import SWEEP_NAME, ResumeError, progress_bar, tune_in_folder
 from tools.tuning.space import GAIN_FACTOR, RATE_FACTOR
+from tools.tuning.throughput import Throughput, ThroughputMeter, combined, markdown_lines
 from tools.tuning.tuner import TuneResult, TuneSettings
 
 VARIANTS = ("default", "tuned")
@@ -285,6 +286,9 @@ class StudyResult:
     """What ``study.json`` registered before the runs."""
     repeat_rows: list[Row] = field(default_factory=list)
     """Each tuned controller's figures per repeat (``repeat k``), without intervals."""
+    throughput: dict[str, Throughput] = field(default_factory=dict)
+    """Runs per minute (timing, not decided by the seed): ``total``, and its parts
+    ``tuning`` (every sweep) and ``held_out``."""
 
 
 def _stat(values: Sequence[float], kind: str) -> float:
@@ -627,21 +631,27 @@ Tasks = dict[tuple[str, str], list[list[RunTask]]]
 
 
 def _holdout_runs(tasks: Tasks, engine: Engine, cache: EvaluationCache,
-                  console: Console | None) -> dict[tuple[str, str], RepeatRuns]:
+                  console: Console | None
+                  ) -> tuple[dict[tuple[str, str], RepeatRuns], Throughput]:
+    meter = ThroughputMeter(engine.name, engine.workers)
     flat = [task for group in tasks.values() for repeat in group for task in repeat]
     missing = {task_key(t): t for t in flat if cache.get(task_key(t)) is None}
+    meter.cached(len({task_key(t) for t in flat}) - len(missing))  # a shared run once
+    meter.batch(len(missing))
     with progress_bar(console, "held-out runs", len(flat)) as update:
         done = len(flat) - len(missing)
         for key, metrics in zip(missing, engine.map(evaluate_run, list(missing.values())),
                                 strict=True):
             cache.put(key, metrics)
+            meter.executed(metrics)
             done += 1
             if update is not None:
                 update(done, math.inf)
         if update is not None:
             update(len(flat), math.inf)
-    return {group: [[cache.get(task_key(t)) or failed_metrics("lost") for t in repeat]
+    runs = {group: [[cache.get(task_key(t)) or failed_metrics("lost") for t in repeat]
                     for repeat in ts] for group, ts in tasks.items()}
+    return runs, meter.result()
 
 
 def _tune_repeats(settings: StudySettings, tuning: Sequence[Sequence[Scenario]],
@@ -697,9 +707,13 @@ def run_study(settings: StudySettings, out_dir: Path, engine: Engine, resume: bo
                      for p in ps] for group, ps in params.items()}
     cache = EvaluationCache(out_dir / HOLDOUT_CACHE_NAME, resume=resume)
     try:
-        runs = _holdout_runs(tasks, engine, cache, console)
+        runs, held_out = _holdout_runs(tasks, engine, cache, console)
     finally:
         cache.close()
+    tuned = combined((t.throughput for ts in tuning.values() for t in ts
+                      if t.throughput is not None), engine.name)
+    throughput = {"total": combined((tuned, held_out), engine.name), "tuning": tuned,
+                  "held_out": held_out}
     resamples = resample_indices(len(holdout), settings.resamples, settings.seed,
                                  settings.repeats)
     rows = [summarise(c, v, runs[(c, v)], resamples, settings.confidence)
@@ -711,7 +725,7 @@ def run_study(settings: StudySettings, out_dir: Path, engine: Engine, resume: bo
     statement = compare(rows, challenger, settings.confidence)
     study = StudyResult(settings, tuning, holdout, runs, rows, statement,
                         outcomes=outcomes(rows, challenger), registration=head,
-                        repeat_rows=repeat_rows)
+                        repeat_rows=repeat_rows, throughput=throughput)
     worst = {}
     for name in settings.controllers:
         repeats = runs[(name, "tuned")]
@@ -818,6 +832,14 @@ def _row_record(row: Row) -> dict[str, Any]:
             "repeats": row.repeats}
 
 
+def _throughput_record(parts: Mapping[str, Throughput]) -> dict[str, Any] | None:
+    """The total throughput with its parts under ``parts`` (None: not measured)."""
+    if "total" not in parts:
+        return None
+    return parts["total"].to_json() | {
+        "parts": {name: t.to_json() for name, t in parts.items() if name != "total"}}
+
+
 def study_record(result: StudyResult) -> dict[str, Any]:
     """The study as plain values: its registration, unchanged, then what it measured."""
     s = result.settings
@@ -844,6 +866,7 @@ def study_record(result: StudyResult) -> dict[str, Any]:
                  for (c, v), ms in result.runs.items()},
         "outcomes": result.outcomes,
         "statement": result.statement,
+        "throughput": _throughput_record(result.throughput),
     }
 
 
@@ -867,8 +890,13 @@ def write_study(out_dir: Path, result: StudyResult) -> None:
         "|---|---|" + "---:|" * (len(TABLE_HEADER) - 2),
     ]
     lines += ["| " + " | ".join(cells) + " |" for cells in table_rows(result)]
-    lines += ["", result.statement, "",
-              "![error distributions](study-errors.png)", "",
+    lines += ["", result.statement, ""]
+    total = result.throughput.get("total")
+    if total is not None:
+        lines += markdown_lines(total, "; the tuning sweeps and the held-out runs, not "
+                                "the bootstrap, the plots or the worst cases' reruns for "
+                                "their traces")
+    lines += ["![error distributions](study-errors.png)", "",
               "![worst case](study-worst-trace.png)"]
     md_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     result.files |= {"json": json_path, "markdown": md_path}
