@@ -103,11 +103,11 @@ def print_study(console: Console, result: StudyResult) -> None:
         table.add_row(*cells)
     console.print(table)
     console.print(result.statement)
-    for part in ("tuning", "held_out", "total"):
+    labels = {"tuning": "Throughput of the tuning sweeps",
+              "held_out": "Throughput of the held-out runs", "total": "Throughput in all"}
+    for part, label in labels.items():
         if part in result.throughput:
-            label = {"tuning": "tuning sweeps", "held_out": "held-out runs",
-                     "total": "whole study"}[part]
-            console.print(f"{label}: {result.throughput[part].text()}")
+            console.print(result.throughput[part].text(label))
     for name, path in result.files.items():
         console.print(f"{name}: {path}")
 

@@ -837,7 +837,8 @@ def _throughput_record(parts: Mapping[str, Throughput]) -> dict[str, Any] | None
     if "total" not in parts:
         return None
     return parts["total"].to_json() | {
-        "parts": {name: t.to_json() for name, t in parts.items() if name != "total"}}
+        "parts": {name: t.to_json(described=False) for name, t in parts.items()
+                  if name != "total"}}
 
 
 def study_record(result: StudyResult) -> dict[str, Any]:

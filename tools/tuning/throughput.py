@@ -26,8 +26,8 @@ from typing import Any
 
 from tools.tuning.objective import RunMetrics
 
-WHAT = ("scenario runs (one lockstep stroke of one scenario) executed by this sweep; "
-        "runs taken from the cache are counted apart and are not in the rates")
+WHAT = ("scenario runs executed, each one lockstep stroke of one scenario; runs taken from "
+        "the cache are counted apart and are not in the rates")
 WALL_BASIS = "wall clock of the sweep (optimiser and engine overhead included)"
 CPU_BASIS = "CPU time the workers spent in the runs (measured in each worker)"
 
@@ -79,18 +79,21 @@ class Throughput:
             return None
         return self.runs_executed / (self.runs_cpu_s / 60.0)
 
-    def to_json(self) -> dict[str, Any]:
-        """Plain values: the counts, the times and the three rates with their bases."""
-        return {
-            "what": WHAT, "engine": self.engine, "workers": self.workers,
+    def to_json(self, described: bool = True) -> dict[str, Any]:
+        """Plain values: the counts, the times and the three rates, with what they count
+        and their bases unless ``described`` is False."""
+        record = {
+            "engine": self.engine, "workers": self.workers,
             "runs_executed": self.runs_executed, "runs_cached": self.runs_cached,
             "wall_s": self.wall_s, "runs_cpu_s": self.runs_cpu_s,
             "runs_wall_s": self.runs_wall_s,
             "runs_per_min_wall": self.runs_per_min_wall,
             "runs_per_min_per_worker_wall": self.runs_per_min_per_worker_wall,
             "runs_per_min_per_core_cpu": self.runs_per_min_per_core_cpu,
-            "wall_basis": WALL_BASIS, "cpu_basis": CPU_BASIS,
         }
+        if not described:
+            return record
+        return {"what": WHAT, **record, "wall_basis": WALL_BASIS, "cpu_basis": CPU_BASIS}
 
     @classmethod
     def from_json(cls, record: Mapping[str, Any]) -> Throughput:
@@ -101,10 +104,10 @@ class Throughput:
                    runs_cpu_s=float(record["runs_cpu_s"]),
                    runs_wall_s=float(record.get("runs_wall_s", 0.0)))
 
-    def text(self) -> str:
-        """For the console: the counts, then (on a line of its own) the rates with their
-        bases."""
-        head = (f"Throughput: {self.runs_executed} scenario run(s) executed "
+    def text(self, label: str = "Throughput") -> str:
+        """For the console: ``label``, the counts, then (on a line of its own) the rates
+        with their bases."""
+        head = (f"{label}: {self.runs_executed} scenario run(s) executed "
                 f"({self.runs_cached} from the cache, not counted) in {self.wall_s:.1f} s "
                 f"wall on {self.workers} worker(s) ({self.engine})")
         wall, per_worker = self.runs_per_min_wall, self.runs_per_min_per_worker_wall
