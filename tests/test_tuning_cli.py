@@ -1,7 +1,9 @@
-"""``broach tune``: a short sweep from the command line, its files and its option checks."""
+"""``broach tune``: a short sweep from the command line, its files, its throughput and its
+option checks."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -17,11 +19,22 @@ def test_tune_command_writes_the_tuned_file_and_resumes(
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "pid: objective" in out and "tuned configuration" in out
+    assert "Throughput: 5 scenario run(s) executed (0 from the cache" in out
+    assert "runs/min per core" in out
     assert load_config(tmp_path / "pid.toml").controller.type == "pid"
     for name in ("cache.jsonl", "sweep.json", "tune-report.json", "tune-report.md"):
         assert (tmp_path / name).is_file()
+    rate = json.loads((tmp_path / "tune-report.json").read_text())["throughput"]
+    assert (rate["runs_executed"], rate["runs_cached"], rate["workers"]) == (5, 0, 1)
+    for key in ("wall_s", "runs_cpu_s", "runs_wall_s", "runs_per_min_wall",
+                "runs_per_min_per_worker_wall", "runs_per_min_per_core_cpu"):
+        assert rate[key] > 0, key
     assert main([*args, "--resume"]) == 0
-    assert "0 runs executed" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "0 runs executed" in out and "0 scenario run(s) executed (5 from the cache" in out
+    rate = json.loads((tmp_path / "tune-report.json").read_text())["throughput"]
+    assert (rate["runs_executed"], rate["runs_cached"]) == (0, 5)
+    assert rate["runs_per_min_wall"] is None and rate["runs_per_min_per_core_cpu"] is None
 
 
 @pytest.mark.parametrize(("extra", "message"), [

@@ -55,6 +55,10 @@ def test_resume_after_interruption_continues_instead_of_restarting(tmp_path: Pat
 
     assert second.executed == full_engine.executed - 5
     assert resumed.runs_executed == second.executed
+    assert resumed.throughput is not None and full.throughput is not None
+    assert resumed.throughput.runs_executed == second.executed
+    assert resumed.throughput.runs_cached == resumed.runs_cached >= 5  # cache hits apart
+    assert full.throughput.runs_executed == full_engine.executed
     _same(resumed, full)
 
     again = CountingEngine()
@@ -78,6 +82,8 @@ def test_dask_cluster_gives_the_local_result() -> None:
     settings = TuneSettings("pid", budget=5, seed=4)
     with LocalEngine(workers=2) as pool:
         local = tune(settings, scenarios, pool)
+    assert local.throughput is not None  # CPU time measured in the worker processes
+    assert local.throughput.workers == 2 and local.throughput.runs_cpu_s > 0
     _same(local, tune(settings, scenarios, SerialEngine()))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, \
@@ -86,5 +92,7 @@ def test_dask_cluster_gives_the_local_result() -> None:
         assert engine.workers == 1
         on_dask = tune(settings, scenarios, engine)
         engine.close()
+    assert on_dask.throughput is not None  # CPU time of the worker's thread
+    assert on_dask.throughput.engine == "dask" and on_dask.throughput.runs_cpu_s > 0
     _same(on_dask, local)
     assert on_dask.runs_executed == local.runs_executed
