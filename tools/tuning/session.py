@@ -1,8 +1,9 @@
 """A sweep in a folder: its checkpoint, a progress bar, the tuned file and the report.
 
 The folder holds ``sweep.json`` (what was asked), ``cache.jsonl`` (every finished run: the
-checkpoint), ``<controller>.toml`` (the tuned parameters) and ``tune-report.json``/``.md``.
-Resuming needs the same sweep: a different one is refused, naming what differs.
+checkpoint), ``<controller>.toml`` (the tuned parameters) and ``tune-report.json``/``.md``
+(the sweep's results and its throughput). Resuming needs the same sweep: a different one is
+refused, naming what differs.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ Powell) polish from the best point; its scenario runs still go out in parallel.
 
 Every run lands in the :class:`~tools.tuning.cache.EvaluationCache` as it finishes. The
 sweep is deterministic for a seed, so resuming replays it: points already run come from the
-cache and only the missing runs execute.
+cache and only the missing runs execute. The sweep counts the runs it executes apart from
+those the cache gives and times itself (:mod:`tools.tuning.throughput`); the figures ride
+along in :attr:`TuneResult.throughput`, outside everything the seed decides.
 """
 
 from __future__ import annotations
