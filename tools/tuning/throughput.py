@@ -13,8 +13,8 @@ apart. Two rates answer two questions:
   when the workers share cores with each other or with other jobs.
 
 The figures are timing: they are written beside the results (``throughput`` in the
-reports), never into anything a seed decides, and two sweeps with the same seed differ in
-them alone.
+reports), never into anything a seed decides; the reports of two sweeps with the same seed
+differ in them alone (and in the runs' own ``wall_s`` and ``cpu_s`` where runs are kept).
 """
 
 from __future__ import annotations
