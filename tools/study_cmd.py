@@ -103,6 +103,11 @@ def print_study(console: Console, result: StudyResult) -> None:
         table.add_row(*cells)
     console.print(table)
     console.print(result.statement)
+    labels = {"tuning": "Throughput of the tuning sweeps",
+              "held_out": "Throughput of the held-out runs", "total": "Throughput in all"}
+    for part, label in labels.items():
+        if part in result.throughput:
+            console.print(result.throughput[part].text(label))
     for name, path in result.files.items():
         console.print(f"{name}: {path}")
 
