@@ -17,6 +17,19 @@ def pytest_report_header(config: pytest.Config) -> str:
     return f"broach build: {build_kind()}"
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """On the compiled build, skip the tests that patch a compiled class's method (its
+    instances take no new attributes); CI holds that build to the pure one by the CAN log."""
+    kind = build_kind()
+    if kind == "pure":
+        return
+    skip = pytest.mark.skip(reason=f"patches a method, which the {kind} build's classes do "
+                            "not allow (pure build only)")
+    for item in items:
+        if "pure_build" in item.keywords:
+            item.add_marker(skip)
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
     """Stop before the first test when a compiled module would hide an edited source."""
     stale = stale_modules(ROOT)

@@ -49,6 +49,7 @@ def _true_screw_force_n() -> tuple[Array, Array]:
     return np.array(force, dtype=float), bench.trace.column("ram_velocity_mm_s").copy()
 
 
+@pytest.mark.pure_build
 def test_report_matches_a_hand_computation_from_the_run(tmp_path: Path) -> None:
     result = run_bench(replace(OPTIONS, out_dir=tmp_path))
     report = report_of_run_dir(tmp_path)

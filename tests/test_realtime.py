@@ -193,6 +193,7 @@ def test_runner_sends_sync_at_absolute_deadlines_and_publishes_its_timing(
     assert periods_s[0] > 0.3e-3
 
 
+@pytest.mark.pure_build
 @pytest.mark.realtime
 def test_missed_deadlines_are_counted_and_n_in_a_row_fault_the_firmware(
     virtual_channel: str, observer: can.BusABC

@@ -56,6 +56,7 @@ def _recorded(fw: Firmware, clock: VirtualClock, seen: list[tuple[str, int]]) ->
     fw.cycle = timed_cycle  # type: ignore[method-assign]
 
 
+@pytest.mark.pure_build
 @pytest.mark.parametrize(("period_us", "offset_us", "expected_us"),
                          [(1000, 600, 600), (2000, 600, 600), (1000, 300, 300), (500, 600, 300)])
 def test_the_virtual_policy_runs_sync_world_and_cycle_at_the_description_s_times(
