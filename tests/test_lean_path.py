@@ -35,6 +35,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
     (counted from ``CUT_START_S`` on when there are faults, which start then)."""
     monkeypatch.setenv(DRIVE_PATH_ENV, path)
     bench = LockstepBench(options)
+    injector: FaultInjector | None = None
     try:
         for drive in bench.drives:
             assert drive.lean is (path == "lean")
@@ -44,11 +45,13 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
             while bench.clock.now_ns() < CUT_START_S * 1e9:
                 bench.step([log])
             start = [(drive.sync_count, drive.lean_syncs) for drive in bench.drives]
-            FaultInjector(bench.drives[0], faults, seed=5)
+            injector = FaultInjector(bench.drives[0], faults, seed=5)
         bench.run([log])
         return log.frames, [(drive.sync_count - syncs, drive.lean_syncs - lean)
                             for drive, (syncs, lean) in zip(bench.drives, start, strict=True)]
     finally:
+        if injector is not None:
+            injector.detach()
         bench.close()
 
 
