@@ -409,7 +409,7 @@ class ServoDrive:
 
     def on_controlword(self, value: Value) -> None:
         """A controlword arrived (RPDO or SDO): apply the device-control command at once."""
-        controlword = as_int(value) & 0xFFFF
+        controlword = (value if isinstance(value, int) else as_int(value)) & 0xFFFF
         device = self.device
         old_state = device.state
         if controlword == self.controlword and old_state is self._cw_state:

@@ -127,13 +127,12 @@ class Trace:
         plants = self._plants
         cutting = self._cutting
         for i, drive in enumerate(drives[:len(plants)]):
-            model = drive.model
-            position_mm, velocity_mm_s = model.position_m * 1e3, model.velocity_m_s * 1e3
-            torque_nm = model.motor_torque_nm
+            position_m, velocity_m_s, torque_nm, force_n, speed_rad_s = (
+                drive.model.trace_samples())
+            position_mm, velocity_mm_s = position_m * 1e3, velocity_m_s * 1e3
             plants[i] = (position_mm, velocity_mm_s, torque_nm)
             if i == cutting:
-                self._ram = (position_mm, velocity_mm_s, model.peak_cutting_force_n, torque_nm,
-                             model.motor_speed_rad_s)
+                self._ram = (position_mm, velocity_mm_s, force_n, torque_nm, speed_rad_s)
 
     def record(self, t_s: float, firmware: Firmware) -> None:
         """Append one cycle: the firmware's values and the plants' at the cycle's SYNC (kept

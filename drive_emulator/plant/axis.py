@@ -358,6 +358,14 @@ class AxisModel:
         return (float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
                 float(state[kn.S_I2T]))
 
+    def trace_samples(self) -> tuple[float, float, float, float, float]:
+        """What a bench trace keeps of the plant each cycle, in one read: load position (m)
+        and velocity (m/s), motor torque (N·m), the last advance's peak cutting force (N) and
+        motor speed (rad/s) (the five properties' values)."""
+        state = self._state
+        return (float(state[kn.S_X]), float(state[kn.S_V]), float(state[kn.S_TM]),
+                float(state[kn.S_FC_PEAK]), float(state[kn.S_OMEGA]))
+
     @property
     def motor_angle_rad(self) -> float:
         """Motor shaft angle, rad."""
