@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from itertools import product
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import TypeVar, cast
 
 import numpy as np
 import pytest
@@ -370,18 +370,6 @@ class _FakeEngine(SerialEngine):
         for task in tasks:
             assert isinstance(task, RunTask)
             yield cast(R, _fake_figures(task))
-
-
-@pytest.fixture
-def no_reruns(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A stubbed study neither reruns its worst case nor draws its trace."""
-
-    def first_run(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]) -> Any:
-        return tasks[0].scenario, None, runs[0]
-
-    monkeypatch.setattr("tools.tuning.study.worst_case", first_run)
-    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
-                        lambda path, worst: path)
 
 
 def test_a_study_on_stubbed_runs_follows_its_registered_rule(

@@ -146,18 +146,6 @@ def test_tune_reports_differ_only_in_their_throughput(tmp_path: Path) -> None:
     assert _without(records[0], TIMING_FIELDS) == _without(records[1], TIMING_FIELDS)
 
 
-@pytest.fixture
-def no_reruns(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A stubbed study neither reruns its worst case nor draws its trace."""
-
-    def first_run(tasks: Sequence[RunTask], runs: Sequence[RunMetrics]) -> Any:
-        return tasks[0].scenario, None, runs[0]
-
-    monkeypatch.setattr("tools.tuning.study.worst_case", first_run)
-    monkeypatch.setattr("tools.tuning.study_plots.plot_worst_traces",
-                        lambda path, worst: path)
-
-
 def test_a_study_counts_its_sweeps_and_held_out_runs_and_a_resume_its_hits(
         tmp_path: Path, no_reruns: None) -> None:
     settings = StudySettings(budget=5, tuning_count=1, tuning_stroke_mm=STROKE_MM,
