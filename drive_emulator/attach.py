@@ -19,17 +19,26 @@ A SYNC is handled as of its time on the bus (the frame's timestamp), so the driv
 their plants at the SYNC as real drives do, whatever the thread's wake-up latency; only their
 answer comes that much later. Each plant is brought to the substep nearest the SYNC's time,
 even when the drives' clock, which runs their timers and never goes back, has read a later
-time already. When the thread was held up and several SYNCs wait, only the latest is passed
-on: answering the others would put samples on the bus that are already stale, and a TPDO
-that would go out more than 0.8 ms after its SYNC is dropped.
+time already; the command the SYNC latches then drives the plant on from that time, as a
+real drive's takes effect from the SYNC. When the thread was held up and several SYNCs wait,
+only the latest is passed on: answering the others would put samples on the bus that are
+already stale, and a TPDO that would go out more than 0.8 ms after its SYNC is dropped.
 
 So that no plant runs past a SYNC the thread has not read yet, each round reads the time
 once, right after its receive returns, reads the bus once more after it, and services every
-drive to that one moment: a thread held up anywhere in a round still services the drives
-only to a moment by which it had read every SYNC already in the socket. What remains is a
-SYNC that reaches the socket later than its timestamp says (the sender stamped it, then took
-a while to send it) and after a round's moment: its samples are taken where the plants
-already stand, late by at most its time on the way, and counted in ``late_samples``.
+drive to that one moment: a thread held up anywhere in a round has read every SYNC already
+in the socket by then. And the plants never run past the time the next SYNC is expected (one
+SYNC period after the last: the drives' 0x1006 once the master has written it, else the time
+between the last two SYNCs) until the thread has read it, as a drive locked to SYNC samples
+at it: they wait there, while the drives' clock and timers run on, so that a SYNC still on
+its way to the socket when a round passed its time (its sender stamped it, then took a while
+to send it) finds them before its time. They wait at most ``SYNC_WAIT_NS`` (0.8 ms, the time
+within which the drives answer a SYNC) past that time, then run on with the wall clock: a
+lost SYNC costs them 0.8 ms once, caught up in one service, the drives free-run and their
+SYNC-loss watchdog fires as before; each wait given up is counted (``sync_waits_given_up``).
+What remains is a SYNC that a round had serviced the plants past before it could be read,
+either earlier than expected (the one before it was late) or read after the wait for it was
+given up: its samples are taken where the plants stand, and counted in ``late_samples``.
 """
 
 from __future__ import annotations
@@ -63,6 +72,7 @@ from transports.frames import is_classical_data_frame
 LOG = logging.getLogger(__name__)
 
 ANSWER_WITHIN_NS: Final = 800_000  # a TPDO later than this after its SYNC is not sent
+SYNC_WAIT_NS: Final = ANSWER_WITHIN_NS  # the plants wait this long past an expected SYNC
 MAX_DRAIN_FRAMES: Final = 256
 STOP_TIMEOUT_S: Final = 5.0
 LONG_GAP_NS: Final = 1_000_000
@@ -143,6 +153,7 @@ class EmulatedDrives:
         self._drive_clock = ServiceClock(self.clock)
         self._last_sync_ns: int | None = None
         self._sync_period_ns = 0
+        self._awaited_sync_ns: int | None = None
         self._round_ns = 0
         self._views: list[DriveView] = []
         self._lock = threading.Lock()
@@ -263,7 +274,7 @@ class EmulatedDrives:
         now_ns = clock.now_ns()  # the round's moment: the bus is read again after it
         batch = self._drain(first)
         self._pass_on(batch, now_ns)
-        self._service(now_ns)
+        self._service(now_ns, hold_ns=self._plant_hold_ns(now_ns))
         self._count_round(now_ns, len(batch))
         return self._next_service_ns(now_ns + self.config.service_period_ns)
 
@@ -330,9 +341,7 @@ class EmulatedDrives:
         age_ns = round(age_s * 1e9) if 0.0 <= age_s <= MAX_SYNC_AGE_S else now_ns - received_ns
         self.stats.sync_receive.add(age_ns // 1000)
         sync_ns = now_ns - age_ns
-        if self._last_sync_ns is not None:
-            self._sync_period_ns = sync_ns - self._last_sync_ns
-        self._last_sync_ns = sync_ns
+        self._expect_next_sync(sync_ns)
         for view in self._views:
             view.answer_by_ns = sync_ns + ANSWER_WITHIN_NS
         self._service(sync_ns, sample_ns=sync_ns)
@@ -341,15 +350,38 @@ class EmulatedDrives:
         self.stats.sync_answer.add((clock.now_ns() - received_ns) // 1000)
         self._count_late_samples()
 
-    def _service(self, at_ns: int, sample_ns: int | None = None) -> None:
+    def _expect_next_sync(self, sync_ns: int) -> None:
+        """A SYNC was on the bus at ``sync_ns``: the plants are to wait for the next one a
+        SYNC period later (the drives' 0x1006, once the master has written it, else the time
+        since the last SYNC), unless that period is implausible."""
+        configured_ns = max(drive.watchdogs.sync_period_ns for drive in self.drives)
+        last_ns, self._last_sync_ns = self._last_sync_ns, sync_ns
+        period_ns = configured_ns or (0 if last_ns is None else sync_ns - last_ns)
+        plausible = MIN_SYNC_PERIOD_NS <= period_ns <= MAX_SYNC_PERIOD_NS
+        self._sync_period_ns = period_ns if plausible else 0
+        self._awaited_sync_ns = sync_ns + period_ns if plausible else None
+
+    def _plant_hold_ns(self, now_ns: int) -> int | None:
+        """Where the plants wait for the SYNC expected next (its expected time), None if they
+        need not: no SYNC is expected, or it is ``SYNC_WAIT_NS`` overdue (counted once)."""
+        awaited_ns = self._awaited_sync_ns
+        if awaited_ns is not None and now_ns >= awaited_ns + SYNC_WAIT_NS:
+            self._awaited_sync_ns = awaited_ns = None
+            self.stats.sync_waits_given_up += 1
+        return awaited_ns
+
+    def _service(self, at_ns: int, sample_ns: int | None = None,
+                 hold_ns: int | None = None) -> None:
         """Service every drive with its clock pinned at ``at_ns`` (it never goes back: a
-        drive's clock that read a later time stays there) and, at a SYNC, its plant brought to
-        ``sample_ns`` (:meth:`ServoDrive.service`)."""
+        drive's clock that read a later time stays there) and its plant brought to ``sample_ns``
+        at a SYNC, or held at ``hold_ns`` while a SYNC is awaited (:meth:`ServoDrive.service`)."""
         self._drive_clock.pinned_ns = at_ns
         peaks = self.peak_cutting_force_n
         with self._lock:
             for index, drive in enumerate(self.drives):
+                drive.plant_hold_ns = hold_ns
                 drive.service(sample_ns)
+                drive.plant_hold_ns = None
                 force_n = drive.model.peak_cutting_force_n
                 if force_n > peaks[index]:
                     peaks[index] = force_n
@@ -382,6 +414,7 @@ class EmulatedDrives:
             "late_answers_dropped": sum(view.late_answers for view in self._views),
             "late_samples": stats.late_samples,
             "max_sample_late_us": stats.max_sample_late_ns // 1000,
+            "sync_waits_given_up": stats.sync_waits_given_up,
             **stats.sync_receive.figures("sync_receive"),
             **stats.sync_answer.figures("sync_answer"),
             "scheduling": self.grant.as_dict() if self.grant is not None else None,

@@ -99,9 +99,13 @@ class ServiceStats:
             was held up): the drives answer the latest SYNC only, as they would have missed
             the others.
         late_samples: SYNCs at which a drive's plant had already run more than half a substep
-            past the SYNC's time (the SYNC reached the socket only after a round had serviced
-            the drives to a later moment), so that its TPDOs carry samples that much late.
+            past the SYNC's time, so that its TPDOs carry samples that much late: the plants
+            wait for each expected SYNC, so only one earlier than expected, or one read after
+            the wait for it was given up, that a round had serviced the drives past first.
         max_sample_late_ns: the latest of those samples, after its SYNC's time.
+        sync_waits_given_up: expected SYNCs the plants stopped waiting for (none was read by
+            0.8 ms after its expected time: SYNC lost or stopped, or sent or read that late),
+            running on with the wall clock.
     """
 
     services: int = 0
@@ -111,5 +115,6 @@ class ServiceStats:
     stale_syncs: int = 0
     late_samples: int = 0
     max_sample_late_ns: int = 0
+    sync_waits_given_up: int = 0
     sync_receive: Histogram = field(default_factory=Histogram)
     sync_answer: Histogram = field(default_factory=Histogram)

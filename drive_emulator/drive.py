@@ -82,6 +82,7 @@ class ServoDrive:
                                position_m=config.start_position_m)
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
+        self.plant_hold_ns: int | None = None  # set by a caller that may read SYNCs late
         self.control_cycle_ns = config.control_cycle_us * 1000
         self.store = store = ObjectStore(eds_path(config.product_code), config.node_id)
         store.defaults.update(config.object_values())
@@ -245,21 +246,26 @@ class ServoDrive:
     def service(self, sample_ns: int | None = None) -> None:
         """Advance the plant, answer every frame waiting on the bus, run the timers.
 
-        The plant comes up to the clock's present in whole substeps, or, given ``sample_ns``
-        (the time on the bus of a SYNC waiting for the drive, read after it), to the substep
-        nearest that moment, so that the SYNC's samples are the plant's state then; the frames
-        and the timers run at the clock's present either way. A plant already more than half
-        a substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says how far
-        past it was (0 when it was not).
+        The plant comes up to the clock's present in whole substeps, but no further than
+        :attr:`plant_hold_ns` while that is set (by a caller that may read SYNCs late, to the
+        time the next SYNC is expected: the plant waits there for it, so that the SYNC still
+        finds it before its time). Given ``sample_ns`` (the time on the bus of a SYNC waiting
+        for the drive, read after it), it comes to the substep nearest that moment instead,
+        so that the SYNC's samples are the plant's state then and the command the SYNC
+        latches drives it on from then. The frames and the timers run at the clock's present
+        either way. A plant already more than half a substep past ``sample_ns`` stays where
+        it is: :attr:`sample_late_ns` says how far past it was (0 when it was not).
         """
         now_ns = self.service_ns = self.clock.now_ns()
         if self.injector is not None:
             self.injector.on_service(now_ns)
-        plant_ns, substep_ns = self._plant_ns, self._substep_ns
-        if sample_ns is None:
-            substeps = (now_ns - plant_ns) // substep_ns
-        else:
+        plant_ns, substep_ns, hold_ns = self._plant_ns, self._substep_ns, self.plant_hold_ns
+        if sample_ns is not None:
             substeps = (sample_ns + substep_ns // 2 - plant_ns) // substep_ns
+        elif hold_ns is not None and hold_ns < now_ns:
+            substeps = (hold_ns - plant_ns) // substep_ns
+        else:
+            substeps = (now_ns - plant_ns) // substep_ns
         if substeps > 0:
             self.loops.advance(substeps, self.brake_engaged)
             self._plant_ns = plant_ns = plant_ns + substeps * substep_ns
