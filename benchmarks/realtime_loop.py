@@ -4,7 +4,10 @@ Runs a real-time bench session (``broach emulate`` and ``broach control`` as sep
 processes, the machine cycling without end) for ``--seconds`` and prints the firmware's timing
 figures against the goals of DESIGN §8: SYNC jitter p99 ≤ 100 µs, missed deadlines ≤ 0.01 %,
 SYNC to all TPDOs p99 ≤ 250 µs (the drives' answer) and ``firmware cycle()`` p99 ≤ 100 µs;
-and how many SYNCs the drives sampled late (after the SYNC's time on the bus).
+and how many SYNCs the drives sampled late (after the SYNC's time on the bus: their plants
+wait for an expected SYNC, so only one earlier than expected, or read after they stopped
+waiting) and how many expected SYNCs their plants stopped waiting for (none came within
+0.8 ms).
 The loop keeps running through a fault (the axes then stand quick-stopped), so that the
 figures always cover the whole time; the faults are printed at the end.
 
@@ -94,8 +97,12 @@ def _late_samples(emulator: dict[str, Any]) -> str:
     late = emulator.get("late_samples")
     if late is None:  # an emulator that does not count them
         return "late samples not counted"
-    return (f"{late} SYNCs sampled late (a plant already past the SYNC's time), "
+    text = (f"{late} SYNCs sampled late (a plant already past the SYNC's time), "
             f"latest by {emulator.get('max_sample_late_us', 0)} µs")
+    given_up = emulator.get("sync_waits_given_up")
+    if given_up is not None:  # an emulator whose plants wait for SYNC
+        text += f"; waits for an expected SYNC given up {given_up}"
+    return text
 
 
 def _grant(grant: dict[str, Any] | None) -> str:
