@@ -16,13 +16,16 @@ from rig.realtime_summary import host_starved
 CYCLES = 2
 CYCLES_S = 90.0  # the CYCLES machine cycles, 24 s each, with room
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
-# Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. On the wall clock (a
-# shared 2-core VM here: 0.4-0.6 % missed deadlines, stalls of up to tens of ms) a missed
-# cycle holds the last torque for a period, which shows in the peak error and the
-# torque-based force estimate; the bounds say so rather than hide it. Measured on the
-# realtime rig here: peak force estimate 87.7-89.8 kN, peak tracking error 0.027-0.072 mm.
-FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (70.0, 95.0), "external": (70.0, 95.0)}
-TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.1, "external": 0.1}
+# Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. The realtime rig is held
+# to the same bounds: its drives sample at the SYNC's time on the bus and a command latched by
+# a SYNC their thread read late drives the plant from the SYNC's time (drive_emulator.attach),
+# so on a host that lets the session run the wall clock changes neither the tracking error nor
+# the torque-based force estimate. Measured on the realtime rig here: MEASURED. A session the
+# host held up (a stall holds the last torque for its periods, which shows in both figures) is
+# told apart by its own figures and skips (_check). The external rig keeps the wider bounds
+# until they are measured on real drives.
+FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (75.0, 85.0), "external": (70.0, 95.0)}
+TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.05, "external": 0.1}
 
 
 # every attempt may take the firmware's bring-up timeouts (homing from anywhere)
