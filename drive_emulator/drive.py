@@ -83,6 +83,7 @@ class ServoDrive:
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
         self.plant_hold_ns: int | None = None  # set by a caller that may read SYNCs late
+        self._grid_pull_divisor = 8  # the substeps' grid moves 1/8 of the way to each SYNC
         self.control_cycle_ns = config.control_cycle_us * 1000
         self.store = store = ObjectStore(eds_path(config.product_code), config.node_id)
         store.defaults.update(config.object_values())
@@ -252,9 +253,13 @@ class ServoDrive:
         finds it before its time). Given ``sample_ns`` (the time on the bus of a SYNC waiting
         for the drive, read after it), it comes to the substep nearest that moment instead,
         so that the SYNC's samples are the plant's state then and the command the SYNC
-        latches drives it on from then. The frames and the timers run at the clock's present
-        either way. A plant already more than half a substep past ``sample_ns`` stays where
-        it is: :attr:`sample_late_ns` says how far past it was (0 when it was not).
+        latches drives it on from then; and the plant's grid of substeps is moved an eighth
+        of the way to that moment (its clock, never its state), so that it comes to pass
+        through the SYNCs' times and their samples are taken at them, not up to half a
+        substep off (a SYNC's jitter would then move its sample by a whole substep). The
+        frames and the timers run at the clock's present either way. A plant already more
+        than half a substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says
+        how far past it was (0 when it was not).
         """
         now_ns = self.service_ns = self.clock.now_ns()
         if self.injector is not None:
@@ -271,7 +276,11 @@ class ServoDrive:
             self._plant_ns = plant_ns = plant_ns + substeps * substep_ns
         if sample_ns is not None:
             late_ns = plant_ns - sample_ns
-            self.sample_late_ns = late_ns if late_ns > substep_ns // 2 else 0
+            if late_ns > substep_ns // 2:
+                self.sample_late_ns = late_ns
+            else:
+                self.sample_late_ns = 0
+                self._plant_ns = plant_ns - int(late_ns / self._grid_pull_divisor)
         recv = self.bus.recv
         while (msg := recv(0.0)) is not None:
             if (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd

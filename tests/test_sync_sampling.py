@@ -136,3 +136,28 @@ def test_a_sync_still_on_its_way_when_a_round_passed_its_time_is_sampled_at_its_
     assert summary["late_samples"] == 0
     assert summary["max_sample_late_us"] == 0
     assert summary["sync_waits_given_up"] == 0
+
+
+PHASE_NS = 45_000  # the SYNCs' phase on the plant's first grid: 5 µs short of rounding over
+LOCK_PERIODS = 60  # the grid follows an eighth of the way each SYNC: 45 µs (7/8)^60 ≈ 0
+JITTER_NS = 10_000
+
+
+def test_the_substeps_come_to_pass_through_the_syncs_times(rig: Rig) -> None:
+    """SYNCs 45 µs off the plant's grid of substeps, then one of them 10 µs late: the grid has
+    come to pass through the SYNCs' times, so the late SYNC's sample is off by its jitter only
+    (the position moved by the time between the SYNCs, within 15 µs of motion), not by the
+    whole substep a grid that stayed where it was would have rounded it to."""
+    last_sync_ns, _ = bring_up(rig)
+    sync_ns = last_sync_ns + PHASE_NS
+    positions = []
+    for _ in range(LOCK_PERIODS):
+        sync_ns += PERIOD_NS
+        positions.append(rig.on_time_period(sync_ns))
+    late_ns = sync_ns + PERIOD_NS + JITTER_NS
+    moved_inc = rig.on_time_period(late_ns) - positions[-1]
+    expected_inc = VELOCITY_INC_S * (late_ns - sync_ns) / 1e9
+    assert moved_inc == pytest.approx(expected_inc, abs=VELOCITY_INC_S * 15e-6)
+    moved_inc = rig.on_time_period(sync_ns + 2 * PERIOD_NS) - positions[-1]
+    assert moved_inc == pytest.approx(VELOCITY_INC_S * 2 * PERIOD_NS / 1e9,
+                                      abs=VELOCITY_INC_S * 5e-6)
