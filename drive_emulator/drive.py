@@ -255,9 +255,9 @@ class ServoDrive:
         so that the SYNC's samples are the plant's state then and the command the SYNC
         latches drives it on from then; and the plant's grid of substeps is moved an eighth
         of the way to that moment (its clock, never its state), so that it comes to pass
-        through the SYNCs' times and their samples are taken at them, not up to half a
-        substep off (a SYNC's jitter would then move its sample by a whole substep). The
-        frames and the timers run at the clock's present either way. A plant already more
+        through the SYNCs' times: a sample is then off its SYNC's time by that SYNC's jitter
+        only, not by up to half a substep, which a jitter of a few µs could turn into a whole
+        one. The frames and the timers run at the clock's present either way. A plant already more
         than half a substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says
         how far past it was (0 when it was not).
         """

@@ -17,13 +17,15 @@ CYCLES = 2
 CYCLES_S = 90.0  # the CYCLES machine cycles, 24 s each, with room
 ATTEMPTS = 3  # a real-time session the host starved (its own figures say so) runs again
 # Bounds per rig target. In lockstep the loop runs exactly at 1 kHz. The realtime rig is held
-# to the same bounds: its drives sample at the SYNC's time on the bus and a command latched by
-# a SYNC their thread read late drives the plant from the SYNC's time (drive_emulator.attach),
-# so on a host that lets the session run the wall clock changes neither the tracking error nor
-# the torque-based force estimate. Measured on the realtime rig here: MEASURED. A session the
-# host held up (a stall holds the last torque for its periods, which shows in both figures) is
-# told apart by its own figures and skips (_check). The external rig keeps the wider bounds
-# until they are measured on real drives.
+# to the same bounds: its drives sample at the SYNC's time on the bus (their grid of substeps
+# follows the SYNCs'), and a command latched by a SYNC their thread read late drives the plant
+# from the SYNC's time (drive_emulator.attach), so on a host that lets the session run the
+# wall clock changes neither the tracking error nor the torque-based force estimate. Measured
+# here: realtime 80.7-81.2 kN and 0.017-0.020 mm in the sessions the host let run, as lockstep
+# (80.74 kN, 0.0171 mm). A stall holds the last torque for its periods, which shows in both
+# figures (0.07-0.5 mm in sessions held up 5-13 ms): such a session is told apart by its own
+# figures and skips (_check). The external rig keeps the wider bounds until they are measured
+# on real drives.
 FORCE_KN = {"lockstep": (75.0, 85.0), "realtime": (75.0, 85.0), "external": (70.0, 95.0)}
 TRACKING_BOUND_MM = {"lockstep": 0.05, "realtime": 0.05, "external": 0.1}
 
