@@ -38,12 +38,15 @@ def build_kind() -> str:
 
 
 def extensions(root: Path) -> list[Path]:
-    """The compiled build's extension modules under ``root`` (the project's checkout)."""
-    found: list[Path] = []
+    """The compiled build's extension modules in ``root`` (the project's checkout: its
+    packages, and the group's shared library beside them)."""
+    packages = [path for path in root.iterdir() if (path / "__init__.py").is_file()]
+    found: set[Path] = set()
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        found += [path for path in root.rglob(f"*{suffix}")
-                  if ".venv" not in path.parts and "build" not in path.parts]
-    return sorted(set(found))
+        found.update(root.glob(f"*{suffix}"))
+        for package in packages:
+            found.update(package.rglob(f"*{suffix}"))
+    return sorted(found)
 
 
 def stale_modules(root: Path) -> list[Path]:
