@@ -159,6 +159,12 @@ class Rig:
         return position_inc(frames)
 
 
+def at_speed_inc(last_sync_ns: int, last_position_inc: int, at_ns: int) -> float:
+    """The position at ``at_ns`` of the main drive moving at ``VELOCITY_INC_S`` since it was
+    at ``last_position_inc`` at ``last_sync_ns``."""
+    return last_position_inc + VELOCITY_INC_S * (at_ns - last_sync_ns) / 1e9
+
+
 def tpdo1(frames: list[can.Message]) -> tuple[int, int]:
     """The position (increments) and torque (per mille) in the one TPDO1 of the main drive
     among ``frames``."""

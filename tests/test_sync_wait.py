@@ -23,6 +23,7 @@ from sync_rig import (
     SUBSTEP_NS,
     VELOCITY_INC_S,
     Rig,
+    at_speed_inc,
     bring_up,
     download,
     position_inc,
@@ -44,12 +45,6 @@ def rig() -> Iterator[Rig]:
     drives = Rig()
     yield drives
     drives.close()
-
-
-def at_speed_inc(last_sync_ns: int, last_position_inc: int, at_ns: int) -> float:
-    """The position at ``at_ns`` of the main drive moving at ``VELOCITY_INC_S`` since it was
-    at ``last_position_inc`` at ``last_sync_ns``."""
-    return last_position_inc + VELOCITY_INC_S * (at_ns - last_sync_ns) / 1e9
 
 
 def test_a_sync_read_after_the_plants_stopped_waiting_is_sampled_late_and_counted(
