@@ -379,9 +379,7 @@ class EmulatedDrives:
         peaks = self.peak_cutting_force_n
         with self._lock:
             for index, drive in enumerate(self.drives):
-                drive.plant_hold_ns = hold_ns
-                drive.service(sample_ns)
-                drive.plant_hold_ns = None
+                drive.service(sample_ns, hold_ns)
                 force_n = drive.model.peak_cutting_force_n
                 if force_n > peaks[index]:
                     peaks[index] = force_n

@@ -57,6 +57,7 @@ __all__ = ["DRIVE_PATH_ENV", "ERROR_CODES", "FrameHandler", "NmtState", "Service
            "ServoDrive", "compile_drive_kernels", "lean_path_enabled"]
 
 CW_HOMING_START = 1 << 4
+GRID_PULL_DIVISOR = 8  # at a SYNC, the substeps' grid moves 1/8 of the way to its time
 DRIVE_PATH_ENV = "BROACH_DRIVE_PATH"
 FrameHandler = Callable[[bytearray], None]
 _OE = PowerState.OPERATION_ENABLED
@@ -98,8 +99,6 @@ class ServoDrive:
                                position_m=config.start_position_m)
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
-        self.plant_hold_ns: int | None = None  # set by a caller that may read SYNCs late
-        self._grid_pull_divisor = 8  # the substeps' grid moves 1/8 of the way to each SYNC
         self.control_cycle_ns = config.control_cycle_us * 1000
         self.store = store = ObjectStore(eds_path(config.product_code), config.node_id)
         store.defaults.update(config.object_values())
@@ -262,27 +261,27 @@ class ServoDrive:
             self.bus.set_filters(standard_id_filters(accepted))
 
     # -------------------------------------------------------------------------------- service
-    def service(self, sample_ns: int | None = None) -> None:
+    def service(self, sample_ns: int | None = None, hold_ns: int | None = None) -> None:
         """Advance the plant, answer every frame waiting on the bus, run the timers.
 
         The plant comes up to the clock's present in whole substeps, but no further than
-        :attr:`plant_hold_ns` while that is set (by a caller that may read SYNCs late, to the
-        time the next SYNC is expected: the plant waits there for it, so that the SYNC still
-        finds it before its time). Given ``sample_ns`` (the time on the bus of a SYNC waiting
-        for the drive, read after it), it comes to the substep nearest that moment instead,
-        so that the SYNC's samples are the plant's state then and the command the SYNC
-        latches drives it on from then; and the plant's grid of substeps is moved an eighth
-        of the way to that moment (its clock, never its state), so that it comes to pass
-        through the SYNCs' times: a sample is then off its SYNC's time by that SYNC's jitter
-        only, not by up to half a substep, which a jitter of a few µs could turn into a whole
-        one. The frames and the timers run at the clock's present either way. A plant already more
-        than half a substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says
-        how far past it was (0 when it was not).
+        ``hold_ns`` when given (by a caller that may read SYNCs late: the time the next SYNC is
+        expected, where the plant waits for it, so that the SYNC still finds it before its
+        time). Given ``sample_ns`` (the time on the bus of a SYNC waiting for the drive, read
+        after it), it comes to the substep nearest that moment instead, so that the SYNC's
+        samples are the plant's state then and the command the SYNC latches drives it on from
+        then; and the plant's grid of substeps is moved 1/``GRID_PULL_DIVISOR`` of the way to
+        that moment (its clock, never its state), so that it comes to pass through the SYNCs'
+        times: a sample is then off its SYNC's time by that SYNC's jitter only, not by up to
+        half a substep, which a jitter of a few µs could turn into a whole one. The frames and
+        the timers run at the clock's present either way. A plant already more than half a
+        substep past ``sample_ns`` stays where it is: :attr:`sample_late_ns` says how far past
+        it was (0 when it was not).
         """
         now_ns = self.service_ns = self.clock.now_ns()
         if self.injector is not None:
             self.injector.on_service(now_ns)
-        plant_ns, substep_ns, hold_ns = self._plant_ns, self._substep_ns, self.plant_hold_ns
+        plant_ns, substep_ns = self._plant_ns, self._substep_ns
         if sample_ns is not None:
             substeps = (sample_ns + substep_ns // 2 - plant_ns) // substep_ns
         elif hold_ns is not None and hold_ns < now_ns:
@@ -298,7 +297,7 @@ class ServoDrive:
                 self.sample_late_ns = late_ns
             else:
                 self.sample_late_ns = 0
-                self._plant_ns = plant_ns - int(late_ns / self._grid_pull_divisor)
+                self._plant_ns = plant_ns - int(late_ns / GRID_PULL_DIVISOR)
         recv = self.bus.recv
         while (msg := recv(0.0)) is not None:
             if (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd
@@ -424,7 +423,7 @@ class ServoDrive:
 
     def on_controlword(self, value: Value) -> None:
         """A controlword arrived (RPDO or SDO): apply the device-control command at once."""
-        controlword = (value if isinstance(value, int) else as_int(value)) & 0xFFFF
+        controlword = as_int(value) & 0xFFFF
         device = self.device
         old_state = device.state
         if controlword == self.controlword and old_state is self._cw_state:

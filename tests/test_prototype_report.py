@@ -37,8 +37,8 @@ def _true_screw_force_n() -> tuple[Array, Array]:
     service = main_drive.service
     force: list[float] = []
 
-    def service_and_sample(sample_ns: int | None = None) -> None:
-        service(sample_ns)
+    def service_and_sample(sample_ns: int | None = None, hold_ns: int | None = None) -> None:
+        service(sample_ns, hold_ns)
         force.append(main_drive.model.screw_force_n)
 
     main_drive.service = service_and_sample  # type: ignore[method-assign]
