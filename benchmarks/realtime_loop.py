@@ -67,6 +67,10 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
     if emulator:
         lines.append(f"emulator SYNC read   {_distribution(emulator, 'sync_receive')}")
         lines.append(f"emulator samples     {_late_samples(emulator)}")
+        if emulator.get("spin_ms") is not None:
+            lines.append(f"emulator busy-polls  ±{emulator['sync_spin_us']} µs around each "
+                         f"expected SYNC: {emulator['spin_ms']} ms of CPU time in "
+                         f"{seconds:g} s ({emulator['spin_ms'] / (10 * seconds):.1f} % of a CPU)")
     missed = timing["overruns"]
     rate = timing["missed_deadline_rate"]
     lines += [

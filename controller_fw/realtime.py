@@ -10,7 +10,10 @@ arrived":
 2. :meth:`Firmware.sync` sends SYNC; the loop then waits for the cyclic TPDO of every drive
    it has heard from, until all are in or the compute offset after SYNC (the machine
    description's ``bus.compute_offset_us``, or ``tpdo_wait_ns``; never later than
-   ``compute_reserve_ns`` before the next deadline);
+   ``compute_reserve_ns`` before the next deadline), polling the bus without sleeping for
+   the first ``tpdo_spin_ns`` of it (a sleeping thread takes the operating system's wake-up
+   latency, tens of µs and more on a virtual machine, to see each TPDO), in the bus's
+   receive after that;
 3. :meth:`Firmware.cycle` reads the frames the loop collected and writes the commands.
 
 The firmware sees the bus through a :class:`FrameBuffer`: frames the loop has already read,
@@ -69,6 +72,9 @@ class RealtimeOptions:
         tpdo_wait_ns: run ``cycle()`` at the latest this long after SYNC (earlier once every
             expected cyclic TPDO is in); None: the machine description's compute offset.
         compute_reserve_ns: never wait for TPDOs closer than this to the next deadline.
+        tpdo_spin_ns: poll the bus for the TPDOs without sleeping this long after SYNC (the
+            loop's CPU time, up to that much per cycle, for a cycle that starts within µs of
+            its last TPDO); then, or with 0, sleep in the bus's receive.
         max_consecutive_overruns: missed deadlines in a row that fault the firmware.
         priority: SCHED_FIFO priority to ask for; None stays SCHED_OTHER.
         cpus: CPUs to pin the loop's thread to; None leaves its affinity alone.
@@ -91,6 +97,7 @@ class RealtimeOptions:
     max_sync_late_ns: int = 500_000
     tpdo_wait_ns: int | None = None
     compute_reserve_ns: int = 250_000
+    tpdo_spin_ns: int = 400_000
     max_consecutive_overruns: int = 10
     priority: int | None = 80
     cpus: tuple[int, ...] | None = None
@@ -106,6 +113,7 @@ class RealtimeOptions:
 
     def __post_init__(self) -> None:
         for name in ("spin_ns", "max_sync_late_ns", "tpdo_wait_ns", "compute_reserve_ns",
+                     "tpdo_spin_ns",
                      "done_linger_ns", "stop_linger_ns", "timing_every_cycles", "gc_slack_ns"):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -185,6 +193,7 @@ class WallWait:
         self.max_late_ns = options.max_sync_late_ns
         self.reserve_ns = options.compute_reserve_ns
         self.spin_ns = options.spin_ns
+        self.tpdo_spin_ns = options.tpdo_spin_ns
         self.cycle_start_ns = 0
         """When the wait for the last cycle's answers ended (its ``cycle()`` began)."""
         self._tpdo_nodes = tpdo_nodes
@@ -204,7 +213,8 @@ class WallWait:
         expected TPDO is in or the cut-off, then what is queued."""
         self._close_tpdo_cycle()
         self.stats.record_sync(deadline_ns, sync_ns, slots=1 + skipped)
-        self._pump_until(cutoff_ns, until_complete=True)
+        self._pump_until(cutoff_ns, until_complete=True,
+                         poll_until_ns=sync_ns + self.tpdo_spin_ns)
         self._drain()
         self._after_cutoff = True
         self.cycle_start_ns = self.clock.now_ns()
@@ -222,15 +232,18 @@ class WallWait:
                 return  # sampled at an earlier SYNC than the firmware would take it for
         self.view.put(msg)
 
-    def _pump_until(self, until_ns: int, until_complete: bool) -> None:
+    def _pump_until(self, until_ns: int, until_complete: bool, poll_until_ns: int = 0) -> None:
+        """Take frames until ``until_ns`` (or every expected TPDO is in, ``until_complete``),
+        polling the bus without sleeping until ``poll_until_ns``."""
         bus, clock = self.bus, self.clock
         while True:
             if until_complete and self._expected <= self._on_time:
                 return
-            remaining_ns = until_ns - clock.now_ns()
+            now_ns = clock.now_ns()
+            remaining_ns = until_ns - now_ns
             if remaining_ns <= 0:
                 return
-            msg = bus.recv(remaining_ns / 1e9)
+            msg = bus.recv(0.0 if now_ns < poll_until_ns else remaining_ns / 1e9)
             if msg is not None:
                 self._take(msg)
 

@@ -79,7 +79,9 @@ LONG_GAP_NS: Final = 1_000_000
 MAX_SYNC_AGE_NS: Final = 5_000_000
 MAX_SYNC_AGE_S: Final = MAX_SYNC_AGE_NS / 1e9
 SYNC_GUARD_NS: Final = 300_000
+SYNC_SPIN_NS: Final = 100_000  # the default busy-poll window on either side of an expected SYNC
 MIN_SYNC_PERIOD_NS, MAX_SYNC_PERIOD_NS = 500_000, 2_000_000
+MAX_SYNC_SPIN_NS: Final = MIN_SYNC_PERIOD_NS // 2
 
 
 def default_drives(seed: int = 1, material_factor: float = 1.0,
@@ -105,6 +107,11 @@ class EmulatorConfig:
             (process-wide: for a process that does nothing else, such as ``broach emulate``).
         fault_plan: faults to inject into the drives (each gets those for its node), times
             counted from :meth:`EmulatedDrives.start`; None injects none.
+        sync_spin_ns: from this long before an expected SYNC until this long after it, the
+            thread polls the bus without sleeping, so that it reads the SYNC within µs of its
+            arrival rather than after the operating system's wake-up latency (tens of µs,
+            more on a virtual machine); 0 always sleeps in the bus's receive. It costs that
+            window's CPU time once per SYNC period (counted in ``spin_ns``).
     """
 
     drives: tuple[DriveConfig, ...] = field(default_factory=default_drives)
@@ -115,6 +122,7 @@ class EmulatorConfig:
     lock_memory: bool = False
     manage_gc: bool = False
     fault_plan: FaultPlan | None = None
+    sync_spin_ns: int = SYNC_SPIN_NS
 
     def __post_init__(self) -> None:
         if not self.drives:
@@ -125,6 +133,9 @@ class EmulatorConfig:
         if not 10_000 <= self.service_period_ns <= 1_000_000:
             raise ValueError("EmulatorConfig.service_period_ns must be 10_000..1_000_000, "
                              f"got {self.service_period_ns}")
+        if not 0 <= self.sync_spin_ns <= MAX_SYNC_SPIN_NS:
+            raise ValueError(f"EmulatorConfig.sync_spin_ns must be 0..{MAX_SYNC_SPIN_NS}, "
+                             f"got {self.sync_spin_ns}")
 
 
 class EmulatedDrives:
@@ -268,15 +279,41 @@ class EmulatedDrives:
     def _round(self, wake_ns: int) -> int:
         """One round of the thread: wait for a frame until ``wake_ns``, read the bus, service
         the drives at its latest SYNC and then all to the round's moment; when to wake next."""
-        clock = self.clock
-        remaining_ns = wake_ns - clock.now_ns()
-        first = self.bus.recv(remaining_ns / 1e9 if remaining_ns > 0 else 0.0)
-        now_ns = clock.now_ns()  # the round's moment: the bus is read again after it
+        first = self._wait_for_frame(wake_ns)
+        now_ns = self.clock.now_ns()  # the round's moment: the bus is read again after it
         batch = self._drain(first)
         self._pass_on(batch, now_ns)
         self._service(now_ns, hold_ns=self._plant_hold_ns(now_ns))
         self._count_round(now_ns, len(batch))
         return self._next_service_ns(now_ns + self.config.service_period_ns)
+
+    def _wait_for_frame(self, wake_ns: int) -> can.Message | None:
+        """The first frame to arrive before ``wake_ns``, None if none did: asleep in the bus's
+        receive, except over the window of ``sync_spin_ns`` on either side of the SYNC
+        expected next, where the bus is polled without sleeping (the time spent so is added
+        to ``stats.spin_ns``)."""
+        clock, recv = self.clock, self.bus.recv
+        now_ns = clock.now_ns()
+        awaited_ns, spin_ns = self._awaited_sync_ns, self.config.sync_spin_ns
+        if awaited_ns is not None and spin_ns:
+            spin_from_ns = awaited_ns - spin_ns
+            spin_until_ns = min(wake_ns, awaited_ns + spin_ns)
+            if now_ns < spin_from_ns:
+                first = recv((min(spin_from_ns, wake_ns) - now_ns) / 1e9)
+                now_ns = clock.now_ns()
+                if first is not None or now_ns >= wake_ns:
+                    return first
+            if now_ns < spin_until_ns:
+                started_ns = now_ns
+                first = recv(0.0)
+                while first is None and (now_ns := clock.now_ns()) < spin_until_ns:
+                    first = recv(0.0)
+                self.stats.spin_ns += clock.now_ns() - started_ns
+                if first is not None:
+                    return first
+                now_ns = clock.now_ns()
+        remaining_ns = wake_ns - now_ns
+        return recv(remaining_ns / 1e9 if remaining_ns > 0 else 0.0)
 
     def _drain(self, first: can.Message | None) -> list[can.Message]:
         """``first`` and the frames waiting behind it, up to ``MAX_DRAIN_FRAMES``; the bus is
@@ -413,6 +450,8 @@ class EmulatedDrives:
             "late_samples": stats.late_samples,
             "max_sample_late_us": stats.max_sample_late_ns // 1000,
             "sync_waits_given_up": stats.sync_waits_given_up,
+            "sync_spin_us": self.config.sync_spin_ns // 1000,
+            "spin_ms": stats.spin_ns // 1_000_000,
             **stats.sync_receive.figures("sync_receive"),
             **stats.sync_answer.figures("sync_answer"),
             "scheduling": self.grant.as_dict() if self.grant is not None else None,

@@ -106,6 +106,8 @@ class ServiceStats:
         sync_waits_given_up: expected SYNCs the plants stopped waiting for (none was read by
             0.8 ms after its expected time: SYNC lost or stopped, or sent or read that late),
             running on with the wall clock.
+        spin_ns: time spent polling the bus without sleeping around the expected SYNCs
+            (``EmulatorConfig.sync_spin_ns``), ns.
     """
 
     services: int = 0
@@ -116,5 +118,6 @@ class ServiceStats:
     late_samples: int = 0
     max_sample_late_ns: int = 0
     sync_waits_given_up: int = 0
+    spin_ns: int = 0
     sync_receive: Histogram = field(default_factory=Histogram)
     sync_answer: Histogram = field(default_factory=Histogram)

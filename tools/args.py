@@ -135,6 +135,9 @@ spin_us = int_in_range("spin-us", 0, LOOP_WAIT_MAX_US)
 tpdo_wait_us = int_in_range("tpdo-wait-us", 0, LOOP_WAIT_MAX_US)
 """``--tpdo-wait-us``: the latest cycle() after SYNC when TPDOs are missing, µs."""
 
+tpdo_spin_us = int_in_range("tpdo-spin-us", 0, LOOP_WAIT_MAX_US)
+"""``--tpdo-spin-us``: poll for the TPDOs without sleeping this long after SYNC, µs."""
+
 
 def seed(text: str) -> int:
     """A seed: an integer in 0..2**63-1 (decimal or 0x hex)."""

@@ -40,6 +40,7 @@ from tools.args import (
     positive_float,
     rpdo_deadline_ms,
     spin_us,
+    tpdo_spin_us,
     tpdo_wait_us,
 )
 from tools.bus.options import (
@@ -74,6 +75,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     loop = parser.add_argument_group("loop timing")
     loop.add_argument("--spin-us", type=spin_us, default=200,
                       help="busy-wait before each deadline, µs (default 200)")
+    default_tpdo_spin_us = RealtimeOptions().tpdo_spin_ns // 1000
+    loop.add_argument("--tpdo-spin-us", type=tpdo_spin_us, default=default_tpdo_spin_us,
+                      help="poll the bus for the drives' TPDOs without sleeping this long "
+                           "after SYNC, then sleep in the receive until they are in or the "
+                           f"cut-off, µs (0: sleep; default {default_tpdo_spin_us})")
     loop.add_argument("--tpdo-wait-us", type=tpdo_wait_us, default=None,
                       help="latest cycle() after SYNC when TPDOs are missing, µs (default: the "
                            "machine description's bus.compute_offset_us)")
@@ -112,6 +118,7 @@ def realtime_options(args: argparse.Namespace) -> RealtimeOptions:
     """The loop options the command line describes."""
     return RealtimeOptions(
         spin_ns=args.spin_us * 1000,
+        tpdo_spin_ns=args.tpdo_spin_us * 1000,
         tpdo_wait_ns=None if args.tpdo_wait_us is None else args.tpdo_wait_us * 1000,
         max_consecutive_overruns=args.max_overruns,
         priority=None if args.no_rt else args.priority,

@@ -25,7 +25,13 @@ from rich.console import Console
 from rich.table import Table
 
 from dbc import DescriptionError
-from drive_emulator.attach import EmulatorConfig, attach, default_drives
+from drive_emulator.attach import (
+    MAX_SYNC_SPIN_NS,
+    SYNC_SPIN_NS,
+    EmulatorConfig,
+    attach,
+    default_drives,
+)
 from drive_emulator.errors import FaultConfigError
 from drive_emulator.fault_plan import FaultPlan
 from rig.log_io import OutputError, check_output_file, write_json_atomic
@@ -34,6 +40,7 @@ from tools.args import (
     CommandError,
     UsageError,
     add_machine_options,
+    int_in_range,
     machine_from_args,
     positive_float,
     seed,
@@ -105,6 +112,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         "(default: the drives' own, 3)")
     parser.add_argument("--service-period-us", type=int, default=200,
                         help="service the drives at least this often, µs (default 200)")
+    parser.add_argument("--sync-spin-us", type=int_in_range("sync-spin-us", 0,
+                                                            MAX_SYNC_SPIN_NS // 1000),
+                        default=SYNC_SPIN_NS // 1000, metavar="US",
+                        help="poll the bus without sleeping from this long before to this long "
+                        "after each expected SYNC, to read it within µs of its arrival "
+                        f"(0: always sleep; default {SYNC_SPIN_NS // 1000})")
     parser.add_argument("--parameter-dir", type=Path, default=None, metavar="DIR",
                         help="where the drives keep the parameters a master stores (0x1010), "
                         "one node-<id>.json each; they survive a restart (default: "
@@ -148,7 +161,7 @@ def run(args: argparse.Namespace, console: Console) -> int:
         priority=None if args.no_rt else args.priority,
         cpus=tuple(args.cpu) if args.cpu else None, manage_gc=True,
         cpu_latency_us=None if args.no_rt else 0, lock_memory=not args.no_rt,
-        fault_plan=fault_plan,
+        fault_plan=fault_plan, sync_spin_ns=args.sync_spin_us * 1000,
     )
     check_summary_option(args)
     try:
