@@ -438,6 +438,14 @@ class UnixCanBus(can.BusABC):
             if gone:
                 self._forget(gone)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Same as :meth:`can.BusABC.recv`; without filters set (every frame matches) it
+        returns what the socket gives at once, without the generic loop's bookkeeping: the
+        receive's own deadline is the only one."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline_s = None if timeout is None else time.monotonic() + timeout
         while True:

@@ -144,6 +144,21 @@ def decode(datagram: bytes, channel: str) -> tuple[int, int, can.Message] | None
     magic, version, flags, sender_id, sequence, timestamp_s, arbitration_id, dlc, data_bytes = (
         _HEADER.unpack_from(datagram)
     )
+    if not flags:  # a classical data frame with an 11-bit id: nearly every frame on the bus
+        if (
+            dlc > MAX_CLASSIC_DLC
+            or data_bytes > MAX_CLASSIC_DATA_BYTES
+            or magic != MAGIC
+            or version != VERSION
+            or len(datagram) != HEADER_BYTES + data_bytes
+            or arbitration_id > MAX_STANDARD_ID
+            or not 0.0 <= timestamp_s <= MAX_TIMESTAMP_S  # also refuses NaN
+        ):
+            return None
+        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data (the other fields keep their defaults)
+        return sender_id, sequence, can.Message(timestamp_s, arbitration_id, False, False, False,
+                                                channel, dlc, datagram[HEADER_BYTES:])
     is_fd = bool(flags & FLAG_FD)
     if is_fd:  # an FD frame is never remote; BRS and ESI exist only in FD frames
         impossible = (
