@@ -172,6 +172,15 @@ class FrameBuffer(can.BusABC):
         """Send on the real bus."""
         self._bus.send(msg, timeout)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame the loop read for the firmware, or None at once (the loop fills the
+        view between cycles, so waiting here could never see another); with filters set,
+        :meth:`can.BusABC.recv`."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        frames = self._frames
+        return frames.popleft() if frames else None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         frames = self._frames
         return (frames.popleft() if frames else None), False

@@ -74,6 +74,12 @@ class DriveView(can.BusABC):
         for peer in self.peers:
             peer.put(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame queued for this drive (filtered when queued), or None at once:
+        the service thread fills the view, so waiting here could never see another."""
+        frames = self._frames
+        return frames.popleft() if frames else None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         frames = self._frames
         return (frames.popleft() if frames else None), True  # filtered when queued

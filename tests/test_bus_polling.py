@@ -223,3 +223,13 @@ def test_the_firmware_polls_no_longer_than_its_window(bus: WaitingBus, view: Fra
     ((at_ns, timeout_s),) = bus.sleeps()
     assert at_ns >= sync_ns + spin_ns
     assert timeout_s == pytest.approx((sync_ns + 500_000 - at_ns) / 1e9)
+
+
+def test_the_firmware_s_view_returns_at_once_and_keeps_its_filters(view: FrameBuffer) -> None:
+    """The view never waits (the loop fills it), and a filter set on it still holds."""
+    assert view.recv(None) is None
+    view.put(frame(0x181, START_NS))
+    view.put(frame(0x281, START_NS))
+    view.set_filters([{"can_id": 0x281, "can_mask": 0x7FF}])
+    taken = [view.recv(0.0) for _ in range(3)]
+    assert [msg.arbitration_id for msg in taken if msg is not None] == [0x281]
