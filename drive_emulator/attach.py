@@ -291,7 +291,10 @@ class EmulatedDrives:
         """The first frame to arrive before ``wake_ns``, None if none did: asleep in the bus's
         receive, except over the window of ``sync_spin_ns`` on either side of the SYNC
         expected next, where the bus is polled without sleeping (the time spent so is added
-        to ``stats.spin_ns``)."""
+        to ``stats.spin_ns``). A sleep that reaches the window's start returns None there
+        without a frame, so that a round services the drives first: the SYNC then finds the
+        plants a substep or so from its time instead of where the last frame left them, and
+        answering it costs that much less."""
         clock, recv = self.clock, self.bus.recv
         now_ns = clock.now_ns()
         awaited_ns, spin_ns = self._awaited_sync_ns, self.config.sync_spin_ns
@@ -299,10 +302,7 @@ class EmulatedDrives:
             spin_from_ns = awaited_ns - spin_ns
             spin_until_ns = min(wake_ns, awaited_ns + spin_ns)
             if now_ns < spin_from_ns:
-                first = recv((min(spin_from_ns, wake_ns) - now_ns) / 1e9)
-                now_ns = clock.now_ns()
-                if first is not None or now_ns >= wake_ns:
-                    return first
+                return recv((min(spin_from_ns, wake_ns) - now_ns) / 1e9)
             if now_ns < spin_until_ns:
                 started_ns = now_ns
                 first = recv(0.0)

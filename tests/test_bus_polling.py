@@ -96,12 +96,14 @@ def emulator(bus: WaitingBus, clock: FakeWallClock, spin_ns: int,
 
 def test_the_emulator_reads_a_sync_in_its_window_within_a_poll_of_its_arrival(
         bus: WaitingBus, clock: FakeWallClock) -> None:
-    """Asleep until ``SYNC_SPIN_NS`` before the expected SYNC, then polling: a SYNC 7 µs
-    late is read 1 µs (one poll) after it arrived, not a wake-up latency later; the time
-    polled is counted."""
+    """Asleep until ``SYNC_SPIN_NS`` before the expected SYNC, where the wait returns with no
+    frame (a round services the drives there); then polling: a SYNC 7 µs late is read 1 µs
+    (one poll) after it arrived, not a wake-up latency later; the time polled is counted."""
     expected_ns = START_NS + 600_000
     drives = emulator(bus, clock, SYNC_SPIN_NS, expected_ns)
     bus.deliver(frame(SYNC_COB_ID, expected_ns + 7_000), expected_ns + 7_000)
+    assert drives._wait_for_frame(expected_ns + 500_000) is None
+    assert clock.time_ns == expected_ns - SYNC_SPIN_NS
     msg = drives._wait_for_frame(expected_ns + 500_000)
     assert msg is not None and msg.arbitration_id == SYNC_COB_ID
     assert expected_ns + 7_000 <= clock.time_ns <= expected_ns + 7_000 + POLL_NS
@@ -109,6 +111,25 @@ def test_the_emulator_reads_a_sync_in_its_window_within_a_poll_of_its_arrival(
     assert slept_at_ns == START_NS
     assert timeout_s == pytest.approx((600_000 - SYNC_SPIN_NS) / 1e9)
     assert drives.stats.spin_ns == pytest.approx(SYNC_SPIN_NS + 7_000, abs=POLL_NS)
+
+
+def test_the_round_at_the_window_s_start_brings_the_plants_next_to_the_sync(
+        bus: WaitingBus, clock: FakeWallClock) -> None:
+    """The round the window's start makes services the drives to that moment, so answering
+    the SYNC has at most that window's substeps of plant left to run, not the whole time
+    since the last frame."""
+    expected_ns = START_NS + 600_000
+    drives = emulator(bus, clock, SYNC_SPIN_NS, expected_ns)
+    drives._power_on()
+    try:
+        plant_before_ns = max(drive._plant_ns for drive in drives.drives)
+        assert plant_before_ns <= START_NS
+        drives._round(expected_ns + 500_000)
+        assert 0 <= clock.time_ns - (expected_ns - SYNC_SPIN_NS) <= POLL_NS  # and the drain
+        for drive in drives.drives:
+            assert expected_ns - drive._plant_ns <= SYNC_SPIN_NS + drive._substep_ns
+    finally:
+        drives.stop()
 
 
 def test_without_a_window_the_emulator_sleeps_and_reads_the_sync_a_wake_up_later(
@@ -134,6 +155,7 @@ def test_a_sync_that_does_not_come_ends_the_polling_at_the_window_s_end(
     expected_ns = START_NS + 600_000
     wake_ns = expected_ns + 500_000
     drives = emulator(bus, clock, SYNC_SPIN_NS, expected_ns)
+    assert drives._wait_for_frame(wake_ns) is None  # to the window's start
     assert drives._wait_for_frame(wake_ns) is None
     assert clock.time_ns == wake_ns
     first, last = bus.sleeps()
