@@ -36,7 +36,10 @@ VELOCITY_SPAN_S: Final = 0.02
 HISTORY_FRAMES: Final = 20_000
 RECORDER_PRIORITY: Final = LISTENER_PRIORITY
 WRITER_PRIORITY: Final = 5
-RECEIVE_POLL_S: Final = 0.05
+RECEIVE_BATCH_S: Final = 0.001
+"""The recorder reads the socket empty, then sleeps this long: never waiting in the socket,
+it is never woken by a frame, whose sender would pay for that wake-up in its own send (5-15 µs
+on a virtual machine, on every frame of the drives' and the firmware's deadlines)."""
 WRITE_POLL_S: Final = 0.05
 WRITE_BATCH_FRAMES: Final = 64
 STOP_TIMEOUT_S: Final = 10.0
@@ -53,14 +56,15 @@ class BusRecorder:
     (in-memory consumers: a HIL rig's bus model), which need no socket of their own.
 
     The receive thread only drains the socket (at a real-time priority where permitted) into
-    a queue and serves :meth:`wait_for`; the write thread hands the frames to the writers, so
-    a file write held up by the disk (writeback throttling can take tens of ms) never keeps
-    the socket from being read. While it records, the interpreter hands its lock between
-    threads every 0.1 ms instead of every 5 ms: the receive thread gives the lock up at every
-    read from the socket, and would otherwise wait up to 5 ms for it each time the write
-    thread is busy, falling behind the bus. The garbage collector is kept out meanwhile
-    (objects frozen, automatic collection off): in a large process such as a test run, one
-    of its full collections stops every thread for tens of ms.
+    a queue, every ``RECEIVE_BATCH_S``, and serves :meth:`wait_for`; the write thread hands
+    the frames to the writers, so a file write held up by the disk (writeback throttling can
+    take tens of ms) never keeps the socket from being read. While it records, the
+    interpreter hands its lock between threads every 0.1 ms instead of every 5 ms: the
+    receive thread gives the lock up at every read from the socket, and would otherwise wait
+    up to 5 ms for it each time the write thread is busy, falling behind the bus. The
+    garbage collector is kept out meanwhile (objects frozen, automatic collection off): in a
+    large process such as a test run, one of its full collections stops every thread for
+    tens of ms.
     """
 
     def __init__(self, bus: can.BusABC, writers: list[can.Listener],
@@ -139,10 +143,11 @@ class BusRecorder:
             drained = 0
             while True:
                 stopping = self._stop.is_set()  # then: what is queued in the socket, no more
-                msg = bus.recv(0.0 if stopping else RECEIVE_POLL_S)
+                msg = bus.recv(0.0)
                 if msg is None or drained > MAX_DRAIN_FRAMES:
                     if stopping:
                         return
+                    time.sleep(RECEIVE_BATCH_S)
                     continue
                 drained += stopping
                 self.frames += 1
