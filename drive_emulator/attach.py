@@ -302,7 +302,7 @@ class EmulatedDrives:
             spin_from_ns = awaited_ns - spin_ns
             spin_until_ns = min(wake_ns, awaited_ns + spin_ns)
             if now_ns < spin_from_ns:
-                return recv((min(spin_from_ns, wake_ns) - now_ns) / 1e9)
+                return recv(max(min(spin_from_ns, wake_ns) - now_ns, 0) / 1e9)
             if now_ns < spin_until_ns:
                 started_ns = now_ns
                 first = recv(0.0)

@@ -165,6 +165,15 @@ def test_a_sync_that_does_not_come_ends_the_polling_at_the_window_s_end(
     assert drives.stats.spin_ns == pytest.approx(2 * SYNC_SPIN_NS, abs=POLL_NS)
 
 
+def test_a_round_already_late_reads_the_bus_without_waiting(bus: WaitingBus,
+                                                            clock: FakeWallClock) -> None:
+    """A thread that comes back after its round's end (held up), before the window: one
+    receive that does not wait, never a negative timeout."""
+    drives = emulator(bus, clock, SYNC_SPIN_NS, START_NS + 600_000)
+    assert drives._wait_for_frame(START_NS - 50_000) is None
+    assert bus.calls == [(START_NS, 0.0)]
+
+
 def test_no_sync_expected_no_polling(bus: WaitingBus, clock: FakeWallClock) -> None:
     """Before the first SYNC (or once the wait for one was given up) the thread sleeps."""
     drives = emulator(bus, clock, SYNC_SPIN_NS, None)
