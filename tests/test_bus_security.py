@@ -473,6 +473,9 @@ def test_every_session_kind_opens_its_bus_with_the_same_queue_depth(
               "dashboard": "tools.dashboard.command", "replay": "tools.bus.replay",
               "bench": "rig.session"}[command]
     target = importlib.import_module(module)
+    # imported before the patch: a module first imported under it (``broach`` imports its
+    # commands as they run) would keep the stand-in as its own ``open_bus`` for good
+    importlib.import_module("tools.bench_cmd")
     if command == "bench":  # its check that the bus opens keeps no socket: not counted
         monkeypatch.setattr("tools.bench_cmd.open_bus",
                             lambda args: SimpleNamespace(shutdown=lambda: None))
