@@ -322,6 +322,26 @@ def test_shutdown_removes_its_socket_and_is_idempotent(
     assert len(socket_files(unixcan_dir / channel)) == 1
 
 
+def test_peers_coming_and_going_leave_no_sockets_open(open_bus: BusFactory) -> None:
+    """A sender keeps one socket per peer (connected to it, for a cheaper send): peers that
+    come and go, each sent to once, leave the sender's open files where they were, and the
+    peer that stays still gets every frame."""
+    sender, keeper = open_bus(), open_bus()
+    sender.send(frame(0))
+    assert counter_of(keeper.recv(RECV_TIMEOUT_S)) == 0
+    open_before = len(os.listdir("/proc/self/fd"))
+    for index in range(1, 31):
+        visitor = open_bus()
+        sender.send(frame(index))
+        assert counter_of(visitor.recv(RECV_TIMEOUT_S)) == index
+        visitor.shutdown()
+        assert counter_of(keeper.recv(RECV_TIMEOUT_S)) == index
+    sender.send(frame(31))
+    assert counter_of(keeper.recv(RECV_TIMEOUT_S)) == 31
+    assert sender.stats.peers_now == 1
+    assert len(os.listdir("/proc/self/fd")) <= open_before
+
+
 @pytest.mark.timeout(60)
 def test_full_peer_queue_drops_without_blocking(open_bus: BusFactory) -> None:
     sender, sleeper = open_bus(), open_bus()

@@ -275,6 +275,20 @@ def _set_buffer(sock: socket.socket, option: int) -> None:
             return
 
 
+def _connect(path: bytes) -> socket.socket | None:
+    """A non-blocking datagram socket connected to the socket at ``path``, None if there is
+    none to connect to."""
+    link = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        link.setblocking(False)
+        _set_buffer(link, socket.SO_SNDBUF)
+        link.connect(path)
+    except OSError:
+        link.close()
+        return None
+    return link
+
+
 def _shutdown_at_exit(bus_ref: weakref.ref[UnixCanBus]) -> None:
     bus = bus_ref()
     if bus is not None:
@@ -351,6 +365,8 @@ class UnixCanBus(can.BusABC):
         self._fileno = self._sock.fileno()
         self._peers: list[bytes] = []
         self._targets: list[bytes] = []
+        self._links: dict[bytes, socket.socket | None] = {}
+        self._sends: list[tuple[bytes, socket.socket | None]] = []
         self._generation_seen = b""
         self._dir_mtime_ns = -1
         self._next_audit_ns = 0
@@ -425,9 +441,12 @@ class UnixCanBus(can.BusABC):
             self._frames_sent += 1
             sendto = self._sock.sendto
             gone: list[tuple[bytes, int]] = []
-            for path in self._targets:
+            for path, link in self._sends:
                 try:
-                    sendto(datagram, path)
+                    if link is None:
+                        sendto(datagram, path)
+                    else:
+                        link.send(datagram)
                 except OSError as exc:
                     if exc.errno in _PEER_GONE:
                         gone.append((path, exc.errno))
@@ -518,7 +537,25 @@ class UnixCanBus(can.BusABC):
             LOG.warning("%s: cannot list peers: %s", self, exc)
             return
         self._peers = [os.fsencode(self._dir / name) for name in names]
-        self._targets = [*self._peers, self._path] if self._receive_own else self._peers
+        self._link([*self._peers, self._path] if self._receive_own else self._peers)
+
+    def _link(self, targets: list[bytes]) -> None:
+        """Send to ``targets`` from now on, each through a socket connected to it (kept for
+        a target that stays): a connected socket's send skips the path lookup a ``sendto``
+        makes, 2.1 instead of 3.5 µs a datagram here. A target that cannot be connected to
+        (it went meanwhile) is sent to with ``sendto``, whose error then says what became of
+        it."""
+        old = self._links
+        links: dict[bytes, socket.socket | None] = {}
+        for path in targets:
+            link = old.pop(path, None)
+            links[path] = link if link is not None else _connect(path)
+        for link in old.values():
+            if link is not None:
+                link.close()
+        self._links = links
+        self._sends = list(links.items())
+        self._targets = targets
 
     def _forget(self, gone: list[tuple[bytes, int]]) -> None:
         removed = False
@@ -531,7 +568,7 @@ class UnixCanBus(can.BusABC):
                     LOG.info("%s: removed stale socket %r", self, path)
         gone_paths = {path for path, _ in gone}
         self._peers = [path for path in self._peers if path not in gone_paths]
-        self._targets = [path for path in self._targets if path not in gone_paths]
+        self._link([path for path in self._targets if path not in gone_paths])
         if removed and self._generation is not None:
             self._generation.bump()
 
@@ -549,6 +586,10 @@ class UnixCanBus(can.BusABC):
 
     def _close_resources(self) -> None:
         self._sock.close()
+        for link in getattr(self, "_links", {}).values():
+            if link is not None:
+                link.close()
+        self._links, self._sends = {}, []
         owner = os.getpid() == self._owner_pid  # a forked child must leave its parent's socket
         path = getattr(self, "_path", None)
         if owner and path is not None:
