@@ -38,7 +38,7 @@ from drive_emulator.emcy import (
 )
 from drive_emulator.faults import ServiceHook
 from drive_emulator.homing import Homing
-from drive_emulator.live_objects import install_live_objects
+from drive_emulator.live_objects import fused_reader, install_live_objects
 from drive_emulator.loops import MotionLoops
 from drive_emulator.motion import MotionControl
 from drive_emulator.nmt import Watchdogs
@@ -144,7 +144,7 @@ class ServoDrive:
         install_live_objects(self)  # readers first: the PDOs bind them
         self.pdos = PdoSet(store, self.send,
                            {(0x6040, 0): self.on_controlword, (0x60FE, 1): self.dio.write_outputs},
-                           self.rebuild_dispatch)
+                           self.rebuild_dispatch, fused_reader(self))
         self.refresh()
         self.nmt.boot()
 

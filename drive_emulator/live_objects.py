@@ -8,25 +8,45 @@ drive's :class:`~drive_emulator.objects.ObjectStore` before its PDOs are compile
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from operator import itemgetter
 from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import SdoAbortCode
+from dbc.cia402 import STATE_BITS, SW_REMOTE, SW_WARNING
 from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.homing import SUPPORTED_METHODS
 from drive_emulator.loops import LoopMode
 from drive_emulator.motion import SUPPORTED_MODES
-from drive_emulator.objects import SdoAbort, Value, as_int
+from drive_emulator.objects import Key, SdoAbort, Value, as_int
+from drive_emulator.plant import kernel as kn
 
 if TYPE_CHECKING:
+    from drive_emulator.cia402 import Cia402Device
     from drive_emulator.dio import DigitalIo
     from drive_emulator.emcy import ErrorHandler
     from drive_emulator.nmt import Watchdogs
     from drive_emulator.sdo import SdoServer
-    from drive_emulator.supervision import SupervisedMotion
+
+from drive_emulator.supervision import SupervisedMotion
 
 
 def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+
+
+class LiveMotion(SupervisedMotion, Protocol):
+    """What the live objects read of the drive's motion functions."""
+
+    @property
+    def status(self) -> int: ...
+
+
+class LiveSupervisor(Protocol):
+    """What the live objects read of the drive's protections."""
+
+    @property
+    def warning(self) -> bool: ...
 
 
 class LiveDrive(AxisDrive, Protocol):
@@ -36,7 +56,13 @@ class LiveDrive(AxisDrive, Protocol):
     @property
     def dio(self) -> DigitalIo: ...
     @property
-    def motion(self) -> SupervisedMotion: ...
+    def motion(self) -> LiveMotion: ...
+    @property
+    def device(self) -> Cia402Device: ...
+    @property
+    def supervisor(self) -> LiveSupervisor: ...
+    @property
+    def error_passive(self) -> bool: ...
     @property
     def errors(self) -> ErrorHandler: ...
     @property
@@ -147,3 +173,49 @@ def install_live_objects(drive: LiveDrive) -> None:
         (0x1019, 0): write_sync_counter_overflow,
         (0x2103, 0): reset_counters,
     })
+
+
+# the objects a fused TPDO reader packs: their positions in the reader's tuple of values
+_CYCLIC_OBJECTS: dict[Key, int] = {(0x6041, 0): 0, (0x6064, 0): 1, (0x6063, 0): 1,
+                                   (0x6077, 0): 2, (0x606C, 0): 3}
+
+
+def fused_reader(drive: LiveDrive
+                 ) -> Callable[[tuple[Key, ...], Callable[..., bytes]], Callable[[], bytes] | None]:
+    """The factory of fused TPDO readers of ``drive`` (``PdoSet``'s ``fused_reader``): for a
+    TPDO of statusword, position actual, torque actual and velocity actual only, one function
+    that packs them as their readers in :func:`install_live_objects` and
+    :meth:`ServoDrive.statusword` give them, reading the drive and its plant's state vector
+    directly; None for any other mapping."""
+    state = drive.model.live_state()
+    device, motion, supervisor = drive.device, drive.motion, drive.supervisor
+
+    def build(keys: tuple[Key, ...], pack: Callable[..., bytes]) -> Callable[[], bytes] | None:
+        if not keys or not all(key in _CYCLIC_OBJECTS for key in keys):
+            return None
+        order = [_CYCLIC_OBJECTS[key] for key in keys]
+        need_position, need_torque, need_velocity = 1 in order, 2 in order, 3 in order
+        select = itemgetter(*order)
+        single = len(order) == 1
+
+        def data() -> bytes:
+            word = STATE_BITS[device.state] | SW_REMOTE | motion.status
+            if supervisor.warning or drive.error_passive:
+                word |= SW_WARNING
+            position = torque = velocity = 0
+            if need_position:
+                if drive.cycle_ns == drive.service_ns:
+                    position = (round(drive.cycle_position_inc) + 0x8000_0000) % 0x1_0000_0000 \
+                        - 0x8000_0000
+                else:
+                    position = drive.position_increments()
+            if need_torque:
+                torque = round(float(state[kn.S_TM]) * drive.permille_per_nm)
+            if need_velocity:
+                velocity = round(float(state[kn.S_OMEGA]) * drive.inc_per_rad)
+            values = (word, position, torque, velocity)
+            return pack(select(values)) if single else pack(*select(values))
+
+        return data
+
+    return build

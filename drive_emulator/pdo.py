@@ -33,6 +33,9 @@ _FORMATS = {8: "b", 16: "h", 32: "i", 64: "q"}
 NEVER_NS = 1 << 62
 RPDO_COMM, RPDO_MAP = PdoObject.RPDO_COMMUNICATION.value, PdoObject.RPDO_MAPPING.value
 TPDO_COMM, TPDO_MAP = PdoObject.TPDO_COMMUNICATION.value, PdoObject.TPDO_MAPPING.value
+ReaderFactory = Callable[[tuple[Key, ...], Callable[..., bytes]], Callable[[], bytes] | None]
+"""Given a TPDO's mapped objects in frame order and its ``pack``, one function returning the
+PDO's data as the objects' readers would give it, or None for the objects' own readers."""
 _RESTRICTED_IDS = ((0x000, 0x000), (0x001, 0x07F), (0x101, 0x180), (0x581, 0x5FF),
                    (0x601, 0x67F), (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF))
 
@@ -135,18 +138,22 @@ def _reader(pack: Callable[..., bytes], getters: tuple[Callable[[], int], ...]
 class TxPdo:
     """One valid transmit PDO and its schedule state."""
 
-    __slots__ = ("cob_id", "countdown", "data", "event_ns", "every_n", "inhibit_ns",
-                 "last_data", "next_allowed_ns", "next_event_ns", "number", "pack",
+    __slots__ = ("cob_id", "countdown", "data", "event_ns", "every_n", "generic_data",
+                 "inhibit_ns", "last_data", "next_allowed_ns", "next_event_ns", "number", "pack",
                  "sync_start", "transmission_type", "waiting_for_start")
 
-    def __init__(self, number: int, cob_id: int, layout: PdoLayout, store: ObjectStore) -> None:
+    def __init__(self, number: int, cob_id: int, layout: PdoLayout, store: ObjectStore,
+                 fused: ReaderFactory | None = None) -> None:
         comm = TPDO_COMM + number
         self.number = number
         self.cob_id = cob_id
         self.pack = layout.codec.pack
-        # data(): the PDO's data with the mapped objects' present values
-        self.data = _reader(self.pack,
-                            tuple(store.getter(index, sub) for index, sub in layout.keys))
+        # data(): the PDO's data with the mapped objects' present values, read by one fused
+        # reader when the owner has one for these objects
+        self.data = self.generic_data = _reader(
+            self.pack, tuple(store.getter(index, sub) for index, sub in layout.keys))
+        if fused is not None:
+            self.data = fused(layout.keys, self.pack) or self.data
         self.transmission_type = store.get(comm, 2)
         self.every_n = max(self.transmission_type, 1)
         self.inhibit_ns = store.get(comm, 3) * 100_000
@@ -171,12 +178,16 @@ class PdoSet:
         send: transmits one frame.
         rx_hooks: objects whose reception through an RPDO has a side effect.
         on_change: called after the set of valid PDOs changed (the drive re-dispatches).
+        fused_reader: builds one reader for a TPDO's objects where the owner has one (the
+            cyclic values in one call); the objects' own readers otherwise.
     """
 
     def __init__(self, store: ObjectStore, send: Callable[[int, bytes], None],
                  rx_hooks: dict[Key, Callable[[int], None]],
-                 on_change: Callable[[], None]) -> None:
+                 on_change: Callable[[], None], fused_reader: ReaderFactory | None = None
+                 ) -> None:
         self.store = store
+        self._fused_reader = fused_reader
         self._send = send
         self._rx_hooks = rx_hooks
         self._on_change = on_change
@@ -215,7 +226,7 @@ class PdoSet:
             if cob_id & COB_ID_INVALID:
                 continue
             layout = compile_mapping(store, TPDO_MAP + number, False)
-            tx = TxPdo(number, cob_id & 0x7FF, layout, store)
+            tx = TxPdo(number, cob_id & 0x7FF, layout, store, self._fused_reader)
             kind = tx.transmission_type
             (self.tx_on_change if kind == 0 else self.tx_sync if kind <= 240
              else self.tx_event).append(tx)

@@ -272,6 +272,12 @@ class AxisModel:
         """Copy of the state vector (layout: ``kernel.S_*``)."""
         return self._state.copy()
 
+    def live_state(self) -> FloatArray:
+        """The state vector itself (layout: ``kernel.S_*``), for readers that sample it
+        without a call per value; the same array for the model's life, written in place.
+        Read it only: :meth:`set_state` is the one way to set it."""
+        return self._state
+
     # -- integration ---------------------------------------------------------------------
 
     def advance(
