@@ -172,10 +172,11 @@ class MotionLoops:
 
     def advance(self, substeps: int, brake_engaged: bool) -> None:
         """Integrate the plant over ``substeps`` substeps with the present command."""
-        model = self.model
         mode = self.mode
         if mode is LoopMode.OFF or mode is LoopMode.TORQUE:
-            model.advance_substeps(self.torque_command_nm, substeps, brake_engaged)
+            state, params, teeth, extra_n = self.model.step_inputs()
+            kn.advance_kernel(state, params, teeth, self.torque_command_nm, substeps,
+                              brake_engaged, extra_n)
             return
         loop = self._loop
         loop[lk.L_POSITION_MODE] = 1.0 if mode is LoopMode.POSITION else 0.0
@@ -193,8 +194,7 @@ class MotionLoops:
         loop[lk.L_SPEED_REFERENCE] = self.speed_reference_rad_s
         loop[lk.L_ELAPSED] = self._elapsed_s
         loop[lk.L_DEMAND] = self.demand_inc
-        model.update_payload()
-        state, params, teeth, extra_n = model.kernel_inputs()
+        state, params, teeth, extra_n = self.model.step_inputs()
         lk.loops_kernel(loop, state, params, teeth, extra_n, substeps, brake_engaged)
         (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,
          self.demand_inc, self.torque_command_nm, limited) = loop[lk.L_INTEGRAL:].tolist()

@@ -323,6 +323,19 @@ class AxisModel:
             brake_engaged, extra,
         )
 
+    def step_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """:meth:`update_payload`, then :meth:`kernel_inputs`, in one call: what a kernel
+        call that advances the plant needs (the drive's loops, every advance)."""
+        payload = self._payload
+        if payload is not None:
+            index = payload.index
+            carrying = payload.handover.report(index, float(self._state[kn.S_X])) is (index == 0)
+            if carrying is not self._carrying:
+                self._carry(carrying)
+        cutting = self._cutting
+        return (self._state, self._packed, self._teeth,
+                0.0 if cutting is None else cutting.extra_force_n)
+
     def kernel_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """State vector, parameter vector, tooth forces and extra force, for kernels that
         call ``kernel.advance_kernel`` themselves (the drive's loops). The state is live."""

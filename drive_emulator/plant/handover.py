@@ -54,8 +54,9 @@ class PayloadHandover:
         self.puller = PayloadSide(self, 0)
         self.retriever = PayloadSide(self, 1)
 
-    def report(self, index: int, position_m: float) -> None:
-        """Axis ``index`` (0 puller, 1 retriever) is at ``position_m``: hand over if due."""
+    def report(self, index: int, position_m: float) -> bool:
+        """Axis ``index`` (0 puller, 1 retriever) is at ``position_m``: hand over if due;
+        returns whether the puller holds the payload now."""
         positions = self._positions
         positions[index] = position_m
         tolerance = self.tolerance_m
@@ -63,6 +64,7 @@ class PayloadHandover:
         if abs(positions[0] - target[0]) <= tolerance and (
                 abs(positions[1] - target[1]) <= tolerance):
             self.on_puller = not self.on_puller
+        return self.on_puller
 
 
 class PayloadSide:
@@ -81,6 +83,5 @@ class PayloadSide:
 
     def report(self, position_m: float) -> bool:
         """This axis is at ``position_m``; returns whether it holds the payload now."""
-        handover = self.handover
-        handover.report(self.index, position_m)
-        return handover.on_puller is (self.index == 0)
+        index = self.index
+        return self.handover.report(index, position_m) is (index == 0)
