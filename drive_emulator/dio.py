@@ -48,6 +48,7 @@ class DigitalIo:
         """Power-on: outputs off, clamp open."""
         self.requested = 0
         self.mask = DO_SET_BRAKE | DO_CLAMP_VALVE
+        self.brake_forced = False  # the master applies the brake through 0x60FE:1 bit 0
         self._valve = False
         self._sensor = False
         self._valve_changed_ns = -(1 << 62)
@@ -90,6 +91,7 @@ class DigitalIo:
     def write_outputs(self, requested: int) -> None:
         """The master's 0x60FE:1 (through SDO or RPDO)."""
         self.requested = requested & 0xFFFF_FFFF
+        self.brake_forced = bool(self.requested & self.mask & DO_SET_BRAKE)
         valve = bool(self.requested & self.mask & DO_CLAMP_VALVE)
         if valve != self._valve:
             self.clamp_closed()  # settle the sensor on the old valve state first
@@ -100,11 +102,6 @@ class DigitalIo:
         """0x60FE:2: the outputs the master may drive."""
         self.mask = mask & 0xFFFF_FFFF
         self.write_outputs(self.requested)
-
-    @property
-    def brake_forced(self) -> bool:
-        """The master applies the brake through 0x60FE:1 bit 0."""
-        return bool(self.requested & self.mask & DO_SET_BRAKE)
 
     def outputs(self) -> int:
         """0x60FE:1 as the outputs are: brake (drive or master) and clamp valve."""

@@ -47,6 +47,7 @@ from drive_emulator.objects import ObjectStore, Value, as_int
 from drive_emulator.parameters import StoredParameters
 from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
+from drive_emulator.plant import kernel as kn
 from drive_emulator.sdo import SdoServer
 from drive_emulator.supervision import Supervisor
 from transports.acceptance import standard_id_filters
@@ -97,6 +98,7 @@ class ServoDrive:
         self.node_id = config.node_id
         self.model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
                                position_m=config.start_position_m)
+        self._plant_state = self.model.live_state()  # the lean path samples it directly
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
         self.control_cycle_ns = config.control_cycle_us * 1000
@@ -143,7 +145,8 @@ class ServoDrive:
         self._dispatch: dict[int, FrameHandler] = {}
         install_live_objects(self)  # readers first: the PDOs bind them
         self.pdos = PdoSet(store, self.send,
-                           {(0x6040, 0): self.on_controlword, (0x60FE, 1): self.dio.write_outputs},
+                           {(0x6040, 0): self.apply_controlword,
+                            (0x60FE, 1): self.dio.write_outputs},
                            self.rebuild_dispatch, fused_reader(self))
         self.refresh()
         self.nmt.boot()
@@ -383,7 +386,10 @@ class ServoDrive:
         pdos.latch()
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
-        angle_rad, speed_rad_s, load_m, i2t_load = self.model.cycle_samples()
+        state = self._plant_state  # AxisModel.cycle_samples(), without the call
+        angle_rad, speed_rad_s, load_m, i2t_load = (
+            float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
+            float(state[kn.S_I2T]))
         self.cycle_speed_rad_s = speed_rad_s
         self.cycle_load_m = load_m
         position_inc = self.cycle_position_inc = angle_rad * self.inc_per_rad + self._offset_inc
@@ -422,8 +428,13 @@ class ServoDrive:
             self.errors.cause_gone(EMCY_HEARTBEAT)
 
     def on_controlword(self, value: Value) -> None:
-        """A controlword arrived (RPDO or SDO): apply the device-control command at once."""
-        controlword = as_int(value) & 0xFFFF
+        """A controlword arrived by SDO: apply the device-control command at once."""
+        self.apply_controlword(as_int(value))
+
+    def apply_controlword(self, controlword: int) -> None:
+        """A controlword arrived (an RPDO's decoded integer, or by SDO): apply the
+        device-control command at once."""
+        controlword &= 0xFFFF
         device = self.device
         old_state = device.state
         if controlword == self.controlword and old_state is self._cw_state:

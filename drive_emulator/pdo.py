@@ -269,9 +269,13 @@ class PdoSet:
         """SYNC: apply the synchronous RPDOs received since the last one."""
         pending = self.pending
         if pending:
-            rx = self.rx
-            for cob_id, data in pending.items():
-                self.apply(rx[cob_id], data)
+            rx_pdos, values = self.rx, self.store.values
+            for cob_id, data in pending.items():  # apply() of each, without the call
+                rx = rx_pdos[cob_id]
+                decoded = rx.unpack(data)
+                values.update(zip(rx.keys, decoded, strict=True))
+                for position, hook in rx.hooks:
+                    hook(decoded[position])
             pending.clear()
 
     def expired(self, now_ns: int) -> list[RxPdo]:
