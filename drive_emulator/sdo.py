@@ -67,6 +67,7 @@ class SdoServer:
         self._download: bytearray | None = None
         self._block: BlockDownload | BlockUpload | None = None
         self._expected_size: int | None = None
+        self.busy = False  # a segmented or block transfer is in progress: kept by handle()
         self._key = (0, 0)
         self._toggle = 0
         self._last_ns = 0
@@ -78,13 +79,9 @@ class SdoServer:
         self._upload = None
         self._download = None
         self._block = None
+        self.busy = False  # a segmented or block transfer is in progress
         self._expected_size = None
         self._toggle = 0
-
-    @property
-    def busy(self) -> bool:
-        """A segmented or block transfer is in progress."""
-        return self._upload is not None or self._download is not None or self._block is not None
 
     @property
     def block_transfer(self) -> bool:
@@ -99,6 +96,12 @@ class SdoServer:
 
     def handle(self, data: bytes, now_ns: int = 0) -> list[bytes]:
         """Answer one request frame with the frames due (none, one or a sub-block)."""
+        frames = self._answer(data, now_ns)
+        self.busy = (self._upload is not None or self._download is not None
+                     or self._block is not None)
+        return frames
+
+    def _answer(self, data: bytes, now_ns: int) -> list[bytes]:
         self._last_ns = now_ns
         if len(data) != 8:  # the index and sub-index it carries, 0 in the bytes it lacks
             _, index, subindex = _HEADER.unpack_from(data[:4].ljust(4, b"\0"))
