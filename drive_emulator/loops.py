@@ -167,7 +167,8 @@ class MotionLoops:
         calls them, on copies of the state: a drive running in real time must not wait for
         the compiler at its first move (close to a second on a fresh install)."""
         state, params, teeth, extra_n = self.model.kernel_inputs()
-        lk.loops_kernel(self._loop.copy(), state.copy(), params, teeth, extra_n, 1, True)
+        lk.loops_kernel(self._loop.copy(), state.copy(), params, teeth, extra_n, 1, True, True,
+                        0.0, 1.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         kn.advance_kernel(state.copy(), params, teeth, 0.0, 1, True, extra_n)
 
     def advance(self, substeps: int, brake_engaged: bool) -> None:
@@ -178,24 +179,12 @@ class MotionLoops:
             kn.advance_kernel(state, params, teeth, self.torque_command_nm, substeps,
                               brake_engaged, extra_n)
             return
-        loop = self._loop
-        loop[lk.L_POSITION_MODE] = 1.0 if mode is LoopMode.POSITION else 0.0
-        loop[lk.L_OFFSET_INC] = self._offset_inc()
-        loop[lk.L_LIMIT_NM] = self.limit_nm
-        loop[lk.L_DEMAND_START] = self._demand_start_inc
-        loop[lk.L_VELOCITY_FF] = self._velocity_ff_inc_s
-        loop[lk.L_HORIZON] = self._horizon_s
-        loop[lk.L_CLAMP_DIRECTION] = self._clamp_direction
-        loop[lk.L_CLAMP_NM] = self._clamp_nm
-        loop[lk.L_SPEED_TARGET] = self._speed_target_rad_s
-        loop[lk.L_RAMP] = self._ramp_rad_s2
-        loop[lk.L_INTEGRAL] = self._integral_nm
-        loop[lk.L_TORQUE_FF] = self._torque_ff_nm
-        loop[lk.L_SPEED_REFERENCE] = self.speed_reference_rad_s
-        loop[lk.L_ELAPSED] = self._elapsed_s
-        loop[lk.L_DEMAND] = self.demand_inc
+        offset_inc = self._offset_inc()
         state, params, teeth, extra_n = self.model.step_inputs()
-        lk.loops_kernel(loop, state, params, teeth, extra_n, substeps, brake_engaged)
         (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,
-         self.demand_inc, self.torque_command_nm, limited) = loop[lk.L_INTEGRAL:].tolist()
-        self.torque_limited = limited > 0.5
+         self.demand_inc, self.torque_command_nm, self.torque_limited) = lk.loops_kernel(
+            self._loop, state, params, teeth, extra_n, substeps, brake_engaged,
+            mode is LoopMode.POSITION, offset_inc, self.limit_nm, self._demand_start_inc,
+            self._velocity_ff_inc_s, self._horizon_s, self._clamp_direction, self._clamp_nm,
+            self._speed_target_rad_s, self._ramp_rad_s2, self._integral_nm, self._torque_ff_nm,
+            self.speed_reference_rad_s, self._elapsed_s, self.demand_inc)
