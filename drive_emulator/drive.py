@@ -312,9 +312,7 @@ class ServoDrive:
                 self.frames_ignored += 1
             else:
                 handler(msg.data)
-        self._timers(now_ns)
-
-    def _timers(self, now_ns: int) -> None:
+        # the timers: heartbeat, the deadline monitors, the SDO timeout, the free-running cycle
         watchdogs = self.watchdogs
         if now_ns >= watchdogs.heartbeat_due_ns:
             self.send(cob_id(FunctionCode.HEARTBEAT, self.node_id), bytes([self.nmt.state]))

@@ -198,8 +198,16 @@ def fused_reader(drive: LiveDrive
         select = itemgetter(*order)
         single = len(order) == 1
 
+        bits_state = device.state
+        bits = STATE_BITS[bits_state]
+
         def data() -> bytes:
-            word = STATE_BITS[device.state] | SW_REMOTE | motion.status
+            nonlocal bits_state, bits
+            power_state = device.state
+            if power_state is not bits_state:  # Cia402Device.state_bits(), without the call
+                bits_state = power_state
+                bits = STATE_BITS[power_state]
+            word = bits | SW_REMOTE | motion.status
             if supervisor.warning or drive.error_passive:
                 word |= SW_WARNING
             position = torque = velocity = 0

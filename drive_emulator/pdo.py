@@ -100,14 +100,15 @@ def compile_mapping(store: ObjectStore, mapping_index: int, for_rpdo: bool,
 class RxPdo:
     """One valid receive PDO."""
 
-    __slots__ = ("cob_id", "deadline_ns", "hooks", "keys", "length", "number", "synchronous",
-                 "timed_out", "timeout_ns", "unpack")
+    __slots__ = ("cob_id", "deadline_ns", "hooks", "indexed_keys", "keys", "length", "number",
+                 "synchronous", "timed_out", "timeout_ns", "unpack")
 
     def __init__(self, number: int, cob_id: int, layout: PdoLayout, transmission_type: int,
                  timeout_ms: int, hooks: dict[Key, Callable[[int], None]]) -> None:
         self.number = number
         self.cob_id = cob_id
         self.keys = layout.keys
+        self.indexed_keys = tuple(enumerate(layout.keys))  # (position in the frame, object)
         self.length = layout.length
         self.unpack = layout.codec.unpack_from
         self.synchronous = transmission_type <= 240
@@ -273,7 +274,8 @@ class PdoSet:
             for cob_id, data in pending.items():  # apply() of each, without the call
                 rx = rx_pdos[cob_id]
                 decoded = rx.unpack(data)
-                values.update(zip(rx.keys, decoded, strict=True))
+                for position, key in rx.indexed_keys:
+                    values[key] = decoded[position]
                 for position, hook in rx.hooks:
                     hook(decoded[position])
             pending.clear()
