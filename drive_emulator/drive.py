@@ -378,7 +378,11 @@ class ServoDrive:
             return
         now_ns = self.service_ns
         self.sync_count += 1
-        if self.watchdogs.sync_received(now_ns, True):
+        watchdogs = self.watchdogs
+        window_ns = watchdogs.sync_window_ns
+        if window_ns and not watchdogs.sync_lost:  # Watchdogs.sync_received, without the call
+            watchdogs.sync_deadline_ns = now_ns + window_ns
+        elif watchdogs.sync_received(now_ns, True):
             self.errors.cause_gone(EMCY_SYNC_LOST)
         pdos = self.pdos
         pdos.latch()

@@ -26,7 +26,7 @@ class Watchdogs:
         self.consumer_deadline_ns = NEVER_NS
         self.master_lost = False
         self.sync_period_ns = 0
-        self._sync_window_ns = 0
+        self.sync_window_ns = 0  # how long after a SYNC the next is overdue (0: not watched)
         self.sync_deadline_ns = NEVER_NS
         self.sync_lost = False
 
@@ -68,13 +68,13 @@ class Watchdogs:
     def configure_sync(self, period_us: int) -> None:
         """0x1006 written (or reset): monitoring waits for the next SYNC."""
         self.sync_period_ns = period_us * 1000
-        self._sync_window_ns = round(self.sync_loss_factor * self.sync_period_ns)
+        self.sync_window_ns = round(self.sync_loss_factor * self.sync_period_ns)
         self.sync_deadline_ns = NEVER_NS
 
     def sync_received(self, now_ns: int, monitored: bool) -> bool:
         """A SYNC arrived; True if it had been lost."""
-        self.sync_deadline_ns = (now_ns + self._sync_window_ns
-                                 if monitored and self._sync_window_ns else NEVER_NS)
+        self.sync_deadline_ns = (now_ns + self.sync_window_ns
+                                 if monitored and self.sync_window_ns else NEVER_NS)
         if self.sync_lost:
             self.sync_lost = False
             return True

@@ -286,11 +286,17 @@ class PdoSet:
         Called when ``rx_deadline_ns`` (a lower bound of every armed deadline) has passed;
         it also makes that bound the earliest deadline again.
         """
-        late = [rx for rx in self.rx.values() if now_ns > rx.deadline_ns]
-        for rx in late:
-            rx.deadline_ns = NEVER_NS
-            rx.timed_out = True
-        self._update_deadline()
+        late: list[RxPdo] = []
+        earliest_ns = NEVER_NS
+        for rx in self.rx.values():  # and _update_deadline() in the same pass
+            deadline_ns = rx.deadline_ns
+            if now_ns > deadline_ns:
+                rx.deadline_ns = NEVER_NS
+                rx.timed_out = True
+                late.append(rx)
+            elif deadline_ns < earliest_ns:
+                earliest_ns = deadline_ns
+        self.rx_deadline_ns = earliest_ns
         return late
 
     def _update_deadline(self) -> None:
