@@ -177,24 +177,27 @@ def install_live_objects(drive: LiveDrive) -> None:
 
 # the objects a fused TPDO reader packs: their positions in the reader's tuple of values
 _CYCLIC_OBJECTS: dict[Key, int] = {(0x6041, 0): 0, (0x6064, 0): 1, (0x6063, 0): 1,
-                                   (0x6077, 0): 2, (0x606C, 0): 3}
+                                   (0x6077, 0): 2, (0x606C, 0): 3, (0x60FD, 0): 4}
 
 
 def fused_reader(drive: LiveDrive
                  ) -> Callable[[tuple[Key, ...], Callable[..., bytes]], Callable[[], bytes] | None]:
     """The factory of fused TPDO readers of ``drive`` (``PdoSet``'s ``fused_reader``): for a
-    TPDO of statusword, position actual, torque actual and velocity actual only, one function
-    that packs them as their readers in :func:`install_live_objects` and
+    TPDO of statusword, position actual, torque actual, velocity actual and digital inputs
+    only, one function that packs them as their readers in :func:`install_live_objects` and
     :meth:`ServoDrive.statusword` give them, reading the drive and its plant's state vector
-    directly; None for any other mapping."""
+    directly; None for any other mapping. (Only the position between cycles, which may draw
+    an injected encoder error, and the inputs, which settle the clamp sensor, have side
+    effects, each on state of its own: the order they are read in does not matter.)"""
     state = drive.model.live_state()
-    device, motion, supervisor = drive.device, drive.motion, drive.supervisor
+    device, motion, supervisor, dio = drive.device, drive.motion, drive.supervisor, drive.dio
 
     def build(keys: tuple[Key, ...], pack: Callable[..., bytes]) -> Callable[[], bytes] | None:
         if not keys or not all(key in _CYCLIC_OBJECTS for key in keys):
             return None
         order = [_CYCLIC_OBJECTS[key] for key in keys]
-        need_position, need_torque, need_velocity = 1 in order, 2 in order, 3 in order
+        need_position, need_torque, need_velocity, need_inputs = (
+            1 in order, 2 in order, 3 in order, 4 in order)
         select = itemgetter(*order)
         single = len(order) == 1
 
@@ -210,7 +213,7 @@ def fused_reader(drive: LiveDrive
             word = bits | SW_REMOTE | motion.status
             if supervisor.warning or drive.error_passive:
                 word |= SW_WARNING
-            position = torque = velocity = 0
+            position = torque = velocity = inputs = 0
             if need_position:
                 if drive.cycle_ns == drive.service_ns:
                     position = (round(drive.cycle_position_inc) + 0x8000_0000) % 0x1_0000_0000 \
@@ -221,7 +224,9 @@ def fused_reader(drive: LiveDrive
                 torque = round(float(state[kn.S_TM]) * drive.permille_per_nm)
             if need_velocity:
                 velocity = round(float(state[kn.S_OMEGA]) * drive.inc_per_rad)
-            values = (word, position, torque, velocity)
+            if need_inputs:
+                inputs = dio.inputs()
+            values = (word, position, torque, velocity, inputs)
             return pack(select(values)) if single else pack(*select(values))
 
         return data
