@@ -408,6 +408,15 @@ class ServoDrive:
         pdos.transmit_on_sync(data[0] if counter_overflow else None)
 
     def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
+        if (self.lean and rx.synchronous and not rx.timed_out and len(data) >= rx.length
+                and not self.errors.active):  # PdoSet.receive of a good frame, in line
+            pdos = self.pdos
+            if rx.timeout_ns:  # deadlines only move later here: the earliest stays a bound
+                deadline_ns = rx.deadline_ns = self.service_ns + rx.timeout_ns
+                if deadline_ns < pdos.rx_deadline_ns:
+                    pdos.rx_deadline_ns = deadline_ns
+            pdos.pending[rx.cob_id] = bytes(data)
+            return
         if rx.timed_out:
             self.errors.cause_gone(EMCY_RPDO_TIMEOUT)
         if not self.pdos.receive(rx, data, self.service_ns):

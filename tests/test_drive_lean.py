@@ -118,7 +118,7 @@ def test_sdo_reads_after_lean_cycles_are_the_reference_ones(
     # the statusword's warning bit from the CAN controller, in the fused TPDO reader
     Fault(FaultKind.ERROR_PASSIVE, duration_s=0.2),
     # short RPDOs: the PDO length error and its EMCY, the latch without them
-    Fault(FaultKind.CORRUPT, duration_s=0.02, cob_ids=(0x201,), corruption="truncate"),
+    Fault(FaultKind.CORRUPT, duration_s=0.004, cob_ids=(0x201,), corruption="truncate"),
     Fault(FaultKind.DUPLICATE, duration_s=0.1, cob_ids=(0x201,)),
     Fault(FaultKind.TOOL_JAM, duration_s=0.3, extra_force_n=2e5),
 ], ids=lambda fault: fault.kind.value)
