@@ -38,7 +38,7 @@ from drive_emulator.emcy import (
 )
 from drive_emulator.faults import ServiceHook
 from drive_emulator.homing import Homing
-from drive_emulator.live_objects import install_live_objects
+from drive_emulator.live_objects import fused_reader, install_live_objects
 from drive_emulator.loops import MotionLoops
 from drive_emulator.motion import MotionControl
 from drive_emulator.nmt import Watchdogs
@@ -47,6 +47,7 @@ from drive_emulator.objects import ObjectStore, Value, as_int
 from drive_emulator.parameters import StoredParameters
 from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
+from drive_emulator.plant import kernel as kn
 from drive_emulator.sdo import SdoServer
 from drive_emulator.supervision import Supervisor
 from transports.acceptance import standard_id_filters
@@ -97,6 +98,7 @@ class ServoDrive:
         self.node_id = config.node_id
         self.model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
                                position_m=config.start_position_m)
+        self._plant_state = self.model.live_state()  # the lean path samples it directly
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
         self.control_cycle_ns = config.control_cycle_us * 1000
@@ -143,8 +145,9 @@ class ServoDrive:
         self._dispatch: dict[int, FrameHandler] = {}
         install_live_objects(self)  # readers first: the PDOs bind them
         self.pdos = PdoSet(store, self.send,
-                           {(0x6040, 0): self.on_controlword, (0x60FE, 1): self.dio.write_outputs},
-                           self.rebuild_dispatch)
+                           {(0x6040, 0): self.apply_controlword,
+                            (0x60FE, 1): self.dio.write_outputs},
+                           self.rebuild_dispatch, fused_reader(self))
         self.refresh()
         self.nmt.boot()
 
@@ -309,9 +312,7 @@ class ServoDrive:
                 self.frames_ignored += 1
             else:
                 handler(msg.data)
-        self._timers(now_ns)
-
-    def _timers(self, now_ns: int) -> None:
+        # the timers: heartbeat, the deadline monitors, the SDO timeout, the free-running cycle
         watchdogs = self.watchdogs
         if now_ns >= watchdogs.heartbeat_due_ns:
             self.send(cob_id(FunctionCode.HEARTBEAT, self.node_id), bytes([self.nmt.state]))
@@ -377,13 +378,20 @@ class ServoDrive:
             return
         now_ns = self.service_ns
         self.sync_count += 1
-        if self.watchdogs.sync_received(now_ns, True):
+        watchdogs = self.watchdogs
+        window_ns = watchdogs.sync_window_ns
+        if window_ns and not watchdogs.sync_lost:  # Watchdogs.sync_received, without the call
+            watchdogs.sync_deadline_ns = now_ns + window_ns
+        elif watchdogs.sync_received(now_ns, True):
             self.errors.cause_gone(EMCY_SYNC_LOST)
         pdos = self.pdos
         pdos.latch()
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
-        angle_rad, speed_rad_s, load_m, i2t_load = self.model.cycle_samples()
+        state = self._plant_state  # AxisModel.cycle_samples(), without the call
+        angle_rad, speed_rad_s, load_m, i2t_load = (
+            float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
+            float(state[kn.S_I2T]))
         self.cycle_speed_rad_s = speed_rad_s
         self.cycle_load_m = load_m
         position_inc = self.cycle_position_inc = angle_rad * self.inc_per_rad + self._offset_inc
@@ -400,6 +408,15 @@ class ServoDrive:
         pdos.transmit_on_sync(data[0] if counter_overflow else None)
 
     def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
+        if (self.lean and rx.synchronous and not rx.timed_out and len(data) >= rx.length
+                and not self.errors.active):  # PdoSet.receive of a good frame, in line
+            pdos = self.pdos
+            if rx.timeout_ns:  # deadlines only move later here: the earliest stays a bound
+                deadline_ns = rx.deadline_ns = self.service_ns + rx.timeout_ns
+                if deadline_ns < pdos.rx_deadline_ns:
+                    pdos.rx_deadline_ns = deadline_ns
+            pdos.pending[rx.cob_id] = bytes(data)
+            return
         if rx.timed_out:
             self.errors.cause_gone(EMCY_RPDO_TIMEOUT)
         if not self.pdos.receive(rx, data, self.service_ns):
@@ -422,8 +439,13 @@ class ServoDrive:
             self.errors.cause_gone(EMCY_HEARTBEAT)
 
     def on_controlword(self, value: Value) -> None:
-        """A controlword arrived (RPDO or SDO): apply the device-control command at once."""
-        controlword = as_int(value) & 0xFFFF
+        """A controlword arrived by SDO: apply the device-control command at once."""
+        self.apply_controlword(as_int(value))
+
+    def apply_controlword(self, controlword: int) -> None:
+        """A controlword arrived (an RPDO's decoded integer, or by SDO): apply the
+        device-control command at once."""
+        controlword &= 0xFFFF
         device = self.device
         old_state = device.state
         if controlword == self.controlword and old_state is self._cw_state:

@@ -272,6 +272,12 @@ class AxisModel:
         """Copy of the state vector (layout: ``kernel.S_*``)."""
         return self._state.copy()
 
+    def live_state(self) -> FloatArray:
+        """The state vector itself (layout: ``kernel.S_*``), for readers that sample it
+        without a call per value; the same array for the model's life, written in place.
+        Read it only: :meth:`set_state` is the one way to set it."""
+        return self._state
+
     # -- integration ---------------------------------------------------------------------
 
     def advance(
@@ -316,6 +322,19 @@ class AxisModel:
             self._state, self._packed, self._teeth, torque_command_nm, substeps,
             brake_engaged, extra,
         )
+
+    def step_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """:meth:`update_payload`, then :meth:`kernel_inputs`, in one call: what a kernel
+        call that advances the plant needs (the drive's loops, every advance)."""
+        payload = self._payload
+        if payload is not None:
+            index = payload.index
+            carrying = payload.handover.report(index, float(self._state[kn.S_X])) is (index == 0)
+            if carrying is not self._carrying:
+                self._carry(carrying)
+        cutting = self._cutting
+        return (self._state, self._packed, self._teeth,
+                0.0 if cutting is None else cutting.extra_force_n)
 
     def kernel_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """State vector, parameter vector, tooth forces and extra force, for kernels that
