@@ -25,6 +25,10 @@ class AxisLoop:
         velocity_mm_s: the velocity from the last two positions used, mm/s.
         error_m: reference minus measured position at the last check, m.
         target_inc: the last position setpoint sent (CSP), None before the first.
+        velocity_inc_s: the last velocity setpoint (CSV), increments/s.
+        prev_position_mm: the position the velocity is taken from next, None before the
+            first sample.
+        prev_sample_ns: when that position was sampled, ns.
     """
 
     def __init__(self, drive: RemoteDrive, controller: PositionController | None) -> None:
@@ -37,9 +41,9 @@ class AxisLoop:
         self.velocity_mm_s = 0.0
         self.error_m = 0.0
         self.target_inc: int | None = None
-        self._velocity_inc_s = 0
-        self._prev_position_mm: float | None = None
-        self._prev_sample_ns = 0
+        self.velocity_inc_s = 0
+        self.prev_position_mm: float | None = None
+        self.prev_sample_ns = 0
 
     @property
     def closes_loop(self) -> bool:
@@ -50,12 +54,12 @@ class AxisLoop:
         """Take this cycle's position and the velocity since the previous sample used (over
         more than one period after a lost TPDO or SYNC)."""
         self.position_mm = self.drive.position_m() * 1e3
-        prev = self._prev_position_mm
-        dt_s = (now_ns - self._prev_sample_ns) / 1e9
+        prev = self.prev_position_mm
+        dt_s = (now_ns - self.prev_sample_ns) / 1e9
         self.velocity_mm_s = 0.0 if prev is None or dt_s <= 0 else (
             (self.position_mm - prev) / dt_s)
-        self._prev_position_mm = self.position_mm
-        self._prev_sample_ns = now_ns
+        self.prev_position_mm = self.position_mm
+        self.prev_sample_ns = now_ns
 
     def start(self) -> None:
         """The machine cycle begins: the controller starts from the present position."""
@@ -79,7 +83,7 @@ class AxisLoop:
         if self.target_inc is not None:
             self.error_m = scaling.increments_to_m(self.target_inc) - position_m
         self.target_inc = scaling.m_to_increments(reference.position_m)
-        self._velocity_inc_s = round(reference.velocity_m_s / scaling.metres_per_increment)
+        self.velocity_inc_s = round(reference.velocity_m_s / scaling.metres_per_increment)
 
     def hold_target(self) -> int:
         """What to command while holding: torque 0, the last or the measured position,
@@ -97,7 +101,7 @@ class AxisLoop:
         if mode == "cst":
             return round(self.output.torque_permille)
         if mode == "csv":
-            return self._velocity_inc_s
+            return self.velocity_inc_s
         target = self.target_inc
         return target if target is not None else self.hold_target()
 

@@ -18,21 +18,24 @@ cycle errors are values in :attr:`Firmware.status`, never exceptions.
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable
+from typing import Final
 
 import can
 
 from controller_fw.axis_loop import AxisLoop
 from controller_fw.config import FirmwareConfig
-from controller_fw.control.base import ControlOutput, PositionController
+from controller_fw.control.base import ControlOutput, PositionController, Setpoint
 from controller_fw.master import Bringup, Step
-from controller_fw.node import RemoteDrive
+from controller_fw.node import Feedback, RemoteDrive
 from controller_fw.sequencer import Sequencer
 from controller_fw.status import Phase, Status
-from controller_fw.supervision import Supervisor
+from controller_fw.supervision import AxisWatch, RunCounter, Supervisor, power_state
 from controller_fw.telemetry import Telemetry
 from dbc import Contract, contract_for, load_machine
 from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
-from dbc.cia402 import CMD_QUICK_STOP
+from dbc.cia402 import CMD_ENABLE_OPERATION, CMD_QUICK_STOP, PowerState
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from dbc.machine import MachineDescription
 from transports.clock import Clock
@@ -47,6 +50,50 @@ _BRINGUP_PHASES = {
     Step.ENABLE: Phase.ENABLE, Step.HOMING: Phase.HOMING, Step.SET_MODE: Phase.HOMING,
 }
 _RUNNING = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
+_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+_DecodeInto = Callable[[object, bytes | bytearray], None]
+
+FIRMWARE_PATH_ENV: Final = "BROACH_FIRMWARE_PATH"
+"""``lean`` (the default) or ``reference``: the machine cycle's path (:func:`lean_path_enabled`)."""
+
+
+def lean_path_enabled() -> bool:
+    """Whether new firmware takes the lean path in the machine cycle (:meth:`Firmware._run_lean`):
+    yes, unless the environment variable ``BROACH_FIRMWARE_PATH`` is ``reference`` (the general
+    path every cycle, which the lean one must equal frame for frame).
+
+    Raises:
+        ValueError: ``BROACH_FIRMWARE_PATH`` is set to anything but ``lean`` or ``reference``.
+    """
+    path = os.environ.get(FIRMWARE_PATH_ENV, "lean")
+    if path not in ("lean", "reference"):
+        raise ValueError(f"{FIRMWARE_PATH_ENV} must be 'lean' or 'reference', got {path!r}")
+    return path == "lean"
+
+
+class _LeanAxis:
+    """One axis as the lean cycle reads and writes it: its objects and limits, looked up once."""
+
+    def __init__(self, loop: AxisLoop, watch: AxisWatch) -> None:
+        drive, spec = loop.drive, loop.spec
+        self.loop = loop
+        self.drive = drive
+        self.feedback: Feedback = drive.feedback
+        self.commands = drive.commands
+        self.target_name = drive.target_name
+        self.rpdos = tuple(drive.rpdos)
+        self.closes_loop = loop.controller is not None
+        self.torque_mode = spec.mode == "cst"
+        self.velocity_mode = spec.mode == "csv"
+        self.metres_per_increment: float = drive.scaling.metres_per_increment
+        self.low_m, self.high_m = spec.soft_limits_m
+        self.max_speed_m_s = spec.max_speed_m_s
+        self.following_error_limit_m = spec.following_error_limit_m
+        self.overspeed: RunCounter = watch.overspeed
+        self.following_error: RunCounter = watch.following_error
+        self.saturated: RunCounter = watch.saturated
+        self.enabled_statusword = -1
+        """The last statusword seen in operation enabled (-1: none yet)."""
 
 
 class Firmware:
@@ -113,10 +160,30 @@ class Firmware:
         self._last_tick_ns: int | None = None
         self._force_alpha = 1.0 - math.exp(-self.period_s / cfg.force_filter_s)
         self._metres_per_motor_radian = (self.cutting.drive.scaling.metres_per_motor_radian
-                                         if self.cutting is not None else 0.0)
+                                         if self.cutting is not None else 0)
         self._force_estimate_n = 0.0
         self._next_heartbeat_ns = self.now_ns
         self._pdo_errors_named: set[str | None] = set()
+        self.lean = lean_path_enabled()
+        """The machine cycle takes the lean path while its conditions hold (else the general)."""
+        self.lean_cycles = 0
+        """Cycles the lean path ran from start to end."""
+        self._bus_send = bus.send
+        self._lean_axes = tuple(_LeanAxis(loop, self.supervisor.watch[loop.name])
+                                for loop in self.axes)
+        self._lean_closing = tuple(la for la in self._lean_axes if la.closes_loop)
+        self._lean_drives = tuple((drive.feedback, drive.sdo) for drive in self.drives)
+        self._lean_tpdos: dict[int, tuple[RemoteDrive, Feedback, _DecodeInto, int, bool]] = {
+            frame_id: (drive, drive.feedback, codec.decode_into, codec.length,
+                       frame_id == drive.feedback_cob_id)
+            for drive in self.drives for frame_id, (_, codec) in drive.tpdos.items()}
+        self._rated_torque_mnm = (self.cutting.drive.scaling.rated_torque_mnm
+                                  if self.cutting is not None else 0)
+        self._sensor_mask = (1 << (self._sensor.spec.io.clamp_sensor_bit or 0)
+                             if self._sensor is not None and self._clamp is not None else 0)
+        """The clamp sensor's bit in the sensor axis's digital inputs (0: no sensor or clamp)."""
+        self._valve_mask = (1 << (self._clamp.spec.io.clamp_valve_bit or 0)
+                            if self._clamp is not None else 0)
 
     # --------------------------------------------------------------------- the cutting axis
     @property
@@ -156,7 +223,8 @@ class Firmware:
             self.next_deadline_ns += late * period
         self.now_ns = now
         self.next_deadline_ns += period
-        self._send(SYNC_COB_ID, b"")  # a new frame each cycle: receivers may keep them
+        self._bus_send(data_frame(SYNC_COB_ID, b""))  # a new frame each cycle: receivers may
+        # keep them
         if now >= self._next_heartbeat_ns:
             running = self.status.phase in _RUNNING
             state = NmtState.OPERATIONAL if running else NmtState.PRE_OPERATIONAL
@@ -168,15 +236,27 @@ class Firmware:
         """Read every waiting frame, update, write the commands of this period."""
         recv, by_id, now = self.bus.recv, self._by_id, self.now_ns
         command_id = self._command_codec.frame_id
+        lean = self.lean
+        tpdos = self._lean_tpdos
         while (msg := recv(0.0)) is not None:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
                 continue  # the drives send classical 11-bit data frames only
             frame_id = msg.arbitration_id
+            data = msg.data
+            if lean:  # a TPDO of the right length to a started drive: RemoteDrive.on_frame's
+                tpdo = tpdos.get(frame_id)  # own steps, without the call
+                if tpdo is not None:
+                    owner, feedback, decode_into, length, cyclic = tpdo
+                    if owner.pdos_checked and not owner.pdo_length_errors and len(data) == length:
+                        decode_into(feedback, data)
+                        if cyclic:
+                            feedback.fresh = True
+                        continue
             drive = by_id.get(frame_id)
             if drive is not None:
-                drive.on_frame(frame_id, msg.data, now)  # read, never kept
+                drive.on_frame(frame_id, data, now)  # read, never kept
             elif frame_id == command_id:
-                self._on_command(bytes(msg.data))
+                self._on_command(bytes(data))
         status = self.status
         status.cycle += 1
         for drive in self.drives:
@@ -185,17 +265,34 @@ class Firmware:
                 status.note(f"cycle {status.cycle}: {drive.pdo_error}")
         phase = status.phase
         if phase is Phase.RUN or phase is Phase.DONE:
-            self._run()
+            if not lean or not self._run_lean():
+                self._run()
         elif phase is Phase.FAULT or phase is Phase.ESTOP:
             self._quick_stop_all()
         else:
             self._bring_up()
         send = self._send
-        for drive in self.drives:
-            drive.end_cycle(send)
+        if lean:  # RemoteDrive.end_cycle's steps, the SDO client's only while it has work
+            for fb, sdo in self._lean_drives:
+                if sdo.active is None and not sdo.queue:
+                    sdo.cycle += 1  # all SdoClient.tick does when idle
+                else:
+                    request = sdo.tick()
+                    if request is not None:
+                        send(*request)
+                if fb.fresh:
+                    fb.received_cycles += 1
+                    fb.consecutive_missed = 0
+                else:
+                    fb.missed_cycles += 1
+                    fb.consecutive_missed += 1
+                fb.fresh = False
+        else:
+            for drive in self.drives:
+                drive.end_cycle(send)
         if self.config.telemetry and not status.cycle % self._telemetry_every:
-            for frame_id, data in self.telemetry.publish(status.cycle):
-                send(frame_id, data)
+            for frame_id, frame_data in self.telemetry.publish(status.cycle):
+                send(frame_id, frame_data)
 
     # ------------------------------------------------------------------------ commands
     def pause(self) -> None:
@@ -328,6 +425,144 @@ class Firmware:
         for loop in self.axes:
             loop.command_enabled()
             loop.drive.write(self._send)
+
+    def _run_lean(self) -> bool:
+        """The machine cycle's steady state in one step: :meth:`_run` with each call it makes
+        written out, the same arithmetic in the same order. False, having changed nothing, when
+        a drive needs the general checks (a PDO length error, a heartbeat or TPDO lost, a
+        power state other than operation enabled) or a cyclic TPDO is missing: :meth:`_run`
+        takes that cycle. Once it has begun, a reason to stop found on the way goes to the
+        general check that finds it (which gives its text) and stops the machine as
+        :meth:`_run` does."""
+        now = self.now_ns
+        sup = self.supervisor
+        sup_config = sup.config
+        heartbeat_timeout_ms = sup.heartbeat_timeout_ms
+        loss_cycles = sup_config.feedback_loss_cycles
+        axes = self._lean_axes
+        for la in axes:  # Supervisor.drive_state, passing
+            drive = la.drive
+            if drive.pdo_length_errors:
+                return False
+            heartbeat_ns = drive.last_heartbeat_ns
+            if heartbeat_ns is not None and (now - heartbeat_ns) / 1e6 > heartbeat_timeout_ms:
+                return False
+            fb = la.feedback
+            if fb.consecutive_missed >= loss_cycles:
+                return False
+            statusword = fb.statusword
+            if statusword != la.enabled_statusword:
+                if power_state(statusword) is not _OPERATION_ENABLED:
+                    return False
+                la.enabled_statusword = statusword
+        closing = self._lean_closing
+        for la in closing:
+            if not la.feedback.fresh:
+                return False
+        for la in closing:  # AxisLoop.read
+            loop = la.loop
+            position_mm = la.feedback.position_actual * la.metres_per_increment * 1e3
+            loop.position_mm = position_mm
+            prev = loop.prev_position_mm
+            sample_dt_s = (now - loop.prev_sample_ns) / 1e9
+            loop.velocity_mm_s = 0.0 if prev is None or sample_dt_s <= 0 else (
+                (position_mm - prev) / sample_dt_s)
+            loop.prev_position_mm = position_mm
+            loop.prev_sample_ns = now
+        last = self._last_tick_ns
+        dt_s = (now - last) / 1e9 if last is not None and now > last else self.period_s
+        self._last_tick_ns = now
+        cutting = self.cutting
+        if cutting is not None:  # _update_force_estimate
+            cfg = self.config
+            torque_nm = cutting.drive.feedback.torque_actual * self._rated_torque_mnm / 1_000_000.0
+            torque_nm -= cfg.friction_torque_nm if torque_nm > 0 else -cfg.friction_torque_nm
+            screw_force_n = torque_nm * cfg.drive_efficiency / self._metres_per_motor_radian
+            force_n = screw_force_n - cfg.moving_mass_kg * GRAVITY_M_S2
+            if force_n < 0.0:  # max(force_n, 0.0)
+                force_n = 0.0
+            self._force_estimate_n += self._force_alpha * (force_n - self._force_estimate_n)
+        sensor = self._sensor
+        seq = self.sequencer
+        seq.tick(None if sensor is None or self._clamp is None else
+                 (sensor.drive.feedback.digital_inputs & self._sensor_mask) != 0, dt_s)
+        if seq.error is not None:
+            self.fail(seq.error)
+            return True
+        references = seq.references
+        overspeed_cycles = sup_config.overspeed_cycles
+        following_error_cycles = sup_config.following_error_cycles
+        for la in axes:  # _control
+            loop = la.loop
+            reference = references[loop.name]
+            controller = loop.controller
+            if controller is not None:  # AxisLoop.control, Supervisor.motion and .torque
+                output = controller.update(
+                    Setpoint(reference.position_m * 1e3, reference.velocity_m_s * 1e3,
+                             reference.acceleration_m_s2 * 1e3),
+                    loop.position_mm, loop.velocity_mm_s, dt_s)
+                loop.output = output
+                position_m = loop.position_mm / 1e3
+                velocity_m_s = loop.velocity_mm_s / 1e3
+                error_m = output.error_mm / 1e3
+            else:  # AxisLoop.follow, Supervisor.motion
+                metres_per_increment = la.metres_per_increment
+                position_m = la.feedback.position_actual * metres_per_increment
+                target_inc = loop.target_inc
+                if target_inc is not None:
+                    loop.error_m = target_inc * metres_per_increment - position_m
+                loop.target_inc = round(reference.position_m / metres_per_increment)
+                loop.velocity_inc_s = round(reference.velocity_m_s / metres_per_increment)
+                velocity_m_s = la.feedback.velocity_actual * metres_per_increment
+                error_m = loop.error_m
+            overspeed = la.overspeed.cycles + 1 if abs(velocity_m_s) > la.max_speed_m_s else 0
+            following = (la.following_error.cycles + 1
+                         if abs(error_m) > la.following_error_limit_m else 0)
+            if (not la.low_m <= position_m <= la.high_m or overspeed >= overspeed_cycles
+                    or following >= following_error_cycles):
+                reason = sup.motion(la.drive, position_m, velocity_m_s, error_m)
+                if reason is not None:  # it always is: the counters as they were
+                    self.fail(reason)
+                    return True
+            la.overspeed.cycles = overspeed
+            la.following_error.cycles = following
+            if controller is not None:
+                saturated = la.saturated.cycles + 1 if loop.output.saturated else 0
+                if saturated * sup.period_s >= sup_config.torque_saturation_s:
+                    reason = sup.torque(la.drive, loop.output.saturated)
+                    if reason is not None:  # it always is: the counter as it was
+                        self.fail(reason)
+                        return True
+                la.saturated.cycles = saturated
+        status = self.status
+        if status.phase is Phase.RUN and seq.finished:
+            status.done_ns = now
+            status.phase = Phase.DONE
+            status.note(f"cycle {status.cycle}: done")
+        clamp = self._clamp
+        if clamp is not None:
+            clamp.drive.commands["digital_outputs"] = self._valve_mask if seq.clamp_output else 0
+        bus_send = self._bus_send
+        for la in axes:  # AxisLoop.command_enabled, RemoteDrive.write
+            loop = la.loop
+            if la.torque_mode:
+                target = round(loop.output.torque_permille)
+            elif la.velocity_mode:
+                target = loop.velocity_inc_s
+            else:
+                target_inc = loop.target_inc
+                target = target_inc if target_inc is not None else loop.hold_target()
+            commands = la.commands
+            commands["controlword"] = CMD_ENABLE_OPERATION
+            commands[la.target_name] = target
+            for rpdo in la.rpdos:
+                values = rpdo.values(commands)
+                if rpdo.synchronous or values != rpdo.last_values:
+                    rpdo.last_values = values
+                    bus_send(data_frame(rpdo.frame_id,
+                                        rpdo.encode((values,) if rpdo.single else values)))
+        self.lean_cycles += 1
+        return True
 
     def _control(self, loop: AxisLoop, dt_s: float) -> str | None:
         """This cycle's command of one axis and its supervision; the reason to stop, if any."""

@@ -68,6 +68,8 @@ class _Rpdo:
         # the command values in mapping order (a tuple, or one value for a one-object PDO)
         self.values: Callable[[dict[str, int]], Any] = itemgetter(*self.fields)
         self.single = len(self.fields) == 1
+        self.frame_id: int = self.codec.frame_id
+        self.encode: Callable[[Any], bytes] = self.codec.encode
 
 
 class RemoteDrive:
@@ -196,5 +198,4 @@ class RemoteDrive:
             values = rpdo.values(commands)
             if rpdo.synchronous or values != rpdo.last_values:
                 rpdo.last_values = values
-                send(rpdo.codec.frame_id, rpdo.codec.encode((values,) if rpdo.single
-                                                            else values))
+                send(rpdo.frame_id, rpdo.encode((values,) if rpdo.single else values))
