@@ -512,12 +512,16 @@ class Firmware:
                 if target_inc is not None:
                     loop.error_m = target_inc * metres_per_increment - position_m
                 loop.target_inc = round(reference.position_m / metres_per_increment)
-                loop.velocity_inc_s = round(reference.velocity_m_s / metres_per_increment)
+                if la.velocity_mode:  # the one that commands it
+                    loop.velocity_inc_s = round(reference.velocity_m_s / metres_per_increment)
                 velocity_m_s = la.feedback.velocity_actual * metres_per_increment
                 error_m = loop.error_m
-            overspeed = la.overspeed.cycles + 1 if abs(velocity_m_s) > la.max_speed_m_s else 0
+            limit = la.max_speed_m_s  # abs(v) > limit, the limits being > 0
+            overspeed = (la.overspeed.cycles + 1
+                         if velocity_m_s > limit or -velocity_m_s > limit else 0)
+            limit = la.following_error_limit_m
             following = (la.following_error.cycles + 1
-                         if abs(error_m) > la.following_error_limit_m else 0)
+                         if error_m > limit or -error_m > limit else 0)
             if (not la.low_m <= position_m <= la.high_m or overspeed >= overspeed_cycles
                     or following >= following_error_cycles):
                 reason = sup.motion(la.drive, position_m, velocity_m_s, error_m)

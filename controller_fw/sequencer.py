@@ -151,12 +151,22 @@ class Sequencer:
         self.step_time_s += rate * dt
         self.step_elapsed_s += dt
         step = self.steps[self.index]
-        references, moves, sample = self.references, step.moves, self._sample
+        references, moves, step_time_s = self.references, step.moves, self.step_time_s
         for name, last in references.items():
             segment = moves.get(name)
-            if segment is None and last.velocity_m_s == 0.0 and last.acceleration_m_s2 == 0.0:
-                continue  # held at rest: the same reference
-            references[name] = sample(segment, last, rate, rate_change)
+            if segment is None:  # held: the last reference, at rest
+                if last.velocity_m_s == 0.0 and last.acceleration_m_s2 == 0.0:
+                    continue  # already at rest: the same reference
+                references[name] = Reference(last.position_m, 0.0, 0.0)
+                continue
+            duration_s = segment.duration_s
+            t = duration_s if duration_s < step_time_s else step_time_s  # min(step_time_s, ...)
+            position, velocity, acceleration = segment.sample(t)
+            if t >= duration_s:
+                references[name] = Reference(position, 0.0, 0.0)
+            else:
+                references[name] = Reference(position, rate * velocity,
+                                             rate * rate * acceleration + rate_change * velocity)
         if step.clamp is not None:
             self.clamp_output = step.clamp
         if self.step_time_s < step.duration_s:
@@ -168,19 +178,6 @@ class Sequencer:
                 self.error = f"clamp sensor did not {what} within {timeout_s:g} s"
             return
         self._next_step()
-
-    def _sample(self, segment: Segment | None, last: Reference, rate: float,
-                rate_change: float) -> Reference:
-        if segment is None:  # held: the last reference, at rest
-            if last.velocity_m_s == 0.0 and last.acceleration_m_s2 == 0.0:
-                return last
-            return Reference(last.position_m, 0.0, 0.0)
-        t = min(self.step_time_s, segment.duration_s)
-        position, velocity, acceleration = segment.sample(t)
-        if t >= segment.duration_s:
-            return Reference(position, 0.0, 0.0)
-        return Reference(position, rate * velocity,
-                         rate * rate * acceleration + rate_change * velocity)
 
     def _next_step(self) -> None:
         self.step_durations_s.append((self.cycles_completed, self.step.name,

@@ -158,7 +158,8 @@ class Asmpid:
         self.u_pid_permille = 0.0
         self.u_switch_permille = 0.0
         self._s_prev_mm_s: float | None = None
-        self._filter_key = (math.nan, math.nan)  # (cut-off Hz, step s) of the weight kept
+        self._filter_hz = math.nan  # the cut-off and the step of the weight kept, Hz and s
+        self._filter_dt_s = math.nan
         self._filter_alpha = 0.0
 
     def reset(self, position_mm: float) -> None:
@@ -186,8 +187,8 @@ class Asmpid:
         if cutoff_hz is None:
             ds = raw_ds
         else:  # low_pass, its weight computed again only for a new step or cut-off
-            if (cutoff_hz, dt_s) != self._filter_key:
-                self._filter_key = (cutoff_hz, dt_s)
+            if cutoff_hz != self._filter_hz or dt_s != self._filter_dt_s:
+                self._filter_hz, self._filter_dt_s = cutoff_hz, dt_s
                 self._filter_alpha = low_pass_alpha(cutoff_hz, dt_s)
             ds = self.ds_dt_mm_s2 + self._filter_alpha * (raw_ds - self.ds_dt_mm_s2)
         integral = self.s_integral_mm + s * dt_s
@@ -210,27 +211,23 @@ class Asmpid:
         u_out = -limit if u < -limit else limit if u > limit else u
 
         if not (saturated and p.anti_windup):
-            self._adapt(s, integral, ds, dt_s)
+            # (18) outside the dead zone, σ-modification leakage always, each gain projected
+            # onto its bounds
+            rate = p.b_gain * s * dt_s if abs(s) > p.adaptation_dead_zone_mm_s else 0.0
+            leak = p.sigma_1_s * dt_s
+            low, high = p.kp_bounds
+            kp = self.kp + p.gamma_p * rate * s - leak * (self.kp - p.kp0)
+            self.kp = low if kp < low else high if kp > high else kp
+            low, high = p.ki_bounds
+            ki = self.ki + p.gamma_i * rate * integral - leak * (self.ki - p.ki0)
+            self.ki = low if ki < low else high if ki > high else ki
+            low, high = p.kd_bounds
+            kd = self.kd + p.gamma_d * rate * ds - leak * (self.kd - p.kd0)
+            self.kd = low if kd < low else high if kd > high else kd
 
         self.s_mm_s, self.s_integral_mm, self.ds_dt_mm_s2 = s, integral, ds
         self.u_pid_permille, self.u_switch_permille = u_pid, switching
         return ControlOutput(u_out, saturated, error_mm)
-
-    def _adapt(self, s: float, integral: float, ds: float, dt_s: float) -> None:
-        """(18) outside the dead zone, σ-modification leakage always, each gain projected
-        onto its bounds."""
-        p = self.params
-        rate = p.b_gain * s * dt_s if abs(s) > p.adaptation_dead_zone_mm_s else 0.0
-        leak = p.sigma_1_s * dt_s
-        low, high = p.kp_bounds
-        kp = self.kp + p.gamma_p * rate * s - leak * (self.kp - p.kp0)
-        self.kp = low if kp < low else high if kp > high else kp
-        low, high = p.ki_bounds
-        ki = self.ki + p.gamma_i * rate * integral - leak * (self.ki - p.ki0)
-        self.ki = low if ki < low else high if ki > high else ki
-        low, high = p.kd_bounds
-        kd = self.kd + p.gamma_d * rate * ds - leak * (self.kd - p.kd0)
-        self.kd = low if kd < low else high if kd > high else kd
 
     def internals(self) -> dict[str, float]:
         """s, ∫s, ds/dt, the three gains and the two parts of u."""
