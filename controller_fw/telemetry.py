@@ -14,7 +14,6 @@ import math
 from typing import TYPE_CHECKING, Final, Protocol
 
 from controller_fw.control.asmpid import Asmpid
-from controller_fw.control.base import clamp
 from controller_fw.master import Step
 from controller_fw.status import Phase
 from controller_fw.supervision import power_state
@@ -40,10 +39,6 @@ FLAG_WARNING: Final = 0x08
 FLAG_FAULT: Final = 0x10
 """MachineFlags bit 4: the firmware stopped on a fault, or a drive is in fault."""
 
-_HOMED_STEPS: Final = frozenset({Step.SET_MODE, Step.READY})
-"""Bring-up steps after homing finished."""
-_DRIVE_FAULT: Final = frozenset({PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE})
-
 
 def every_cycles(cycle_time_ms: int, period_s: float) -> int:
     """How many control periods a frame of ``cycle_time_ms`` waits between sends (>= 1)."""
@@ -60,11 +55,6 @@ def signal_ranges(contract: Contract, frame: str) -> tuple[tuple[float, float], 
         high = math.inf if signal.maximum is None else float(signal.maximum)
         ranges.append((low, high))
     return tuple(ranges)
-
-
-def _fit(value: float, limits: tuple[float, float]) -> float:
-    """``value`` limited to ``limits``; NaN (nothing to show) as 0."""
-    return 0.0 if math.isnan(value) else clamp(value, *limits)
 
 
 class TelemetrySource(Protocol):
@@ -108,27 +98,38 @@ class Telemetry:
 
     def publish(self, cycle: int) -> list[tuple[int, bytes]]:
         """The frames due in this cycle, (COB-ID, data) each, for the caller to send (none
-        unless ``cycle`` is a multiple of :attr:`due_every`)."""
+        unless ``cycle`` is a multiple of :attr:`due_every`).
+
+        Each value is limited to its range (``low if v < low else high if v > high else v``),
+        NaN shown as 0.
+        """
         fw = self.firmware
         loop = fw.cutting
         frames: list[tuple[int, bytes]] = []
         if cycle % self.status_every == 0:
             error_mm = loop.output.error_mm if loop is not None else 0.0
+            low, high = self._error_range
+            error_mm = (0.0 if error_mm != error_mm  # NaN
+                        else low if error_mm < low else high if error_mm > high else error_mm)
+            force_kn = fw.cutting_force_estimate_kn()
+            low, high = self._force_range
+            force_kn = (0.0 if force_kn != force_kn
+                        else low if force_kn < low else high if force_kn > high else force_kn)
             data = self.status_codec.encode((
-                self.cycle_step(), fw.sequencer.cycles_completed % 65536,
-                _fit(error_mm, self._error_range),
-                _fit(fw.cutting_force_estimate_kn(), self._force_range),
+                self.cycle_step(), fw.sequencer.cycles_completed % 65536, error_mm, force_kn,
                 self.machine_flags(),
             ))
             frames.append((self.status_codec.frame_id, data))
         controller = loop.controller if loop is not None else None
         if cycle % self.asmpid_every == 0 and isinstance(controller, Asmpid):  # plain law too
             internals = controller.internals()
-            values = (internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
-                      internals.get("ki", 0.0), internals.get("kd", 0.0))
-            data = self.asmpid_codec.encode(tuple(
-                _fit(value, limits)
-                for value, limits in zip(values, self._asmpid_ranges, strict=True)))
+            values = [internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
+                      internals.get("ki", 0.0), internals.get("kd", 0.0)]
+            for index, (low, high) in enumerate(self._asmpid_ranges):
+                value = values[index]
+                values[index] = (0.0 if value != value
+                                 else low if value < low else high if value > high else value)
+            data = self.asmpid_codec.encode(values)
             frames.append((self.asmpid_codec.frame_id, data))
         return frames
 
@@ -151,15 +152,26 @@ class Telemetry:
     def machine_flags(self) -> int:
         """The CTRL_STATUS MachineFlags of the present state (``FLAG_*`` bits)."""
         fw = self.firmware
-        flags = FLAG_HOMED if fw.bringup.step in _HOMED_STEPS else 0
+        step = fw.bringup.step
+        flags = FLAG_HOMED if step is Step.SET_MODE or step is Step.READY else 0  # homing done
         if self.clamped():
             flags |= FLAG_CLAMPED
-        states = [power_state(drive.feedback.statusword) for drive in fw.drives]
-        if states and all(state is PowerState.OPERATION_ENABLED for state in states):
+        drives = fw.drives
+        enabled, warning, drive_fault = True, False, False
+        for drive in drives:
+            statusword = drive.feedback.statusword
+            state = power_state(statusword)
+            if state is not PowerState.OPERATION_ENABLED:
+                enabled = False
+            if statusword & SW_WARNING:
+                warning = True
+            if state is PowerState.FAULT or state is PowerState.FAULT_REACTION_ACTIVE:
+                drive_fault = True
+        if enabled and drives:
             flags |= FLAG_ENABLED
-        if any(drive.feedback.statusword & SW_WARNING for drive in fw.drives):
+        if warning:
             flags |= FLAG_WARNING
-        if fw.status.phase is Phase.FAULT or any(state in _DRIVE_FAULT for state in states):
+        if fw.status.phase is Phase.FAULT or drive_fault:
             flags |= FLAG_FAULT
         return flags
 
@@ -168,6 +180,6 @@ class Telemetry:
         commanded closed; False for a machine without a clamp."""
         sensor = self._sensor
         if sensor is not None and sensor.spec.io.clamp_sensor_bit is not None:
-            return bool(sensor.drive.feedback.digital_inputs
-                        & (1 << sensor.spec.io.clamp_sensor_bit))
+            return (sensor.drive.feedback.digital_inputs
+                    & (1 << sensor.spec.io.clamp_sensor_bit)) != 0
         return self._valve is not None and self.firmware.sequencer.clamp_output
