@@ -26,6 +26,7 @@ import can
 
 from controller_fw.axis_loop import AxisLoop
 from controller_fw.config import FirmwareConfig
+from controller_fw.control.asmpid import Asmpid
 from controller_fw.control.base import ControlOutput, PositionController, Setpoint
 from controller_fw.master import Bringup, Step
 from controller_fw.node import Feedback, RemoteDrive
@@ -83,6 +84,11 @@ class _LeanAxis:
         self.target_name = drive.target_name
         self.rpdos = tuple(drive.rpdos)
         self.closes_loop = loop.controller is not None
+        controller = loop.controller
+        self.asmpid = (controller if isinstance(controller, Asmpid)
+                       and type(controller).update is Asmpid.update else None)
+        """The controller when it is an ASMPID whose update is the law's own
+        (:meth:`Asmpid.update_values` with the setpoint's numbers), else None."""
         self.torque_mode = spec.mode == "cst"
         self.velocity_mode = spec.mode == "csv"
         self.metres_per_increment: float = drive.scaling.metres_per_increment
@@ -497,10 +503,16 @@ class Firmware:
             reference = references[loop.name]
             controller = loop.controller
             if controller is not None:  # AxisLoop.control, Supervisor.motion and .torque
-                output = controller.update(
-                    Setpoint(reference.position_m * 1e3, reference.velocity_m_s * 1e3,
-                             reference.acceleration_m_s2 * 1e3),
-                    loop.position_mm, loop.velocity_mm_s, dt_s)
+                asmpid = la.asmpid
+                if asmpid is not None:  # the same law, without building a Setpoint
+                    output = asmpid.update_values(reference.position_m * 1e3,
+                                                  reference.velocity_m_s * 1e3,
+                                                  loop.position_mm, loop.velocity_mm_s, dt_s)
+                else:
+                    output = controller.update(
+                        Setpoint(reference.position_m * 1e3, reference.velocity_m_s * 1e3,
+                                 reference.acceleration_m_s2 * 1e3),
+                        loop.position_mm, loop.velocity_mm_s, dt_s)
                 loop.output = output
                 position_m = loop.position_mm / 1e3
                 velocity_m_s = loop.velocity_mm_s / 1e3

@@ -97,6 +97,21 @@ TOUCHY = FirmwareConfig(supervision=SupervisionConfig(following_error_cycles=10_
 """As :data:`PATIENT`, and one cycle above the speed limit stops the machine."""
 
 
+@pytest.mark.parametrize("controller", ["pid", "cascade", "asmpid-paper"])
+def test_every_control_law_is_the_same_on_the_lean_path(
+        monkeypatch: pytest.MonkeyPatch, controller: str) -> None:
+    options = BenchOptions(seed=1, machine_cycle=True, trace=False, duration_s=5.0,
+                           controller=controller)
+    lean, cycles, lean_cycles, phase = _run(monkeypatch, "lean", options)
+    reference, _, _, reference_phase = _run(monkeypatch, "reference", options)
+    _assert_same(lean, reference)
+    assert phase == reference_phase
+    if phase[0] is Phase.RUN:
+        assert lean_cycles > 0.8 * cycles
+    else:  # the paper's plain law: a following error stops the machine early
+        assert phase[0] is Phase.FAULT and lean_cycles > 0
+
+
 @pytest.mark.parametrize(("fault", "node_index", "config", "rejoins", "stops"), [
     # two cyclic TPDOs lost: the last command held, the cut goes on
     (Fault(FaultKind.DROP, duration_s=0.0015, cob_ids=(0x181,), direction="tx"), 0,

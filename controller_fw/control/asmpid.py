@@ -172,15 +172,24 @@ class Asmpid:
     def update(
         self, setpoint: Setpoint, position_mm: float, velocity_mm_s: float, dt_s: float
     ) -> ControlOutput:
-        """One cycle of the law; ``dt_s`` must be > 0.
+        """One cycle of the law; ``dt_s`` must be > 0 (:meth:`update_values`)."""
+        return self.update_values(setpoint.position_mm, setpoint.velocity_mm_s, position_mm,
+                                  velocity_mm_s, dt_s)
+
+    def update_values(
+        self, setpoint_mm: float, setpoint_mm_s: float, position_mm: float,
+        velocity_mm_s: float, dt_s: float
+    ) -> ControlOutput:
+        """One cycle of the law for the setpoint's position and velocity (the law takes no
+        acceleration); ``dt_s`` must be > 0.
 
         The limits (sat, the torque limit, the gain bounds) are written out as conditional
         expressions, ``low if v < low else high if v > high else v`` as
         :func:`~controller_fw.control.base.clamp`: the law runs every cycle.
         """
         p = self.params
-        error_mm = setpoint.position_mm - position_mm
-        s = (setpoint.velocity_mm_s - velocity_mm_s) + p.lambda_1_s * error_mm
+        error_mm = setpoint_mm - position_mm
+        s = (setpoint_mm_s - velocity_mm_s) + p.lambda_1_s * error_mm
         raw_ds = 0.0 if self._s_prev_mm_s is None else (s - self._s_prev_mm_s) / dt_s
         self._s_prev_mm_s = s
         cutoff_hz = p.derivative_filter_hz
