@@ -166,7 +166,7 @@ class Firmware:
         self._last_tick_ns: int | None = None
         self._force_alpha = 1.0 - math.exp(-self.period_s / cfg.force_filter_s)
         self._metres_per_motor_radian = (self.cutting.drive.scaling.metres_per_motor_radian
-                                         if self.cutting is not None else 0)
+                                         if self.cutting is not None else 0.0)
         self._force_estimate_n = 0.0
         self._next_heartbeat_ns = self.now_ns
         self._pdo_errors_named: set[str | None] = set()
@@ -229,8 +229,8 @@ class Firmware:
             self.next_deadline_ns += late * period
         self.now_ns = now
         self.next_deadline_ns += period
-        self._bus_send(data_frame(SYNC_COB_ID, b""))  # a new frame each cycle: receivers may
-        # keep them
+        # a new frame each cycle (receivers may keep them), straight to the bus
+        self._bus_send(data_frame(SYNC_COB_ID, b""))
         if now >= self._next_heartbeat_ns:
             running = self.status.phase in _RUNNING
             state = NmtState.OPERATIONAL if running else NmtState.PRE_OPERATIONAL
