@@ -8,6 +8,12 @@ Each period has two calls, in the order a real controller has them:
   or the machine cycle under supervision with each torque-mode axis's control law), write the
   commands.
 
+In the steady state of the machine cycle :meth:`Firmware.cycle` takes the lean path
+(:meth:`Firmware._run_lean`): the general path's steps for every axis written out in one
+method, which hands the cycle back to the general path (:meth:`Firmware._run`) whenever its
+conditions do not hold. Both put the same frames on the bus; ``BROACH_FIRMWARE_PATH=reference``
+takes the general path every cycle (:func:`lean_path_enabled`).
+
 The axes, their PDOs, the SYNC period and the cycle come from the machine description; the
 firmware configures every drive from it and relies on nothing else a drive does by default.
 Commands arrive as method calls or as CTRL_COMMAND frames on the bus (pause, resume, finish,
@@ -434,12 +440,14 @@ class Firmware:
 
     def _run_lean(self) -> bool:
         """The machine cycle's steady state in one step: :meth:`_run` with each call it makes
-        written out, the same arithmetic in the same order. False, having changed nothing, when
-        a drive needs the general checks (a PDO length error, a heartbeat or TPDO lost, a
-        power state other than operation enabled) or a cyclic TPDO is missing: :meth:`_run`
-        takes that cycle. Once it has begun, a reason to stop found on the way goes to the
-        general check that finds it (which gives its text) and stops the machine as
-        :meth:`_run` does."""
+        written out, the same arithmetic in the same order.
+
+        False, having changed nothing the general path reads, when a drive needs the general
+        checks (a PDO length error, a heartbeat or TPDO lost, a power state other than
+        operation enabled) or a cyclic TPDO is missing: :meth:`_run` takes that cycle. Once
+        it has begun, a reason to stop found on the way goes to the general check that finds
+        it (which gives its text), and the machine stops as :meth:`_run` stops it.
+        """
         now = self.now_ns
         sup = self.supervisor
         sup_config = sup.config
