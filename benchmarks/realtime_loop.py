@@ -14,7 +14,7 @@ figures always cover the whole time; the faults are printed at the end.
 Usage::
 
     python benchmarks/realtime_loop.py [--seconds 60] [--interface unixcan] [--channel C]
-                                       [--pin] [--out DIR]
+                                       [--pin] [--out DIR] [--poll-idle-cpus]
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
         f"{seconds:g} s, {system['cpus']} CPUs",
         f"firmware scheduling  {_grant(system['firmware_scheduling'])}",
         f"emulator scheduling  {_grant(system['emulator_scheduling'])}",
+        f"idle CPUs            {_idle(system.get('idle_poll_cpus'))}",
     ]
     qlen = system["unix_max_dgram_qlen"]
     if qlen:
@@ -109,6 +110,12 @@ def _late_samples(emulator: dict[str, Any]) -> str:
     return text
 
 
+def _idle(cpus: list[int] | None) -> str:
+    if not cpus:
+        return "halt (the system's own idle)"
+    return f"polled, not halted: CPUs {', '.join(map(str, cpus))} (--poll-idle-cpus)"
+
+
 def _grant(grant: dict[str, Any] | None) -> str:
     if not grant:
         return "unknown"
@@ -132,6 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--pin", action="store_true",
                         help="pin the firmware to the last CPU and the emulator to the first")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default: temporary)")
+    parser.add_argument("--poll-idle-cpus", action="store_true",
+                        help="keep the CPUs from halting when idle (rig.idle_poll)")
     args = parser.parse_args(argv)
     last_cpu = (os.cpu_count() or 1) - 1
     pin_control = ("--cpu", str(last_cpu)) if args.pin else ()
@@ -142,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out_dir=args.out or Path(scratch), interface=args.interface, channel=args.channel,
             firmware=FirmwareConfig(cycles=0), duration_s=args.seconds,
             control_args=(*through, *pin_control),
-            emulate_args=pin_emulate,
+            emulate_args=pin_emulate, poll_idle_cpus=args.poll_idle_cpus,
         )
         summary = run_session(options, timeout_s=args.seconds + 120.0)
     if summary["timing"] is None:

@@ -89,12 +89,16 @@ class ProcessGroup:
         self._outputs: list[IO[bytes]] = []
 
     def spawn(self, name: str, argv: Sequence[str], output: Path | None = None,
-              env: dict[str, str] | None = None, own_group: bool = True) -> subprocess.Popen[bytes]:
+              env: dict[str, str] | None = None, own_group: bool = True,
+              pipe_stdout: bool = False) -> subprocess.Popen[bytes]:
         """Start ``argv`` as child ``name``; its stdout and stderr go to ``output``.
 
         ``own_group=False`` keeps the child in this process's group (e.g. a terminal program
         that needs the keyboard); it is still signalled by :meth:`terminate`.
+        ``pipe_stdout`` gives the caller the child's stdout (``child.stdout``; no ``output``).
         """
+        if pipe_stdout and output is not None:
+            raise ValueError("pipe_stdout and output exclude each other")
         if name in self.children:
             raise ValueError(f"a child called {name!r} exists already")
         stream: IO[bytes] | None = None
@@ -103,7 +107,8 @@ class ProcessGroup:
             self._outputs.append(stream)
         group = (self.pgid if self.pgid is not None else 0) if own_group else None
         child = subprocess.Popen(
-            list(argv), stdin=subprocess.DEVNULL if own_group else None, stdout=stream,
+            list(argv), stdin=subprocess.DEVNULL if own_group else None,
+            stdout=subprocess.PIPE if pipe_stdout else stream,
             stderr=subprocess.STDOUT if stream is not None else None, env=env,
             process_group=group,
         )

@@ -100,6 +100,8 @@ class SessionFacts:
         exit_codes, pids: the children's, by name.
         process_group: the children's process group.
         notes: what the session noted (refused requests, stale sockets removed).
+        idle_poll_cpus: the CPUs kept from halting when idle (:mod:`rig.idle_poll`), None if
+            none were.
     """
 
     out_dir: Path
@@ -113,6 +115,7 @@ class SessionFacts:
     pids: dict[str, int]
     process_group: int | None
     notes: list[str]
+    idle_poll_cpus: list[int] | None = None
 
 
 def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str, Any]:
@@ -157,6 +160,7 @@ def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str
         "system": {
             "cpus": os.cpu_count(), "vcan0_present": vcan0_present(),
             "unix_max_dgram_qlen": session.qlen,
+            "idle_poll_cpus": session.idle_poll_cpus,
             "firmware_scheduling": timing["scheduling"] if timing else None,
             "emulator_scheduling": emulator["scheduling"] if emulator else None,
         },

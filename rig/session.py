@@ -37,6 +37,7 @@ from controller_fw.config import FirmwareConfig
 from controller_fw.config_file import dump_config
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
+from rig import idle_poll
 from rig.errors import RigError
 from rig.host_state import (
     SESSION_QLEN,
@@ -103,6 +104,10 @@ class SessionOptions:
             virtual machine's host causes, which would otherwise stop the machine.
         lock_timeout_s: wait this long for another real-time session on this machine to end
             (None: do not wait for one, run alongside).
+        poll_idle_cpus: keep every CPU the session may use from halting when idle, with one
+            idle-priority spinner each (:mod:`rig.idle_poll`): for a virtual machine, whose
+            halted vCPUs take tens of µs to wake whatever the processes' CPU wake-up latency
+            request says; it costs the CPUs' idle time.
         control_args, emulate_args: further options for the two children.
     """
 
@@ -123,6 +128,7 @@ class SessionOptions:
     rpdo_deadline_ms: int | None = 20
     feedback_loss_cycles: int | None = 20
     lock_timeout_s: float | None = 600.0
+    poll_idle_cpus: bool = False
     control_args: tuple[str, ...] = ()
     emulate_args: tuple[str, ...] = field(default_factory=tuple)
 
@@ -157,6 +163,7 @@ class RealtimeSession:
         self.notes: list[str] = []
         self.summary: dict[str, Any] | None = None
         self.lock = MachineLock()
+        self.idle_poll_cpus: list[int] = []
         self._stopped = False
 
     def _path(self, name: str) -> Path:
@@ -209,6 +216,8 @@ class RealtimeSession:
                                    f"{exc.strerror or exc}") from exc
         self.recorder = BusRecorder(self.bus, writers, self.listeners).start()
         parent = ("--parent-pid", str(os.getpid()))
+        if opts.poll_idle_cpus:
+            self._poll_idle_cpus(parent)
         if not opts.external_drives:
             self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
                              output=self._path("emulator.out"))
@@ -219,6 +228,23 @@ class RealtimeSession:
         if opts.dashboard:
             self._start_dashboard()
         return self
+
+    def _poll_idle_cpus(self, parent: tuple[str, ...]) -> None:
+        """One :mod:`rig.idle_poll` spinner per CPU, each up (at ``SCHED_IDLE`` on its CPU)
+        before the session goes on."""
+        problem = idle_poll.available()
+        if problem is not None:
+            raise SessionError(f"poll_idle_cpus: {problem}")
+        for cpu in sorted(os.sched_getaffinity(0)):
+            name = f"idle-poll-cpu{cpu}"
+            child = self.group.spawn(name, [sys.executable, "-m", idle_poll.__name__, str(cpu),
+                                            *parent], pipe_stdout=True)
+            assert child.stdout is not None
+            line = child.stdout.readline().decode().strip()
+            child.stdout.close()
+            if line != idle_poll.READY:
+                raise SessionError(f"{name} did not start (exit code {child.wait()})")
+            self.idle_poll_cpus.append(cpu)
 
     def _waiting(self, message: str) -> None:
         self.notes.append(message)
@@ -340,7 +366,8 @@ class RealtimeSession:
             machine=options.machine, cycles_requested=options.firmware.cycles,
             external_drives=options.external_drives,
             qlen=self.qlen.as_dict() if self.qlen else None, exit_codes=group.exit_codes(),
-            pids=group.pids(), process_group=group.pgid, notes=self.notes)
+            pids=group.pids(), process_group=group.pgid, notes=self.notes,
+            idle_poll_cpus=self.idle_poll_cpus or None)
         summary = session_summary(facts, recorder_info)
         error = None if self.recorder is None else self.recorder.error
         if error is not None:  # the log stopped short: a full disk, a read-only folder

@@ -51,6 +51,10 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
                        help="channel (default: vcan0, or a fresh unixcan channel)")
     group.add_argument("--dashboard", action="store_true",
                        help="also show the dashboard on the session's bus")
+    group.add_argument("--poll-idle-cpus", action="store_true",
+                       help="keep every CPU from halting when idle (an idle-priority spinner "
+                       "each, as the kernel's idle=poll): for a virtual machine, whose halted "
+                       "vCPUs take tens of µs to wake; costs the CPUs' idle time")
     group.add_argument("--sync-loss-factor", type=sync_loss_factor, default=20.0, metavar="F",
                        help="drives: SYNC missing for F periods is SYNC loss (default 20, "
                        "for hosts that are not real-time; the drives' own is 3)")
@@ -88,6 +92,7 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
         duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
         sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
         rpdo_deadline_ms=args.rpdo_deadline_ms, feedback_loss_cycles=args.feedback_loss_cycles,
+        poll_idle_cpus=args.poll_idle_cpus,
     )
     interrupted = False
 
