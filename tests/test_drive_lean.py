@@ -8,8 +8,8 @@ faults that take the drives off the lean path and back.
 
 from __future__ import annotations
 
-import can
 import pytest
+from bus_frames import Frame, FrameLog, assert_same_frames
 
 from drive_emulator.drive import DRIVE_PATH_ENV
 from drive_emulator.fault_plan import Fault, FaultKind
@@ -52,15 +52,7 @@ def test_fused_tpdo_readers_give_the_objects_readers_bytes() -> None:
     assert fused > 1000  # both drives' TPDO1 go through one
 
 
-class _Frames(can.Listener):
-    def __init__(self) -> None:
-        self.frames: list[tuple[float, int, bytes]] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
-
-
-Run = tuple[list[tuple[int, int, bytes]], list[tuple[float, int, bytes]]]
+Run = tuple[list[tuple[int, int, bytes]], list[Frame]]
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
@@ -71,7 +63,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
     bench = LockstepBench(options)
     injector: FaultInjector | None = None
     reads: list[tuple[int, int, bytes]] = []
-    log = _Frames()
+    log = FrameLog()
     try:
         while bench.cycles < bench.max_cycles:
             bench.step([log])
@@ -98,9 +90,7 @@ def _assert_same(lean: Run, reference: Run, at_least: int) -> None:
     assert len(lean_reads) == len(reference_reads) > at_least
     for index, (a, b) in enumerate(zip(lean_reads, reference_reads, strict=True)):
         assert a == b, f"read {index}: lean {a} vs reference {b}"
-    assert len(lean_frames) == len(reference_frames)
-    for index, (c, d) in enumerate(zip(lean_frames, reference_frames, strict=True)):
-        assert c == d, f"frame {index}: lean {c} vs reference {d}"
+    assert_same_frames(lean_frames, reference_frames)
 
 
 def test_sdo_reads_after_lean_cycles_are_the_reference_ones(

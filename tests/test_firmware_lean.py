@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import can
 import pytest
+from bus_frames import Frame, FrameLog, assert_same_frames
 
 from controller_fw.config import FirmwareConfig, SupervisionConfig
 from controller_fw.firmware import FIRMWARE_PATH_ENV, Firmware, lean_path_enabled
@@ -20,17 +20,8 @@ from drive_emulator.fault_plan import Fault, FaultKind
 from drive_emulator.faults import FaultInjector
 from rig.lockstep import BenchOptions, LockstepBench
 
-Frame = tuple[float, int, bytes]
 CUT_START_S = 6.0  # mid-cut: seed 1's machine cycle cuts from about 3.6 s to 16 s
 FAULT_RUN_S = CUT_START_S + 1.0
-
-
-class _Frames(can.Listener):
-    def __init__(self) -> None:
-        self.frames: list[Frame] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
@@ -50,7 +41,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
     fw = bench.firmware
     try:
         assert fw.lean is (path == "lean")
-        log = _Frames()
+        log = FrameLog()
         start = (0, 0)
         if faults or at_cut is not None:
             while bench.clock.now_ns() < CUT_START_S * 1e9:
@@ -74,17 +65,11 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
         bench.close()
 
 
-def _assert_same(lean: list[Frame], reference: list[Frame]) -> None:
-    for index, (a, b) in enumerate(zip(lean, reference, strict=False)):
-        assert a == b, f"frame {index}: lean {a} vs reference {b}"
-    assert len(lean) == len(reference)
-
-
 def test_machine_cycle_is_the_same_frame_for_frame(monkeypatch: pytest.MonkeyPatch) -> None:
     options = BenchOptions(seed=1, machine_cycle=True, trace=False)
     lean, cycles, lean_cycles, phase = _run(monkeypatch, "lean", options)
     reference, _, reference_lean, reference_phase = _run(monkeypatch, "reference", options)
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     assert phase == reference_phase == (Phase.DONE, None)
     assert lean_cycles > 0.9 * cycles  # nearly every cycle but bring-up's took the lean path
     assert reference_lean == 0
@@ -104,7 +89,7 @@ def test_every_control_law_is_the_same_on_the_lean_path(
                            controller=controller)
     lean, cycles, lean_cycles, phase = _run(monkeypatch, "lean", options)
     reference, _, _, reference_phase = _run(monkeypatch, "reference", options)
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     assert phase == reference_phase
     if phase[0] is Phase.RUN:
         assert lean_cycles > 0.8 * cycles
@@ -144,7 +129,7 @@ def test_faults_mid_cut_leave_the_lean_path_identically(
     lean, cycles, lean_cycles, phase = _run(monkeypatch, "lean", options, (fault,), node_index)
     reference, _, reference_lean, reference_phase = _run(
         monkeypatch, "reference", options, (fault,), node_index)
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     assert phase == reference_phase
     assert (phase[0] in (Phase.FAULT, Phase.ESTOP)) is stops
     assert lean_cycles < cycles  # the fault took cycles off the lean path
@@ -168,7 +153,7 @@ def test_feed_hold_and_emergency_stop_are_the_same(monkeypatch: pytest.MonkeyPat
                                             at_cut=_feed_hold_then_stop)
     reference, _, _, reference_phase = _run(monkeypatch, "reference", options,
                                             at_cut=_feed_hold_then_stop)
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     assert phase == reference_phase == (Phase.ESTOP, "emergency stop commanded")
     assert 0.6 * cycles < lean_cycles < cycles  # the ramps on the lean path, the stop not
 

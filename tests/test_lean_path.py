@@ -9,24 +9,15 @@ middle of the cut and come back to it.
 
 from __future__ import annotations
 
-import can
 import pytest
+from bus_frames import Frame, FrameLog, assert_same_frames
 
 from drive_emulator.drive import DRIVE_PATH_ENV, lean_path_enabled
 from drive_emulator.fault_plan import Fault, FaultKind
 from drive_emulator.faults import FaultInjector
 from rig.lockstep import BenchOptions, LockstepBench
 
-Frame = tuple[float, int, bytes]
 CUT_START_S = 6.0  # mid-cut: seed 2's stroke cuts from 3.2 s to 9.1 s
-
-
-class _Frames(can.Listener):
-    def __init__(self) -> None:
-        self.frames: list[Frame] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
@@ -39,7 +30,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
     try:
         for drive in bench.drives:
             assert drive.lean is (path == "lean")
-        log = _Frames()
+        log = FrameLog()
         start = [(0, 0)] * len(bench.drives)
         if faults:
             while bench.clock.now_ns() < CUT_START_S * 1e9:
@@ -55,17 +46,11 @@ def _run(monkeypatch: pytest.MonkeyPatch, path: str, options: BenchOptions,
         bench.close()
 
 
-def _assert_same(lean: list[Frame], reference: list[Frame]) -> None:
-    assert len(lean) == len(reference)
-    for index, (a, b) in enumerate(zip(lean, reference, strict=True)):
-        assert a == b, f"frame {index}: lean {a} vs reference {b}"
-
-
 def test_machine_cycle_is_the_same_frame_for_frame(monkeypatch: pytest.MonkeyPatch) -> None:
     options = BenchOptions(seed=1, machine_cycle=True, trace=False)
     lean, counts = _run(monkeypatch, "lean", options)
     reference, reference_counts = _run(monkeypatch, "reference", options)
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     assert len(counts) == 2
     for syncs, lean_syncs in counts:
         assert lean_syncs > 0.9 * syncs  # the lean path answered nearly every SYNC
@@ -87,7 +72,7 @@ def test_faults_mid_cut_leave_the_lean_path_identically(
     options = BenchOptions(seed=2, trace=False, duration_s=CUT_START_S + 1.5)
     lean, counts = _run(monkeypatch, "lean", options, (fault,))
     reference, _ = _run(monkeypatch, "reference", options, (fault,))
-    _assert_same(lean, reference)
+    assert_same_frames(lean, reference)
     (syncs, lean_syncs), = counts  # from the fault's start on
     assert lean_syncs < syncs  # the fault took SYNCs off the lean path
     if rejoins:
