@@ -139,6 +139,7 @@ class ServoDrive:
         self._offset_inc = 0.0
         self._cw_state = PowerState.NOT_READY_TO_SWITCH_ON
         self.service_ns = self._plant_ns = self.cycle_ns = clock.now_ns()
+        self.cycle_sample_ns = self._plant_ns  # the plant's time at the cycle's samples
         self.cycle_speed_rad_s = 0.0
         self.cycle_load_m = self.model.position_m
         self.cycle_position_inc = self.measured_inc()
@@ -336,6 +337,7 @@ class ServoDrive:
     def _control_cycle(self, now_ns: int, synced: bool) -> None:
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
+        self.cycle_sample_ns = self._plant_ns
         model = self.model
         self.cycle_speed_rad_s = model.motor_speed_rad_s
         self.cycle_load_m = model.position_m
@@ -388,6 +390,7 @@ class ServoDrive:
         pdos.latch()
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
+        self.cycle_sample_ns = self._plant_ns
         state = self._plant_state  # AxisModel.cycle_samples(), without the call
         angle_rad, speed_rad_s, load_m, i2t_load = (
             float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),

@@ -3,7 +3,8 @@
 Each one raises a fault (EMCY, 0x603F, 0x1001, 0x1003 and the fault reaction of 0x605E):
 
 * over-speed: motor speed above ``overspeed_factor`` x 0x6080 (0x8400);
-* encoder plausibility: a position step between two cycles no motor could make (0x7305);
+* encoder plausibility: a position step between two cycles no motor could make in the plant's
+  time between their samples (0x7305);
 * I²t, on the motor's continuous (S1) torque: the warning bit above ``i2t_warning``; at
   ``i2t_foldback`` the torque limit folds back to the S1 torque at the present speed (as a
   real drive limits its current to the continuous current) until the load is below the
@@ -63,6 +64,8 @@ class SupervisedDrive(AxisDrive, Protocol):
     @property
     def cycle_position_inc(self) -> float: ...
     @property
+    def cycle_sample_ns(self) -> int: ...
+    @property
     def cycle_speed_rad_s(self) -> float: ...
     @property
     def faulted(self) -> bool: ...
@@ -105,6 +108,7 @@ class Supervisor:
         self._following_ns = 0
         self._stalled_ns = 0
         self._last_position_inc: float | None = None
+        self._last_sample_ns = 0
 
     def resync(self) -> None:
         """The position was re-referenced (homing): forget the last position."""
@@ -120,10 +124,14 @@ class Supervisor:
         position = drive.cycle_position_inc
         last = self._last_position_inc
         self._last_position_inc = position
+        sample_ns = drive.cycle_sample_ns
+        last_ns, self._last_sample_ns = self._last_sample_ns, sample_ns
         if last is not None:
             step = position - last
-            # the plant moves in whole substeps: up to one more than dt_ns of travel
-            allowed = self._jump_inc_per_ns * (dt_ns + self._substep_ns) + ENCODER_JUMP_MARGIN_INC
+            # over the plant's time between the two samples, which is not the cycle's while
+            # a plant waits for a late SYNC; it moves in whole substeps: up to one more
+            allowed = (self._jump_inc_per_ns * (sample_ns - last_ns + self._substep_ns)
+                       + ENCODER_JUMP_MARGIN_INC)
             if step > allowed or step < -allowed:
                 drive.fault(EMCY_ENCODER, f"position jumped {step:.0f} increments in one cycle")
         i2t = drive.model.i2t_load
@@ -164,7 +172,9 @@ class Supervisor:
         if last is None:
             return False
         step = position_inc - last
-        allowed = self._jump_inc_per_ns * (dt_ns + self._substep_ns) + ENCODER_JUMP_MARGIN_INC
+        sample_ns = self.drive.cycle_sample_ns
+        allowed = (self._jump_inc_per_ns * (sample_ns - self._last_sample_ns + self._substep_ns)
+                   + ENCODER_JUMP_MARGIN_INC)
         if step > allowed or step < -allowed or i2t_load > self._i2t_warning or self.warning:
             return False
         drive = self.drive
@@ -181,6 +191,7 @@ class Supervisor:
         elif self._following_ns or self.following_error:
             return False
         self._last_position_inc = position_inc
+        self._last_sample_ns = sample_ns
         self._stalled_ns = 0
         if following:
             self._following_ns = 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
+import sync_rig
 from sync_rig import (
     FREE_ROUND_NS,
     MAIN_NODE,
@@ -26,6 +27,7 @@ from sync_rig import (
     at_speed_inc,
     bring_up,
     download,
+    master_heartbeat,
     position_inc,
     tpdo1,
 )
@@ -127,3 +129,30 @@ def test_the_command_a_sync_read_late_latches_drives_the_plant_from_the_syncs_ti
     late_inc, late_permille = _next_sync_after_a_faster_command(read_late=True)
     assert late_inc == pytest.approx(on_time_inc, abs=1)
     assert late_permille == pytest.approx(on_time_permille, abs=1)
+
+
+def test_a_late_sync_after_the_drive_s_own_cycle_is_no_encoder_fault(
+        rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SYNC 700 µs late, and a frame 20 µs before it that wakes the thread: at that frame
+    the drive runs its own cycle (no SYNC for a period) on a plant that waits at the SYNC's
+    expected time, then the late SYNC runs the plant on over the 700 µs. The position moved
+    that much between the two samples in 20 µs of the drive's clock, but in 700 µs of the
+    plant's time: the encoder plausibility check (EMCY 0x7305) goes by the plant's, so the
+    drive stays operational, and the SYNC's sample is the position at the SYNC's time."""
+    velocity_inc_s = 30_000_000  # 150 mm/s of the ram, below the motor's 0x6080
+    monkeypatch.setattr(sync_rig, "VELOCITY_INC_S", velocity_inc_s)
+    last_sync_ns, last_position_inc = bring_up(rig)
+    sync_ns = last_sync_ns + PERIOD_NS
+    last_position_inc = rig.on_time_period(sync_ns)
+    expected_ns = sync_ns + PERIOD_NS
+    frames = rig.round_at(expected_ns - 100_000)  # the round where the polling window opens
+    rig.send(master_heartbeat(), expected_ns + 680_000)
+    frames += rig.round_at(expected_ns + 680_000)
+    rig.sync(expected_ns + 700_000)
+    frames += rig.round_at(expected_ns + 700_000)
+    assert [msg for msg in frames if msg.arbitration_id == EMCY_ID] == []
+    drive = rig.drives.drives[0]
+    assert not drive.faulted
+    assert position_inc(frames) == pytest.approx(
+        last_position_inc + velocity_inc_s * (expected_ns + 700_000 - sync_ns) / 1e9,
+        abs=SUBSTEP_MOTION_INC * velocity_inc_s / VELOCITY_INC_S)
