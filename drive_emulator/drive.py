@@ -47,7 +47,6 @@ from drive_emulator.objects import ObjectStore, Value, as_int
 from drive_emulator.parameters import StoredParameters
 from drive_emulator.pdo import PdoSet, RxPdo
 from drive_emulator.plant import AxisModel
-from drive_emulator.plant import kernel as kn
 from drive_emulator.sdo import SdoServer
 from drive_emulator.supervision import Supervisor
 from transports.acceptance import standard_id_filters
@@ -98,7 +97,6 @@ class ServoDrive:
         self.node_id = config.node_id
         self.model = AxisModel(config.axis, config.cutting, substep_s=config.substep_s,
                                position_m=config.start_position_m)
-        self._plant_state = self.model.live_state()  # the lean path samples it directly
         self._substep_ns = round(config.substep_s * 1e9)
         self.sample_late_ns = 0
         self.control_cycle_ns = config.control_cycle_us * 1000
@@ -380,21 +378,14 @@ class ServoDrive:
             return
         now_ns = self.service_ns
         self.sync_count += 1
-        watchdogs = self.watchdogs
-        window_ns = watchdogs.sync_window_ns
-        if window_ns and not watchdogs.sync_lost:  # Watchdogs.sync_received, without the call
-            watchdogs.sync_deadline_ns = now_ns + window_ns
-        elif watchdogs.sync_received(now_ns, True):
+        if self.watchdogs.sync_received(now_ns, True):
             self.errors.cause_gone(EMCY_SYNC_LOST)
         pdos = self.pdos
         pdos.latch()
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
         self.cycle_sample_ns = self._plant_ns
-        state = self._plant_state  # AxisModel.cycle_samples(), without the call
-        angle_rad, speed_rad_s, load_m, i2t_load = (
-            float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
-            float(state[kn.S_I2T]))
+        angle_rad, speed_rad_s, load_m, i2t_load = self.model.cycle_samples()
         self.cycle_speed_rad_s = speed_rad_s
         self.cycle_load_m = load_m
         position_inc = self.cycle_position_inc = angle_rad * self.inc_per_rad + self._offset_inc
@@ -411,15 +402,6 @@ class ServoDrive:
         pdos.transmit_on_sync(data[0] if counter_overflow else None)
 
     def _on_rpdo(self, rx: RxPdo, data: bytearray) -> None:
-        if (self.lean and rx.synchronous and not rx.timed_out and len(data) >= rx.length
-                and not self.errors.active):  # PdoSet.receive of a good frame, in line
-            pdos = self.pdos
-            if rx.timeout_ns:  # deadlines only move later here: the earliest stays a bound
-                deadline_ns = rx.deadline_ns = self.service_ns + rx.timeout_ns
-                if deadline_ns < pdos.rx_deadline_ns:
-                    pdos.rx_deadline_ns = deadline_ns
-            pdos.pending[rx.cob_id] = bytes(data)
-            return
         if rx.timed_out:
             self.errors.cause_gone(EMCY_RPDO_TIMEOUT)
         if not self.pdos.receive(rx, data, self.service_ns):

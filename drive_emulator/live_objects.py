@@ -216,8 +216,7 @@ def fused_reader(drive: LiveDrive
             position = torque = velocity = inputs = 0
             if need_position:
                 if drive.cycle_ns == drive.service_ns:
-                    position = (round(drive.cycle_position_inc) + 0x8000_0000) % 0x1_0000_0000 \
-                        - 0x8000_0000
+                    position = _int32(round(drive.cycle_position_inc))
                 else:
                     position = drive.position_increments()
             if need_torque:

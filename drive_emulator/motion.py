@@ -382,12 +382,7 @@ class MotionControl:
         if self._soft_limits and not self._low_inc <= demand <= self._high_inc:
             demand = min(max(demand, self._low_inc), self._high_inc)
             velocity_ff = accel_ff = 0.0
-        load_m = drive.cycle_load_m  # _blocked(measured), without the call
-        block_positive = load_m >= self._positive_switch_m
-        block_negative = load_m <= self._negative_switch_m
-        if self._soft_limits:
-            block_positive = block_positive or measured >= self._high_inc
-            block_negative = block_negative or measured <= self._low_inc
+        block_positive, block_negative = self._blocked(measured)
         if block_positive and demand > measured:
             demand, velocity_ff, accel_ff = min(measured, loops.demand_inc), 0.0, 0.0
         if block_negative and demand < measured:

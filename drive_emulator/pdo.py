@@ -262,7 +262,9 @@ class PdoSet:
     def apply(self, rx: RxPdo, data: bytes | bytearray) -> None:
         """Write an RPDO's values into the store and run the hooks of its objects."""
         decoded = rx.unpack(data)
-        self.store.values.update(zip(rx.keys, decoded, strict=True))
+        values = self.store.values
+        for position, key in rx.indexed_keys:
+            values[key] = decoded[position]
         for position, hook in rx.hooks:
             hook(decoded[position])
 
@@ -270,14 +272,9 @@ class PdoSet:
         """SYNC: apply the synchronous RPDOs received since the last one."""
         pending = self.pending
         if pending:
-            rx_pdos, values = self.rx, self.store.values
-            for cob_id, data in pending.items():  # apply() of each, without the call
-                rx = rx_pdos[cob_id]
-                decoded = rx.unpack(data)
-                for position, key in rx.indexed_keys:
-                    values[key] = decoded[position]
-                for position, hook in rx.hooks:
-                    hook(decoded[position])
+            rx = self.rx
+            for cob_id, data in pending.items():
+                self.apply(rx[cob_id], data)
             pending.clear()
 
     def expired(self, now_ns: int) -> list[RxPdo]:

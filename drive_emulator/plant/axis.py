@@ -326,12 +326,8 @@ class AxisModel:
     def step_inputs(self) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """:meth:`update_payload`, then :meth:`kernel_inputs`, in one call: what a kernel
         call that advances the plant needs (the drive's loops, every advance)."""
-        payload = self._payload
-        if payload is not None:
-            index = payload.index
-            carrying = payload.handover.report(index, float(self._state[kn.S_X])) is (index == 0)
-            if carrying is not self._carrying:
-                self._carry(carrying)
+        if self._payload is not None:
+            self.update_payload()
         cutting = self._cutting
         return (self._state, self._packed, self._teeth,
                 0.0 if cutting is None else cutting.extra_force_n)
