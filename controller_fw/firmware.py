@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
 from typing import Final
 
 import can
@@ -58,7 +57,6 @@ _BRINGUP_PHASES = {
 }
 _RUNNING = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
-_DecodeInto = Callable[[object, bytes | bytearray], None]
 
 FIRMWARE_PATH_ENV: Final = "BROACH_FIRMWARE_PATH"
 """``lean`` (the default) or ``reference``: the machine cycle's path (:func:`lean_path_enabled`)."""
@@ -184,11 +182,6 @@ class Firmware:
         self._lean_axes = tuple(_LeanAxis(loop, self.supervisor.watch[loop.name])
                                 for loop in self.axes)
         self._lean_closing = tuple(la for la in self._lean_axes if la.closes_loop)
-        self._lean_drives = tuple((drive.feedback, drive.sdo) for drive in self.drives)
-        self._lean_tpdos: dict[int, tuple[RemoteDrive, Feedback, _DecodeInto, int, bool]] = {
-            frame_id: (drive, drive.feedback, codec.decode_into, codec.length,
-                       frame_id == drive.feedback_cob_id)
-            for drive in self.drives for frame_id, (_, codec) in drive.tpdos.items()}
         self._rated_torque_mnm = (self.cutting.drive.scaling.rated_torque_mnm
                                   if self.cutting is not None else 0)
         self._sensor_mask = (1 << (self._sensor.spec.io.clamp_sensor_bit or 0)
@@ -248,22 +241,11 @@ class Firmware:
         """Read every waiting frame, update, write the commands of this period."""
         recv, by_id, now = self.bus.recv, self._by_id, self.now_ns
         command_id = self._command_codec.frame_id
-        lean = self.lean
-        tpdos = self._lean_tpdos
         while (msg := recv(0.0)) is not None:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
                 continue  # the drives send classical 11-bit data frames only
             frame_id = msg.arbitration_id
             data = msg.data
-            if lean:  # a TPDO of the right length to a started drive: RemoteDrive.on_frame's
-                tpdo = tpdos.get(frame_id)  # own steps, without the call
-                if tpdo is not None:
-                    owner, feedback, decode_into, length, cyclic = tpdo
-                    if owner.pdos_checked and not owner.pdo_length_errors and len(data) == length:
-                        decode_into(feedback, data)
-                        if cyclic:
-                            feedback.fresh = True
-                        continue
             drive = by_id.get(frame_id)
             if drive is not None:
                 drive.on_frame(frame_id, data, now)  # read, never kept
@@ -277,31 +259,15 @@ class Firmware:
                 status.note(f"cycle {status.cycle}: {drive.pdo_error}")
         phase = status.phase
         if phase is Phase.RUN or phase is Phase.DONE:
-            if not lean or not self._run_lean():
+            if not self.lean or not self._run_lean():
                 self._run()
         elif phase is Phase.FAULT or phase is Phase.ESTOP:
             self._quick_stop_all()
         else:
             self._bring_up()
         send = self._send
-        if lean:  # RemoteDrive.end_cycle's steps, the SDO client's only while it has work
-            for fb, sdo in self._lean_drives:
-                if sdo.active is None and not sdo.queue:
-                    sdo.cycle += 1  # all SdoClient.tick does when idle
-                else:
-                    request = sdo.tick()
-                    if request is not None:
-                        send(*request)
-                if fb.fresh:
-                    fb.received_cycles += 1
-                    fb.consecutive_missed = 0
-                else:
-                    fb.missed_cycles += 1
-                    fb.consecutive_missed += 1
-                fb.fresh = False
-        else:
-            for drive in self.drives:
-                drive.end_cycle(send)
+        for drive in self.drives:
+            drive.end_cycle(send)
         if self.config.telemetry and not status.cycle % self._telemetry_every:
             for frame_id, frame_data in self.telemetry.publish(status.cycle):
                 send(frame_id, frame_data)
