@@ -3,7 +3,8 @@
 Runs a real-time bench session (``broach emulate`` and ``broach control`` as separate
 processes, the machine cycling without end) for ``--seconds`` and prints the firmware's timing
 figures against the goals of DESIGN §8: SYNC jitter p99 ≤ 100 µs, missed deadlines ≤ 0.01 %,
-SYNC to all TPDOs p99 ≤ 250 µs (the drives' answer) and ``firmware cycle()`` p99 ≤ 100 µs;
+SYNC to all TPDOs p99 ≤ 250 µs (the drives' answer) and ``firmware cycle()`` p99 ≤ 100 µs
+(from the TPDOs read to the commands written; the telemetry sent after it is timed apart);
 and how many SYNCs the drives sampled late (after the SYNC's time on the bus: their plants
 wait for an expected SYNC, so only one earlier than expected, or read after they stopped
 waiting) and how many expected SYNCs their plants stopped waiting for (none came within
@@ -64,6 +65,7 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
         f"SYNC lateness        {_distribution(timing, 'sync_lateness')}",
         f"SYNC to all TPDOs    {_distribution(timing, 'tpdo_wait')}",
         f"firmware cycle()     {_distribution(timing, 'compute')}",
+        f"telemetry after it   {_distribution(timing, 'telemetry')}",
     ]
     if emulator:
         lines.append(f"emulator SYNC read   {_distribution(emulator, 'sync_receive')}")

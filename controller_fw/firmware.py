@@ -268,8 +268,17 @@ class Firmware:
         send = self._send
         for drive in self.drives:
             drive.end_cycle(send)
-        if self.config.telemetry and not status.cycle % self._telemetry_every:
-            for frame_id, frame_data in self.telemetry.publish(status.cycle):
+
+    def publish(self) -> None:
+        """After :meth:`cycle`, its commands on the bus: this cycle's telemetry, when due.
+
+        Apart from the cycle so that what no drive waits for never delays the commands (the
+        cyclic task of a controller writes its outputs first, its diagnostics after).
+        """
+        cycle = self.status.cycle
+        if self.config.telemetry and not cycle % self._telemetry_every:
+            send = self._send
+            for frame_id, frame_data in self.telemetry.publish(cycle):
                 send(frame_id, frame_data)
 
     # ------------------------------------------------------------------------ commands

@@ -353,7 +353,7 @@ class RealtimeRunner:
             now = runner.step()
             cycle_end = clock.now_ns()
             deadline = runner.deadline_ns
-            stats.record_cycle(deadline, now, wait.cycle_start_ns, cycle_end)
+            stats.record_cycle(deadline, now, wait.cycle_start_ns, runner.cycle_end_ns, cycle_end)
             run_length = stats.record_deadline(cycle_end <= deadline + period, runner.skipped)
             if run_length >= opts.max_consecutive_overruns and fw.status.fault is None:
                 fw.fail(f"{run_length} consecutive missed deadlines of the "

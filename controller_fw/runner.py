@@ -10,7 +10,8 @@ The shape is ros2_control's controller-manager loop. Period ``k`` has its deadli
    sample;
 3. waits for the drives' answers (:meth:`~WaitPolicy.feedback`) until the compute offset after
    SYNC, never closer than the policy's ``reserve_ns`` to the next deadline;
-4. :meth:`Firmware.cycle` reads the answers, updates every axis and writes the commands.
+4. :meth:`Firmware.cycle` reads the answers, updates every axis and writes the commands;
+5. :meth:`Firmware.publish` then writes the telemetry due (``cycle_end_ns`` is the time between).
 
 The period and the compute offset are the machine description's (``bus.sync_period_us``,
 ``bus.compute_offset_us``). Two wait policies:
@@ -83,6 +84,8 @@ class CycleRunner:
     Attributes:
         deadline_ns, sync_ns, skipped: the last cycle's deadline, its one timestamp and the
             slots skipped before it.
+        cycle_end_ns: when the last cycle's :meth:`Firmware.cycle` returned (its commands
+            written), before its telemetry.
     """
 
     def __init__(self, firmware: Firmware, wait: WaitPolicy, start_ns: int,
@@ -96,7 +99,8 @@ class CycleRunner:
                                   if compute_offset_ns is None else compute_offset_ns)
         self.start_ns = start_ns
         firmware.next_deadline_ns = start_ns
-        self.deadline_ns = self.sync_ns = start_ns
+        self.deadline_ns = self.sync_ns = self.cycle_end_ns = start_ns
+        self._clock_ns = firmware.clock.now_ns
         self.skipped = 0
         self._next_ns = start_ns
         self._max_late_ns = wait.max_late_ns
@@ -123,6 +127,8 @@ class CycleRunner:
         latest = deadline + self._latest_after_ns
         wait.feedback(deadline, now, skipped, cutoff if cutoff < latest else latest)
         fw.cycle()
+        self.cycle_end_ns = self._clock_ns()
+        fw.publish()
         self._next_ns = deadline + self.period_ns
         self.deadline_ns = deadline
         self.sync_ns = now

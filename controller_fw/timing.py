@@ -5,7 +5,8 @@ Definitions (all figures in integer microseconds):
 - **SYNC jitter**: the deviation of each SYNC period from nominal, ``|t_k − t_(k−1) − n·T|``
   (``n`` is 1 unless slots were skipped), as the DBC's CTRL_TIMING defines it;
 - **lateness**: how long after its absolute deadline a SYNC went out, ``t_k − deadline_k``;
-- **compute**: the duration of the firmware's ``cycle()``;
+- **compute**: the duration of the firmware's ``cycle()``, from the TPDOs read to the commands
+  written; **telemetry**: the time after it to the cycle's end (its telemetry frames, when due);
 - an **overrun** (a missed deadline) is a deadline the loop did not meet: a SYNC slot skipped
   because the SYNC could not go out in time, or a cycle whose commands went out after the
   next deadline;
@@ -50,6 +51,7 @@ class TimingStats:
         self.jitter = Histogram()
         self.lateness = Histogram()
         self.compute = Histogram()
+        self.telemetry = Histogram()
         self.tpdo_wait = Histogram()
         self.cycles = 0
         self.overruns = 0
@@ -75,12 +77,14 @@ class TimingStats:
         self._last_sync_ns = sync_ns
 
     def record_cycle(self, deadline_ns: int, sync_ns: int, cycle_start_ns: int,
-                     cycle_end_ns: int) -> None:
-        """The firmware's ``cycle()`` ran from ``cycle_start_ns`` to ``cycle_end_ns``."""
+                     commands_ns: int, cycle_end_ns: int) -> None:
+        """The firmware's ``cycle()`` ran from ``cycle_start_ns`` to ``commands_ns``, its
+        telemetry from then to ``cycle_end_ns``."""
         wait_us = (cycle_start_ns - sync_ns) // 1000
-        compute_us = (cycle_end_ns - cycle_start_ns) // 1000
+        compute_us = (commands_ns - cycle_start_ns) // 1000
         self.tpdo_wait.add(wait_us)
         self.compute.add(compute_us)
+        self.telemetry.add((cycle_end_ns - commands_ns) // 1000)
         end_us = (cycle_end_ns - deadline_ns) // 1000
         worst = self._worst
         if len(worst) < WORST_KEPT or end_us > worst[0][0]:
@@ -163,6 +167,7 @@ class TimingStats:
         figures |= self.lateness.figures("sync_lateness")
         figures |= self.tpdo_wait.figures("tpdo_wait")
         figures |= self.compute.figures("compute")
+        figures |= self.telemetry.figures("telemetry")
         figures["tpdo"] = {str(node): asdict(counts) for node, counts in sorted(self.tpdo.items())}
         figures["worst_cycles"] = [
             {"cycle": cycle, "end_after_deadline_us": end_us, "sync_late_us": late_us,

@@ -10,13 +10,17 @@ import uuid
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
+from typing import cast
 
 import can
 import pytest
 
 import drive_emulator
 from controller_fw.config import FirmwareConfig
+from controller_fw.firmware import Firmware
 from controller_fw.realtime import RealtimeOptions, RealtimeReport, RealtimeRunner
+from controller_fw.runner import CycleRunner, VirtualWait
 from controller_fw.status import Phase
 from controller_fw.timing import TimingStats
 from dbc import load_contract
@@ -28,7 +32,7 @@ from rig.realtime_summary import host_stalls, host_starved
 from tools.cli import build_parser, main
 from tools.control_cmd import realtime_options
 from tools.session import realtime_cmd
-from transports.clock import Histogram, WallClock
+from transports.clock import Histogram, VirtualClock, WallClock
 
 PERIOD_NS = 1_000_000
 TIMEOUT_S = 10.0
@@ -90,6 +94,49 @@ def test_sync_jitter_is_the_period_deviation_and_lateness_the_deadline_miss() ->
     assert stats.jitter.max_us == 40  # |2.960 ms - 2 T| for the skipped slot
     assert stats.take_window() == (40, 40)
     assert stats.take_window() == (0, 0)
+
+
+def test_compute_ends_with_the_commands_and_the_telemetry_after_them_is_timed_apart() -> None:
+    stats = TimingStats(PERIOD_NS)
+    stats.record_cycle(deadline_ns=0, sync_ns=5_000, cycle_start_ns=205_000,
+                       commands_ns=265_000, cycle_end_ns=305_000)
+    figures = stats.summary()
+    assert (figures["tpdo_wait_max_us"], figures["compute_max_us"],
+            figures["telemetry_max_us"]) == (200, 60, 40)
+    assert figures["worst_cycles"][0]["end_after_deadline_us"] == 305  # telemetry included
+
+
+class _TimedFirmware:
+    """Stands in for the firmware on a virtual clock: its cycle takes 30 µs, its telemetry
+    50 µs; what it did, and when, is in ``calls``."""
+
+    def __init__(self, clock: VirtualClock) -> None:
+        self.clock = clock
+        self.period_ns = PERIOD_NS
+        self.next_deadline_ns = 0
+        self.machine = SimpleNamespace(bus=SimpleNamespace(compute_offset_ns=400_000))
+        self.calls: list[tuple[str, int]] = []
+
+    def sync(self) -> None:
+        self.calls.append(("sync", self.clock.now_ns()))
+
+    def cycle(self) -> None:
+        self.clock.advance_ns(30_000)
+        self.calls.append(("commands", self.clock.now_ns()))
+
+    def publish(self) -> None:
+        self.clock.advance_ns(50_000)
+        self.calls.append(("telemetry", self.clock.now_ns()))
+
+
+def test_the_runner_marks_the_cycle_s_end_before_the_telemetry_goes_out() -> None:
+    clock = VirtualClock()
+    firmware = _TimedFirmware(clock)
+    runner = CycleRunner(cast(Firmware, firmware), VirtualWait(clock), start_ns=PERIOD_NS)
+    runner.step()
+    assert firmware.calls == [("sync", PERIOD_NS), ("commands", PERIOD_NS + 430_000),
+                              ("telemetry", PERIOD_NS + 480_000)]
+    assert runner.cycle_end_ns == PERIOD_NS + 430_000
 
 
 def test_consecutive_missed_deadlines_form_runs_that_end_with_a_met_one() -> None:

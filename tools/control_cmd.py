@@ -243,6 +243,8 @@ def _print(console: Console, firmware: Firmware, report: RealtimeReport) -> None
                              f"({100 * t['missed_deadline_rate']:.3f} %)"),
         ("cycles with a late or missing TPDO", str(t["missed_tpdo_cycles"])),
         ("compute p50 / max", f"{t['compute_p50_us']} / {t['compute_max_us']} µs"),
+        ("telemetry after it p50 / max",
+         f"{t['telemetry_p50_us']} / {t['telemetry_max_us']} µs"),
         ("scheduling", report.grant.describe()),
         ("fault", firmware.status.fault or "none"),
     ]
