@@ -61,7 +61,7 @@ class TimingStats:
         self.missed_tpdo_cycles = 0
         self.tpdo: dict[int, TpdoCounts] = {}
         self.skips: list[tuple[int, int]] = []
-        self._worst: list[tuple[int, int, int, int, int]] = []
+        self._worst: list[tuple[int, int, int, int, int, int]] = []
         self._last_sync_ns: int | None = None
         self._window_us: list[int] = []
 
@@ -82,13 +82,15 @@ class TimingStats:
         telemetry from then to ``cycle_end_ns``."""
         wait_us = (cycle_start_ns - sync_ns) // 1000
         compute_us = (commands_ns - cycle_start_ns) // 1000
+        telemetry_us = (cycle_end_ns - commands_ns) // 1000
         self.tpdo_wait.add(wait_us)
         self.compute.add(compute_us)
-        self.telemetry.add((cycle_end_ns - commands_ns) // 1000)
+        self.telemetry.add(telemetry_us)
         end_us = (cycle_end_ns - deadline_ns) // 1000
         worst = self._worst
         if len(worst) < WORST_KEPT or end_us > worst[0][0]:
-            entry = (end_us, self.cycles, (sync_ns - deadline_ns) // 1000, wait_us, compute_us)
+            entry = (end_us, self.cycles, (sync_ns - deadline_ns) // 1000, wait_us, compute_us,
+                     telemetry_us)
             if len(worst) < WORST_KEPT:
                 heapq.heappush(worst, entry)
             else:
@@ -171,8 +173,9 @@ class TimingStats:
         figures["tpdo"] = {str(node): asdict(counts) for node, counts in sorted(self.tpdo.items())}
         figures["worst_cycles"] = [
             {"cycle": cycle, "end_after_deadline_us": end_us, "sync_late_us": late_us,
-             "tpdo_wait_us": wait_us, "compute_us": compute_us}
-            for end_us, cycle, late_us, wait_us, compute_us in sorted(self._worst, reverse=True)
+             "tpdo_wait_us": wait_us, "compute_us": compute_us, "telemetry_us": telemetry_us}
+            for end_us, cycle, late_us, wait_us, compute_us, telemetry_us
+            in sorted(self._worst, reverse=True)
         ]
         figures["skipped_slots"] = [{"cycle": cycle, "slots": slots} for cycle, slots in self.skips]
         figures["sync_jitter_histogram_us"] = self.jitter.nonzero_bins()

@@ -103,7 +103,10 @@ def test_compute_ends_with_the_commands_and_the_telemetry_after_them_is_timed_ap
     figures = stats.summary()
     assert (figures["tpdo_wait_max_us"], figures["compute_max_us"],
             figures["telemetry_max_us"]) == (200, 60, 40)
-    assert figures["worst_cycles"][0]["end_after_deadline_us"] == 305  # telemetry included
+    worst = figures["worst_cycles"][0]
+    assert worst["end_after_deadline_us"] == 305  # telemetry included
+    assert (worst["sync_late_us"], worst["tpdo_wait_us"], worst["compute_us"],
+            worst["telemetry_us"]) == (5, 200, 60, 40)
 
 
 class _TimedFirmware:
