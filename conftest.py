@@ -19,15 +19,18 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """On the compiled build, skip the tests that patch a compiled class's method (its
-    instances take no new attributes); CI holds that build to the pure one by the CAN log."""
+    instances take no new attributes) or hand a compiled function a stand-in for a compiled
+    class (it checks the type); CI holds that build to the pure one by the CAN log. The
+    marker's argument, when given, says which; without one the test patches a method."""
     kind = build_kind()
     if kind == "pure":
         return
-    skip = pytest.mark.skip(reason=f"patches a method, which the {kind} build's classes do "
-                            "not allow (pure build only)")
     for item in items:
-        if "pure_build" in item.keywords:
-            item.add_marker(skip)
+        marker = item.get_closest_marker("pure_build")
+        if marker is not None:
+            what = marker.args[0] if marker.args else "patches a method"
+            item.add_marker(pytest.mark.skip(
+                reason=f"{what}, which the {kind} build's classes do not allow (pure build only)"))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

@@ -132,6 +132,7 @@ class _TimedFirmware:
         self.calls.append(("telemetry", self.clock.now_ns()))
 
 
+@pytest.mark.pure_build("hands the runner a stand-in for the firmware")
 def test_the_runner_marks_the_cycle_s_end_before_the_telemetry_goes_out() -> None:
     clock = VirtualClock()
     firmware = _TimedFirmware(clock)
