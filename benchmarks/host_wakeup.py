@@ -102,13 +102,9 @@ def report(results: Sequence[CpuResult], seconds: float, period_us: int) -> list
     lines = [f"wake-ups of an idle SCHED_FIFO thread every {period_us} µs, {seconds:g} s, "
              f"{len(results)} CPUs"]
     for result in results:
-        figures = result.lateness
         lines += [
             f"cpu {result.cpu}  {result.scheduling}",
-            "  lateness  " + " ".join(
-                f"{label} {figures[f'lateness_{key}_us']:>6} µs"
-                for label, key in (("p50", "p50"), ("p99", "p99"), ("p99.9", "p999"),
-                                   ("max", "max"))),
+            f"  lateness  {Histogram.describe(result.lateness, 'lateness')}",
             f"  later than {LATE_US} µs: {result.late_wakeups}; deadlines {result.deadlines}, "
             f"missed {result.missed} ({100 * result.miss_rate:.3f} %)",
         ]

@@ -29,16 +29,12 @@ from typing import Any, Final
 
 from controller_fw.config import FirmwareConfig
 from rig.session import SessionOptions, run_session
+from transports.clock import Histogram
 
 GOAL_P99_US: Final = 100
 GOAL_MISS_RATE: Final = 0.0001
 GOAL_TPDO_P99_US: Final = 250
 GOAL_CYCLE_P99_US: Final = 100
-
-
-def _distribution(figures: dict[str, Any], name: str) -> str:
-    return " ".join(f"{label} {figures[f'{name}_{key}_us']:>6} µs" for label, key in
-                    (("p50", "p50"), ("p99", "p99"), ("p99.9", "p999"), ("max", "max")))
 
 
 def _verdict(ok: bool) -> str:
@@ -61,14 +57,14 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
     if qlen:
         lines.append(f"unix datagram queue  {qlen['note']}")
     lines += [
-        f"SYNC period jitter   {_distribution(timing, 'sync_jitter')}",
-        f"SYNC lateness        {_distribution(timing, 'sync_lateness')}",
-        f"SYNC to all TPDOs    {_distribution(timing, 'tpdo_wait')}",
-        f"firmware cycle()     {_distribution(timing, 'compute')}",
-        f"telemetry after it   {_distribution(timing, 'telemetry')}",
+        f"SYNC period jitter   {Histogram.describe(timing, 'sync_jitter')}",
+        f"SYNC lateness        {Histogram.describe(timing, 'sync_lateness')}",
+        f"SYNC to all TPDOs    {Histogram.describe(timing, 'tpdo_wait')}",
+        f"firmware cycle()     {Histogram.describe(timing, 'compute')}",
+        f"telemetry after it   {Histogram.describe(timing, 'telemetry')}",
     ]
     if emulator:
-        lines.append(f"emulator SYNC read   {_distribution(emulator, 'sync_receive')}")
+        lines.append(f"emulator SYNC read   {Histogram.describe(emulator, 'sync_receive')}")
         lines.append(f"emulator samples     {_late_samples(emulator)}")
         if emulator.get("spin_ms") is not None:
             lines.append(f"emulator busy-polls  ±{emulator['sync_spin_us']} µs around each "

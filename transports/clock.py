@@ -14,7 +14,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -268,6 +268,13 @@ class Histogram:
             f"{name}_max_us": self.max_us,
             f"{name}_mean_us": round(mean_us, 2),
         }
+
+    @staticmethod
+    def describe(figures: Mapping[str, int | float], name: str) -> str:
+        """``p50 … µs p99 … µs p99.9 … µs max … µs``, aligned, from the ``<name>_*`` figures
+        of :meth:`figures` (or of a summary that kept them)."""
+        return " ".join(f"{label} {figures[f'{name}_{key}_us']:>6} µs" for label, key in
+                        (("p50", "p50"), ("p99", "p99"), ("p99.9", "p999"), ("max", "max")))
 
     def nonzero_bins(self) -> list[list[int]]:
         """``[[bin_us, count], ...]`` of the occupied bins, for a compact JSON histogram."""
