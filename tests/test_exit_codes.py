@@ -23,8 +23,9 @@ from drive_emulator.attach import EmulatorConfig, attach, default_drives
 from drive_emulator.fault_plan import FaultPlan
 from tools.cli import LOG_WIDTH_COLUMNS, main, output_console
 from tools.study_cmd import print_study
-from tools.tuning.study import TABLE_HEADER, Row, StudyResult, StudySettings
+from tools.tuning.study import TABLE_HEADER, StudyResult, StudySettings
 from tools.tuning.tuner import TuneResult
+from tools.tuning.verdict import Row
 
 NO_BUS = ["-i", "socketcan", "-c", "nosuch0"]
 """A bus no machine has: SocketCAN itself missing, or no such interface."""

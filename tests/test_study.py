@@ -21,24 +21,26 @@ from tools.tuning.objective import RunMetrics, RunTask
 from tools.tuning.scenarios import HOLDOUT_RANGES, holdout_scenarios
 from tools.tuning.session import ResumeError
 from tools.tuning.study import (
-    OUTCOMES,
     REPEAT_STREAM,
-    VERDICT_FIGURES,
-    Interval,
-    Resamples,
-    Row,
     StudySettings,
-    compare,
-    intervals,
-    outcomes,
     register_study,
     registration,
     repeat_scenarios,
     repeat_seeds,
-    resample_indices,
     run_study,
-    summarise,
     table_rows,
+)
+from tools.tuning.verdict import (
+    OUTCOMES,
+    VERDICT_FIGURES,
+    Interval,
+    Resamples,
+    Row,
+    compare,
+    intervals,
+    outcomes,
+    resample_indices,
+    summarise,
     verdict,
 )
 
