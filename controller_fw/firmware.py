@@ -57,6 +57,9 @@ _BRINGUP_PHASES = {
 }
 _RUNNING = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+# the phases each cycle asks for, as module names: a global is read ten times faster than an
+# Enum member
+_RUN, _DONE, _FAULT, _ESTOP = Phase.RUN, Phase.DONE, Phase.FAULT, Phase.ESTOP
 
 FIRMWARE_PATH_ENV: Final = "BROACH_FIRMWARE_PATH"
 """``lean`` (the default) or ``reference``: the machine cycle's path (:func:`lean_path_enabled`)."""
@@ -258,10 +261,10 @@ class Firmware:
                 self._pdo_errors_named.add(drive.pdo_error)
                 status.note(f"cycle {status.cycle}: {drive.pdo_error}")
         phase = status.phase
-        if phase is Phase.RUN or phase is Phase.DONE:
+        if phase is _RUN or phase is _DONE:
             if not self.lean or not self._run_lean():
                 self._run()
-        elif phase is Phase.FAULT or phase is Phase.ESTOP:
+        elif phase is _FAULT or phase is _ESTOP:
             self._quick_stop_all()
         else:
             self._bring_up()
@@ -534,7 +537,7 @@ class Firmware:
                         return True
                 la.saturated.cycles = saturated
         status = self.status
-        if status.phase is Phase.RUN and seq.finished:
+        if status.phase is _RUN and seq.finished:
             status.done_ns = now
             status.phase = Phase.DONE
             status.note(f"cycle {status.cycle}: done")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import NamedTuple
 
 from controller_fw.trajectory import MotionLimits, Move, Segment
 from dbc.machine import STEP_IDLE, AxisSpec, MachineDescription
@@ -37,9 +38,9 @@ class Step:
         return max([self.dwell_s, *(move.duration_s for move in self.moves.values())])
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
-    """Position m, velocity m/s, acceleration m/s² of one axis at one instant."""
+class Reference(NamedTuple):
+    """Position m, velocity m/s, acceleration m/s² of one axis at one instant (a named tuple:
+    immutable, and built every cycle at a third of a frozen dataclass's cost)."""
 
     position_m: float
     velocity_m_s: float

@@ -28,6 +28,10 @@ if TYPE_CHECKING:
     from controller_fw.sequencer import Sequencer
     from controller_fw.status import Status
 
+_RUN, _FAULT, _ESTOP, _HOMING = Phase.RUN, Phase.FAULT, Phase.ESTOP, Phase.HOMING
+"""The phases :meth:`Telemetry.cycle_step` tells apart, as module names (read every cycle: a
+global is read ten times faster than an Enum member)."""
+
 FLAG_HOMED: Final = 0x01
 """MachineFlags bit 0: bring-up has homed every axis that homes."""
 FLAG_CLAMPED: Final = 0x02
@@ -137,17 +141,16 @@ class Telemetry:
         """The CTRL_STATUS CycleStep code of the present state (the trace's ``phase``)."""
         fw = self.firmware
         phase = fw.status.phase
-        if phase is Phase.FAULT:
+        if phase is _RUN:  # the trace asks every cycle: the run first
+            sequencer = fw.sequencer
+            return STEP_PAUSED if sequencer.feed_rate == 0.0 else sequencer.step.code
+        if phase is _FAULT:
             return STEP_FAULT
-        if phase is Phase.ESTOP:
+        if phase is _ESTOP:
             return STEP_ESTOP
-        if phase is Phase.HOMING:
+        if phase is _HOMING:
             return STEP_HOMING
-        if phase is not Phase.RUN:
-            return STEP_IDLE
-        if fw.sequencer.feed_rate == 0.0:
-            return STEP_PAUSED
-        return fw.sequencer.step.code
+        return STEP_IDLE
 
     def machine_flags(self) -> int:
         """The CTRL_STATUS MachineFlags of the present state (``FLAG_*`` bits)."""

@@ -30,6 +30,10 @@ class LoopMode(Enum):
     POSITION = "position"
 
 
+# the members as module names: a global is read ten times faster than an Enum member (3.11)
+_OFF, _TORQUE, _SPEED, _POSITION = (LoopMode.OFF, LoopMode.TORQUE, LoopMode.SPEED,
+                                    LoopMode.POSITION)
+
 class MotionLoops:
     """Speed and position loops of one drive around its plant.
 
@@ -69,7 +73,7 @@ class MotionLoops:
 
     def reset(self) -> None:
         """No torque, loops idle."""
-        self.mode = LoopMode.OFF
+        self.mode = _OFF
         self.torque_command_nm = 0.0
         self.torque_limited = False
         self.speed_reference_rad_s = 0.0
@@ -88,34 +92,34 @@ class MotionLoops:
     # ------------------------------------------------------------------------- commands
     def off(self) -> None:
         """Power stage off: no torque."""
-        self.mode = LoopMode.OFF
+        self.mode = _OFF
         self.torque_command_nm = 0.0
         self.torque_limited = False
 
     def torque(self, torque_nm: float) -> None:
         """Cyclic torque: ``torque_nm`` (clamped to the limit) until the next cycle."""
-        self.mode = LoopMode.TORQUE
+        self.mode = _TORQUE
         limit = self.limit_nm
         self.torque_limited = abs(torque_nm) > limit
         self.torque_command_nm = max(-limit, min(limit, torque_nm))
 
     def speed(self, target_rad_s: float, ramp_rad_s2: float = 0.0) -> None:
         """Speed loop to ``target_rad_s``, reference ramped at ``ramp_rad_s2`` (0: a step)."""
-        if self.mode is not LoopMode.SPEED:
-            if self.mode is not LoopMode.POSITION:
+        if self.mode is not _SPEED:
+            if self.mode is not _POSITION:
                 self._bumpless()
             self.speed_reference_rad_s = self.model.motor_speed_rad_s
-            self.mode = LoopMode.SPEED
+            self.mode = _SPEED
         self._speed_target_rad_s = target_rad_s
         self._ramp_rad_s2 = ramp_rad_s2
 
     def position(self, demand_inc: float, velocity_ff_inc_s: float = 0.0,
                  horizon_s: float = 0.0, torque_ff_nm: float = 0.0) -> None:
         """Position loop on ``demand_inc``, moving at ``velocity_ff_inc_s`` for ``horizon_s``."""
-        if self.mode is not LoopMode.POSITION:
-            if self.mode is not LoopMode.SPEED:
+        if self.mode is not _POSITION:
+            if self.mode is not _SPEED:
                 self._bumpless()
-            self.mode = LoopMode.POSITION
+            self.mode = _POSITION
         self.demand_inc = self._demand_start_inc = demand_inc
         self._velocity_ff_inc_s = velocity_ff_inc_s
         self._horizon_s = horizon_s
@@ -130,9 +134,9 @@ class MotionLoops:
         +1, a positive limit) or larger (-1) of ``torque_nm`` and the holding torque, so the
         command still moves the axis away from the limit but never beyond it.
         """
-        if self.mode is not LoopMode.POSITION:
+        if self.mode is not _POSITION:
             self._bumpless()
-            self.mode = LoopMode.POSITION
+            self.mode = _POSITION
         self.demand_inc = self._demand_start_inc = limit_inc
         self._velocity_ff_inc_s = 0.0
         self._horizon_s = 0.0
@@ -142,7 +146,7 @@ class MotionLoops:
 
     def hold(self) -> None:
         """Hold the present position (keeps the hold point while already holding)."""
-        if (self.mode is LoopMode.POSITION and self._velocity_ff_inc_s == 0.0
+        if (self.mode is _POSITION and self._velocity_ff_inc_s == 0.0
                 and self._torque_ff_nm == 0.0 and not self._clamp_direction):
             return
         self.position(self._measured_inc())
@@ -174,7 +178,7 @@ class MotionLoops:
     def advance(self, substeps: int, brake_engaged: bool) -> None:
         """Integrate the plant over ``substeps`` substeps with the present command."""
         mode = self.mode
-        if mode is LoopMode.OFF or mode is LoopMode.TORQUE:
+        if mode is _OFF or mode is _TORQUE:
             state, params, teeth, extra_n = self.model.step_inputs()
             kn.advance_kernel(state, params, teeth, self.torque_command_nm, substeps,
                               brake_engaged, extra_n)
@@ -184,7 +188,7 @@ class MotionLoops:
         (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,
          self.demand_inc, self.torque_command_nm, self.torque_limited) = lk.loops_kernel(
             self._loop, state, params, teeth, extra_n, substeps, brake_engaged,
-            mode is LoopMode.POSITION, offset_inc, self.limit_nm, self._demand_start_inc,
+            mode is _POSITION, offset_inc, self.limit_nm, self._demand_start_inc,
             self._velocity_ff_inc_s, self._horizon_s, self._clamp_direction, self._clamp_nm,
             self._speed_target_rad_s, self._ramp_rad_s2, self._integral_nm, self._torque_ff_nm,
             self.speed_reference_rad_s, self._elapsed_s, self.demand_inc)

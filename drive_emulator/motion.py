@@ -52,6 +52,7 @@ SUPPORTED_MODES = frozenset((0, MODE_HOMING, *CYCLIC_MODES))
 _QS, _FRA, _OE = (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE,
                   PowerState.OPERATION_ENABLED)
 _ON, _OFF = Stage.ON, Stage.OFF
+_LOOP_SPEED, _LOOP_POSITION = LoopMode.SPEED, LoopMode.POSITION  # globals: read faster
 _MODE, _MAX_TORQUE = (0x6060, 0), (0x6072, 0)
 _TARGET_TORQUE, _TORQUE_OFFSET = (0x6071, 0), (0x60B2, 0)
 _TARGET_POSITION, _TARGET_VELOCITY, _VELOCITY_OFFSET = (0x607A, 0), (0x60FF, 0), (0x60B1, 0)
@@ -357,7 +358,7 @@ class MotionControl:
         loops = self._loops
         target: int = self._values[_TARGET_POSITION]
         measured = drive.cycle_position_inc
-        if loops.mode is LoopMode.POSITION:
+        if loops.mode is _LOOP_POSITION:
             self.following_error_inc = round(loops.demand_inc - measured)
         changed = target != self._last_target
         if not (synced or changed or not self._csp_primed):
@@ -396,5 +397,5 @@ class MotionControl:
         loops = self._loops
         if abs(self.drive.model.motor_speed_rad_s) >= self.drive.standstill_rad_s:
             return False
-        return loops.mode is not LoopMode.SPEED or (
+        return loops.mode is not _LOOP_SPEED or (
             loops.speed_settled and loops.speed_reference_rad_s == 0.0)

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
 STALL_SPEED_FRACTION = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
 FOLLOWING_ERROR_OFF = 0xFFFF_FFFF
 ENCODER_JUMP_MARGIN_INC = 1000.0
+_STAGE_ON = Stage.ON  # read every cycle: a global is read ten times faster than an Enum member
 
 
 class SupervisedMotion(Protocol):
@@ -178,7 +179,7 @@ class Supervisor:
         if step > allowed or step < -allowed or i2t_load > self._i2t_warning or self.warning:
             return False
         drive = self.drive
-        powered = drive.stage.stage is Stage.ON
+        powered = drive.stage.stage is _STAGE_ON
         stall = self._stall_rad_s
         if powered and drive.loops.torque_limited and -stall < speed_rad_s < stall:
             return False
