@@ -34,6 +34,7 @@ class LoopMode(Enum):
 _OFF, _TORQUE, _SPEED, _POSITION = (LoopMode.OFF, LoopMode.TORQUE, LoopMode.SPEED,
                                     LoopMode.POSITION)
 
+
 class MotionLoops:
     """Speed and position loops of one drive around its plant.
 
