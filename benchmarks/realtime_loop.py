@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from controller_fw.config import FirmwareConfig
+from rig.cpu_plan import describe_plan
 from rig.session import SessionOptions, run_session
 from transports.clock import Histogram
 
@@ -51,6 +52,7 @@ def report(summary: dict[str, Any], seconds: float) -> list[str]:
         f"{seconds:g} s, {system['cpus']} CPUs",
         f"firmware scheduling  {_grant(system['firmware_scheduling'])}",
         f"emulator scheduling  {_grant(system['emulator_scheduling'])}",
+        f"CPUs                 {describe_plan(system.get('cpu_plan'))}",
         f"idle CPUs            {_idle(system.get('idle_poll_cpus'))}",
     ]
     qlen = system["unix_max_dgram_qlen"]
@@ -135,21 +137,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--interface", default=None, help="default: vcan0 if present, else unixcan")
     parser.add_argument("--channel", default=None)
     parser.add_argument("--pin", action="store_true",
-                        help="pin the firmware to the last CPU and the emulator to the first")
+                        help="give the firmware the last CPU to itself: the emulator and the "
+                        "recorder run on the others, and --poll-idle-cpus keeps only the "
+                        "firmware's CPU from halting (rig.cpu_plan)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default: temporary)")
     parser.add_argument("--poll-idle-cpus", action="store_true",
-                        help="keep the CPUs from halting when idle (rig.idle_poll)")
+                        help="keep the CPUs (with --pin: the firmware's) from halting when "
+                        "idle (rig.idle_poll)")
     args = parser.parse_args(argv)
-    last_cpu = (os.cpu_count() or 1) - 1
-    pin_control = ("--cpu", str(last_cpu)) if args.pin else ()
+    firmware_cpu = max(os.sched_getaffinity(0)) if args.pin else None
     through = ("--run-through-faults",)  # a fault (a starved host) must not end the measurement
-    pin_emulate = ("--cpu", "0") if args.pin else ()
     with tempfile.TemporaryDirectory(prefix="realtime-loop-") as scratch:
         options = SessionOptions(
             out_dir=args.out or Path(scratch), interface=args.interface, channel=args.channel,
             firmware=FirmwareConfig(cycles=0), duration_s=args.seconds,
-            control_args=(*through, *pin_control),
-            emulate_args=pin_emulate, poll_idle_cpus=args.poll_idle_cpus,
+            control_args=through, poll_idle_cpus=args.poll_idle_cpus, firmware_cpu=firmware_cpu,
         )
         summary = run_session(options, timeout_s=args.seconds + 120.0)
     if summary["timing"] is None:

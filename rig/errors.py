@@ -12,6 +12,7 @@ exception keep it, for callers that only know the standard library::
      ├── SummaryError, ValueError   a summary.json that is not one (rig.summary)
      ├── TraceError, ValueError     a trace.npz that is not one (rig.trace)
      ├── RuntimeDirError, RuntimeError   the per-user runtime directory is unsafe (rig.host_state)
+     ├── CpuPlanError, ValueError   a session's CPUs cannot be planned so (rig.cpu_plan)
      └── SessionError, RuntimeError      a real-time session failed (rig.session)
           └── SessionOutputError    its run folder could not be written
 

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -68,8 +68,11 @@ class BusRecorder:
     """
 
     def __init__(self, bus: can.BusABC, writers: list[can.Listener],
-                 listeners: Iterable[can.Listener] = ()) -> None:
+                 listeners: Iterable[can.Listener] = (),
+                 cpus: Sequence[int] | None = None) -> None:
+        """``cpus``: the CPUs the two threads run on (None: any)."""
         self.bus = bus
+        self.cpus = tuple(cpus) if cpus is not None else None
         self.writers = writers
         self.listeners = tuple(listeners)
         self.frames = 0
@@ -138,7 +141,8 @@ class BusRecorder:
 
     def _receive(self) -> None:
         bus, queue, queued = self.bus, self._queue, self._queued
-        enter_realtime(RECORDER_PRIORITY)  # above the machine's ordinary load, if permitted
+        # above the machine's ordinary load, if permitted
+        enter_realtime(RECORDER_PRIORITY, self.cpus)
         try:
             drained = 0
             while True:
@@ -174,7 +178,7 @@ class BusRecorder:
         queue, queued, writers, listeners = self._queue, self._queued, self.writers, self.listeners
         # Real-time too (below the receiver): preempted by ordinary load while it holds the
         # interpreter lock, this thread would stall the receiver with it.
-        enter_realtime(WRITER_PRIORITY)
+        enter_realtime(WRITER_PRIORITY, self.cpus)
         try:
             while True:
                 with queued:

@@ -102,6 +102,8 @@ class SessionFacts:
         notes: what the session noted (refused requests, stale sockets removed).
         idle_poll_cpus: the CPUs kept from halting when idle (:mod:`rig.idle_poll`), None if
             none were.
+        cpu_plan: which CPUs the parts ran on (:meth:`rig.cpu_plan.CpuPlan.as_dict`), None if
+            not told.
     """
 
     out_dir: Path
@@ -116,6 +118,7 @@ class SessionFacts:
     process_group: int | None
     notes: list[str]
     idle_poll_cpus: list[int] | None = None
+    cpu_plan: dict[str, Any] | None = None
 
 
 def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str, Any]:
@@ -161,6 +164,7 @@ def session_summary(session: SessionFacts, recorder: dict[str, Any]) -> dict[str
             "cpus": os.cpu_count(), "vcan0_present": vcan0_present(),
             "unix_max_dgram_qlen": session.qlen,
             "idle_poll_cpus": session.idle_poll_cpus,
+            "cpu_plan": session.cpu_plan,
             "firmware_scheduling": timing["scheduling"] if timing else None,
             "emulator_scheduling": emulator["scheduling"] if emulator else None,
         },

@@ -19,6 +19,7 @@ datagram queue deepened for the session where permitted.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import select
@@ -38,6 +39,7 @@ from controller_fw.config_file import dump_config
 from dbc import MachineDescription, load_machine
 from dbc.machine_file import dump_machine
 from rig import idle_poll
+from rig.cpu_plan import CpuPlan, cpu_plan
 from rig.errors import RigError
 from rig.host_state import (
     SESSION_QLEN,
@@ -104,10 +106,14 @@ class SessionOptions:
             virtual machine's host causes, which would otherwise stop the machine.
         lock_timeout_s: wait this long for another real-time session on this machine to end
             (None: do not wait for one, run alongside).
-        poll_idle_cpus: keep every CPU the session may use from halting when idle, with one
-            idle-priority spinner each (:mod:`rig.idle_poll`): for a virtual machine, whose
-            halted vCPUs take tens of µs to wake whatever the processes' CPU wake-up latency
-            request says; it costs the CPUs' idle time.
+        poll_idle_cpus: keep every CPU the session may use (with ``firmware_cpu``: that one
+            only) from halting when idle, with one idle-priority spinner each
+            (:mod:`rig.idle_poll`): for a virtual machine, whose halted vCPUs take tens of µs
+            to wake whatever the processes' CPU wake-up latency request says; it costs the
+            CPUs' idle time.
+        firmware_cpu: give the firmware this CPU to itself (:mod:`rig.cpu_plan`): it runs
+            pinned there, the emulator, the recorder and the dashboard on the session's other
+            CPUs (None: every process may run on every CPU).
         control_args, emulate_args: further options for the two children.
     """
 
@@ -129,6 +135,7 @@ class SessionOptions:
     feedback_loss_cycles: int | None = 20
     lock_timeout_s: float | None = 600.0
     poll_idle_cpus: bool = False
+    firmware_cpu: int | None = None
     control_args: tuple[str, ...] = ()
     emulate_args: tuple[str, ...] = field(default_factory=tuple)
 
@@ -142,6 +149,13 @@ def choose_bus(interface: str | None, channel: str | None) -> tuple[str, str]:
     if channel == "vcan0" or (channel is None and vcan0_present()):
         return "socketcan", channel or "vcan0"
     return "unixcan", channel or f"bench-{os.getpid()}-{secrets.token_hex(3)}"
+
+
+def _available_cpus() -> set[int]:
+    """The CPUs this process may run on (every CPU where the system cannot tell)."""
+    if hasattr(os, "sched_getaffinity"):
+        return os.sched_getaffinity(0)
+    return set(range(os.cpu_count() or 1))
 
 
 class RealtimeSession:
@@ -164,6 +178,9 @@ class RealtimeSession:
         self.summary: dict[str, Any] | None = None
         self.lock = MachineLock()
         self.idle_poll_cpus: list[int] = []
+        # refused before anything starts (CpuPlanError: a bad firmware_cpu)
+        self.cpus: CpuPlan = cpu_plan(options.firmware_cpu, options.poll_idle_cpus,
+                                      _available_cpus())
         self._stopped = False
 
     def _path(self, name: str) -> Path:
@@ -214,9 +231,9 @@ class RealtimeSession:
             except OSError as exc:
                 raise SessionError(f"cannot write {self._path(f'can{suffix}')}: "
                                    f"{exc.strerror or exc}") from exc
-        self.recorder = BusRecorder(self.bus, writers, self.listeners).start()
+        self.recorder = BusRecorder(self.bus, writers, self.listeners, self.cpus.others).start()
         parent = ("--parent-pid", str(os.getpid()))
-        if opts.poll_idle_cpus:
+        if self.cpus.polled:
             self._poll_idle_cpus(parent)
         if not opts.external_drives:
             self.group.spawn("emulator", self._cli("emulate", *parent, *self._emulate_args()),
@@ -230,12 +247,12 @@ class RealtimeSession:
         return self
 
     def _poll_idle_cpus(self, parent: tuple[str, ...]) -> None:
-        """One :mod:`rig.idle_poll` spinner per CPU, each up (at ``SCHED_IDLE`` on its CPU)
-        before the session goes on."""
+        """One :mod:`rig.idle_poll` spinner per CPU of the plan's, each up (at
+        ``SCHED_IDLE`` on its CPU) before the session goes on."""
         problem = idle_poll.available()
         if problem is not None:
             raise SessionError(f"poll_idle_cpus: {problem}")
-        for cpu in sorted(os.sched_getaffinity(0)):
+        for cpu in self.cpus.polled:
             name = f"idle-poll-cpu{cpu}"
             child = self.group.spawn(name, [sys.executable, "-m", idle_poll.__name__, str(cpu),
                                             *parent], pipe_stdout=True)
@@ -259,7 +276,7 @@ class RealtimeSession:
                 "--ready-file", str(self._path("emulator.ready"))]
         if opts.sync_loss_factor is not None:
             args += ["--sync-loss-factor", repr(opts.sync_loss_factor)]
-        return [*args, *opts.emulate_args]
+        return [*args, *self.cpus.cpu_args(self.cpus.others), *opts.emulate_args]
 
     def _control_args(self) -> list[str]:
         opts = self.options
@@ -276,7 +293,7 @@ class RealtimeSession:
             args += ["--rpdo-deadline-ms", str(opts.rpdo_deadline_ms)]
         if opts.feedback_loss_cycles is not None:
             args += ["--feedback-loss-cycles", str(opts.feedback_loss_cycles)]
-        return [*args, *opts.control_args]
+        return [*args, *self.cpus.cpu_args(self.cpus.firmware), *opts.control_args]
 
     def _wait_ready(self) -> None:
         ready, waiter = self._path("emulator.ready"), threading.Event()
@@ -291,7 +308,10 @@ class RealtimeSession:
         raise SessionError(f"the emulator was not up within {READY_TIMEOUT_S:g} s")
 
     def _start_dashboard(self) -> None:
-        self.group.spawn("dashboard", self._cli("dashboard"), own_group=False)
+        child = self.group.spawn("dashboard", self._cli("dashboard"), own_group=False)
+        if self.cpus.others is not None:  # off the firmware's CPU (it starts with a render)
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(child.pid, self.cpus.others)
 
     # ---------------------------------------------------------------------------- watch
     def wait_for_frame(self, predicate: Predicate, timeout_s: float,
@@ -367,7 +387,7 @@ class RealtimeSession:
             external_drives=options.external_drives,
             qlen=self.qlen.as_dict() if self.qlen else None, exit_codes=group.exit_codes(),
             pids=group.pids(), process_group=group.pgid, notes=self.notes,
-            idle_poll_cpus=self.idle_poll_cpus or None)
+            idle_poll_cpus=self.idle_poll_cpus or None, cpu_plan=self.cpus.as_dict())
         summary = session_summary(facts, recorder_info)
         error = None if self.recorder is None else self.recorder.error
         if error is not None:  # the log stopped short: a full disk, a read-only folder

@@ -126,6 +126,10 @@ max_overruns = positive_int("max-overruns", 1_000_000)
 feedback_loss_cycles = positive_int("feedback-loss-cycles", 1_000_000)
 """``--feedback-loss-cycles``: cycles without a drive's cyclic TPDO that stop the machine."""
 
+firmware_cpu = int_in_range("firmware-cpu", 0, 4095)
+"""``--firmware-cpu``: the CPU a real-time session gives its firmware (Linux numbers CPUs
+0..4095 by default)."""
+
 LOOP_WAIT_MAX_US: Final = 10_000
 """The longest wait in a control cycle: the longest SYNC period (``bus.sync_period_us``)."""
 

@@ -41,6 +41,10 @@ LOCKSTEP_ONLY_WHY = {
     "--start-time": "dates a lockstep run's logs; a real-time session's logs carry the wall "
                     "clock",
 }
+REALTIME_ONLY = {"--dashboard": "dashboard", "--poll-idle-cpus": "poll_idle_cpus",
+                 "--firmware-cpu": "firmware_cpu"}
+"""Options of a real-time session that a lockstep run has nothing to apply to (option:
+attribute; each unset unless given)."""
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
@@ -204,6 +208,11 @@ def run(args: argparse.Namespace, console: Console) -> int:
             raise CommandError(str(exc)) from exc
         console.print(f"to watch it: broach dashboard -i {args.interface} -c {args.channel}")
         return run_from_args(args, console)
+    for option, given in REALTIME_ONLY.items():
+        value = getattr(args, given, None)
+        if value is not None and value is not False:  # CPU 0 is given too
+            raise UsageError(f"{option} sets up the processes of a real-time session; a "
+                             "lockstep run has none: add --realtime, or leave it out")
     options = options_from_args(args)
     try:
         with sigterm_as_interrupt(), bench_progress(console) as progress:

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from controller_fw.errors import FirmwareError
+from rig.cpu_plan import describe_plan
 from rig.session import (
     SessionError,
     SessionOptions,
@@ -31,6 +32,7 @@ from tools.args import (
     CommandError,
     config_from_args,
     feedback_loss_cycles,
+    firmware_cpu,
     machine_from_args,
     max_overruns,
     rpdo_deadline_ms,
@@ -54,7 +56,11 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--poll-idle-cpus", action="store_true",
                        help="keep every CPU from halting when idle (an idle-priority spinner "
                        "each, as the kernel's idle=poll): for a virtual machine, whose halted "
-                       "vCPUs take tens of µs to wake; costs the CPUs' idle time")
+                       "vCPUs take tens of µs to wake; costs the CPUs' idle time; with "
+                       "--firmware-cpu only that CPU)")
+    group.add_argument("--firmware-cpu", type=firmware_cpu, default=None,
+                       metavar="N", help="give the firmware CPU N to itself: the emulator, the "
+                       "recorder and the dashboard run on the other CPUs")
     group.add_argument("--sync-loss-factor", type=sync_loss_factor, default=20.0, metavar="F",
                        help="drives: SYNC missing for F periods is SYNC loss (default 20, "
                        "for hosts that are not real-time; the drives' own is 3)")
@@ -92,7 +98,7 @@ def run_from_args(args: argparse.Namespace, console: Console) -> int:
         duration_s=args.duration, dashboard=args.dashboard, log_formats=formats,
         sync_loss_factor=args.sync_loss_factor, max_overruns=args.max_overruns,
         rpdo_deadline_ms=args.rpdo_deadline_ms, feedback_loss_cycles=args.feedback_loss_cycles,
-        poll_idle_cpus=args.poll_idle_cpus,
+        poll_idle_cpus=args.poll_idle_cpus, firmware_cpu=args.firmware_cpu,
     )
     interrupted = False
 
@@ -159,6 +165,7 @@ def print_summary(console: Console, summary: dict[str, Any], out_dir: Path) -> N
             text = f"SCHED_FIFO {grant['sched_fifo_priority']}" if grant[
                 "sched_fifo_priority"] is not None else "SCHED_OTHER"
             rows.append((f"{part} scheduling", "; ".join([text, *grant["notes"]])))
+    rows.append(("CPUs", describe_plan(system.get("cpu_plan"))))
     qlen = system["unix_max_dgram_qlen"]
     if qlen:
         rows.append(("unix datagram queue", qlen["note"]))
