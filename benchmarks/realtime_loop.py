@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from controller_fw.config import FirmwareConfig
-from rig.cpu_plan import describe_plan
+from rig.cpu_plan import CpuPlanError, describe_plan
 from rig.session import SessionOptions, run_session
 from transports.clock import Histogram
 
@@ -153,7 +153,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             firmware=FirmwareConfig(cycles=0), duration_s=args.seconds,
             control_args=through, poll_idle_cpus=args.poll_idle_cpus, firmware_cpu=firmware_cpu,
         )
-        summary = run_session(options, timeout_s=args.seconds + 120.0)
+        try:
+            summary = run_session(options, timeout_s=args.seconds + 120.0)
+        except CpuPlanError as exc:  # --pin on a machine with one CPU
+            parser.error(str(exc))
     if summary["timing"] is None:
         print("the firmware wrote no timing; faults:", ", ".join(summary["faults"]))
         return 1

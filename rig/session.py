@@ -113,7 +113,8 @@ class SessionOptions:
             CPUs' idle time.
         firmware_cpu: give the firmware this CPU to itself (:mod:`rig.cpu_plan`): it runs
             pinned there, the emulator, the recorder and the dashboard on the session's other
-            CPUs (None: every process may run on every CPU).
+            CPUs (None: every process may run on every CPU). A CPU the session may not use, or
+            its only one, is refused when the session is made (:class:`rig.cpu_plan.CpuPlanError`).
         control_args, emulate_args: further options for the two children.
     """
 
@@ -178,7 +179,7 @@ class RealtimeSession:
         self.summary: dict[str, Any] | None = None
         self.lock = MachineLock()
         self.idle_poll_cpus: list[int] = []
-        # refused before anything starts (CpuPlanError: a bad firmware_cpu)
+        # refused before anything starts
         self.cpus: CpuPlan = cpu_plan(options.firmware_cpu, options.poll_idle_cpus,
                                       _available_cpus())
         self._stopped = False
