@@ -41,7 +41,8 @@ class CpuPlan:
     others: tuple[int, ...] | None
     polled: tuple[int, ...]
 
-    def cpu_args(self, cpus: tuple[int, ...] | None) -> list[str]:
+    @staticmethod
+    def cpu_args(cpus: tuple[int, ...] | None) -> list[str]:
         """``--cpu N`` for each of ``cpus``: the option ``broach control`` and ``broach
         emulate`` take (nothing when not pinned)."""
         return [arg for cpu in cpus or () for arg in ("--cpu", str(cpu))]

@@ -8,6 +8,7 @@ on its other CPUs, and keeps only the firmware's CPU from halting when it polls 
 from __future__ import annotations
 
 import os
+import re
 import threading
 from pathlib import Path
 
@@ -45,7 +46,7 @@ def test_the_firmware_has_its_cpu_alone_and_only_its_cpu_is_polled() -> None:
 ])
 def test_a_plan_that_cannot_be_made_is_refused_by_name(cpu: int, available: set[int],
                                                        message: str) -> None:
-    with pytest.raises(CpuPlanError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(CpuPlanError, match=re.escape(message)):
         cpu_plan(cpu, False, available)
 
 
@@ -73,12 +74,11 @@ def test_a_session_gives_the_firmware_its_cpu_and_the_rest_the_others(tmp_path: 
         assert control[control.index("--cpu") + 1] == str(firmware_cpu)
         assert [emulate[i + 1] for i, arg in enumerate(emulate) if arg == "--cpu"] == [
             str(cpu) for cpu in others]
-        recorder_threads = [t for t in threading.enumerate()
-                            if t.name.startswith("can-recorder") and t.native_id is not None]
-        assert len(recorder_threads) == 2
-        for thread in recorder_threads:
-            assert thread.native_id is not None
-            assert sorted(os.sched_getaffinity(thread.native_id)) == others
+        recorder_ids = [t.native_id for t in threading.enumerate()
+                        if t.name.startswith("can-recorder") and t.native_id is not None]
+        assert len(recorder_ids) == 2
+        for native_id in recorder_ids:
+            assert sorted(os.sched_getaffinity(native_id)) == others
         assert sorted(session.group.pids()) == [f"idle-poll-cpu{firmware_cpu}"]
     summary = session.summary
     assert summary is not None
