@@ -63,8 +63,31 @@ AXIS_COLUMNS = ("ref_position_mm", "position_mm", "velocity_mm_s", "motor_torque
 """Per-axis columns, each as ``<axis>_<column>``."""
 CYCLE_INDEX = "cycle_index"
 FLUSH_ROWS = 256
-"""Rows a trace gathers as tuples before it writes them into its array in one call."""
-_NO_PLANT = (0.0, 0.0, 0.0)
+"""Rows a trace gathers as raw numbers before it writes them into its array in one call."""
+_NO_SAMPLE = (0.0,) * 5
+"""An axis without a drive: :meth:`AxisModel.trace_samples` of a plant at rest at zero."""
+_RAW_LOOP = ("t_s", "phase", "ref_position_m", "ref_velocity_m_s", "position_mm",
+             "velocity_mm_s", "error_mm", "torque_command_permille", "torque_command_nm",
+             "s_mm_s", "kp", "ki", "kd")
+"""A raw row as :meth:`Trace.record` gathers it: these, then per axis its reference position
+(m) and its plant's :meth:`~drive_emulator.plant.axis.AxisModel.trace_samples` (load
+position m, velocity m/s, motor torque N·m, peak cutting force N, motor speed rad/s), then
+the cycles completed; metres become millimetres in the batch (:meth:`Trace._flush`)."""
+_RAW_AXIS = ("ref_position_m", "position_m", "velocity_m_s", "motor_torque_nm",
+             "cutting_force_n", "motor_speed_rad_s")
+_LOOP_SOURCES = {"ref_position_mm": ("ref_position_m", 1e3),
+                 "ref_velocity_mm_s": ("ref_velocity_m_s", 1e3)}
+"""The loop's columns taken from a raw field of another name, and the factor (the others:
+their own field, as they are)."""
+_RAM_SOURCES = {"ram_position_mm": ("position_m", 1e3), "ram_velocity_mm_s": ("velocity_m_s", 1e3),
+                "cutting_force_n": ("cutting_force_n", 1.0),
+                "motor_torque_nm": ("motor_torque_nm", 1.0),
+                "motor_speed_rad_s": ("motor_speed_rad_s", 1.0)}
+"""The loop's columns of the cutting axis's plant: its raw field, and the factor."""
+_AXIS_SOURCES = {"ref_position_mm": ("ref_position_m", 1e3), "position_mm": ("position_m", 1e3),
+                 "velocity_mm_s": ("velocity_m_s", 1e3),
+                 "motor_torque_nm": ("motor_torque_nm", 1.0)}
+"""Each per-axis column (:data:`AXIS_COLUMNS`): its axis's raw field, and the factor."""
 
 
 def axis_columns(name: str) -> tuple[str, ...]:
@@ -94,13 +117,37 @@ class Trace:
         self.columns: tuple[str, ...] = (*LOOP_COLUMNS, *names, CYCLE_INDEX)
         self._index = {name: i for i, name in enumerate(self.columns)}
         self._data = np.zeros((len(self.columns), self.capacity))
-        self._pending: list[list[float]] = []  # recorded rows not yet in _data
+        self._pending: list[float] = []  # raw rows recorded and not yet in _data, end to end
         self.cut_step, self.return_step = self.machine.stroke_steps()
         self._cutting = next((i for i, a in enumerate(self.machine.axes) if a.cutting), None)
-        self._ram: tuple[float, ...] = (0.0,) * 5
-        self._plants = [_NO_PLANT] * len(self.machine.axes)  # per axis: its drive's plant
+        self._samples = [_NO_SAMPLE] * len(self.machine.axes)  # per axis: its drive's plant
         self._axis_names = tuple(axis.name for axis in self.machine.axes)
-        self._no_loop = (0.0,) * (len(LOOP_COLUMNS) - 2)
+        self._no_loop = (0.0,) * (len(_RAW_LOOP) - 2)
+        self._raw_width = len(_RAW_LOOP) + len(_RAW_AXIS) * len(self._axis_names) + 1
+        self._gather, self._millimetres = self._raw_layout()
+
+    def _raw_layout(self) -> tuple[npt.NDArray[np.intp], Array]:
+        """For every column, where it is in a raw row (one past the row: zeros, the loop's
+        plant columns without a cutting axis) and the factor it is taken with."""
+        raw: dict[object, int] = {name: i for i, name in enumerate(_RAW_LOOP)}
+        for a, axis in enumerate(self._axis_names):
+            base = len(_RAW_LOOP) + a * len(_RAW_AXIS)
+            raw.update({(axis, field): base + i for i, field in enumerate(_RAW_AXIS)})
+        raw[CYCLE_INDEX] = self._raw_width - 1
+        cutting = None if self._cutting is None else self._axis_names[self._cutting]
+        sources: list[tuple[object, float]] = []
+        for column in LOOP_COLUMNS:
+            if column in _RAM_SOURCES:
+                field, factor = _RAM_SOURCES[column]
+                sources.append(((cutting, field), factor))
+            else:
+                sources.append(_LOOP_SOURCES.get(column, (column, 1.0)))
+        for axis in self._axis_names:
+            sources += [((axis, _AXIS_SOURCES[column][0]), _AXIS_SOURCES[column][1])
+                        for column in AXIS_COLUMNS]
+        sources.append((CYCLE_INDEX, 1.0))
+        gather = [raw.get(source, self._raw_width) for source, _ in sources]
+        return np.array(gather, dtype=np.intp), np.array([factor for _, factor in sources])
 
     @property
     def data(self) -> Array:
@@ -124,54 +171,55 @@ class Trace:
     def sample_plant(self, drives: list[ServoDrive]) -> None:
         """Keep the plants' state at SYNC, when the firmware's feedback is sampled (an axis
         without a drive keeps zeros)."""
-        plants = self._plants
-        cutting = self._cutting
-        for i, drive in enumerate(drives[:len(plants)]):
-            position_m, velocity_m_s, torque_nm, force_n, speed_rad_s = (
-                drive.model.trace_samples())
-            position_mm, velocity_mm_s = position_m * 1e3, velocity_m_s * 1e3
-            plants[i] = (position_mm, velocity_mm_s, torque_nm)
-            if i == cutting:
-                self._ram = (position_mm, velocity_mm_s, force_n, torque_nm, speed_rad_s)
+        samples = self._samples
+        for i, drive in enumerate(drives[:len(samples)]):
+            samples[i] = drive.model.trace_samples()
 
     def record(self, t_s: float, firmware: Firmware) -> None:
         """Append one cycle: the firmware's values and the plants' at the cycle's SYNC (kept
-        as a row of numbers; :attr:`data` takes the rows in batches)."""
+        as raw numbers; :attr:`data` takes the rows in batches)."""
         if self.rows >= self.capacity:
             return
         seq = firmware.sequencer
         step = firmware.telemetry.cycle_step()
         references = seq.references
         loop = firmware.cutting
+        pending = self._pending
         if loop is not None:
             ref = references[loop.name]
             internals = loop.controller.internals() if loop.controller is not None else {}
             output = loop.output
             command = output.torque_permille
             get = internals.get
-            values = [
-                t_s, step, ref.position_m * 1e3, ref.velocity_m_s * 1e3,
-                loop.position_mm, loop.velocity_mm_s, output.error_mm, command,
-                loop.drive.scaling.permille_to_nm(command), *self._ram,
-                get("s_mm_s", 0.0), get("kp", 0.0), get("ki", 0.0), get("kd", 0.0)]
+            pending += (
+                t_s, step, ref.position_m, ref.velocity_m_s, loop.position_mm,
+                loop.velocity_mm_s, output.error_mm, command,
+                loop.drive.scaling.permille_to_nm(command),
+                get("s_mm_s", 0.0), get("kp", 0.0), get("ki", 0.0), get("kd", 0.0))
         else:
-            values = [t_s, step, *self._no_loop]
-        for name, plant in zip(self._axis_names, self._plants, strict=True):
-            values.append(references[name].position_m * 1e3)
-            values += plant
-        values.append(seq.cycles_completed)
-        pending = self._pending
-        pending.append(values)
+            pending.append(t_s)
+            pending.append(step)
+            pending += self._no_loop
+        for name, sample in zip(self._axis_names, self._samples, strict=True):
+            pending.append(references[name].position_m)
+            pending += sample
+        pending.append(seq.cycles_completed)
         self.rows += 1
-        if len(pending) >= FLUSH_ROWS:
+        if len(pending) >= FLUSH_ROWS * self._raw_width:
             self._flush()
 
     def _flush(self) -> None:
-        """Write the rows gathered since the last flush into the array, in one call."""
+        """Write the rows gathered since the last flush into the array, in one call: each
+        column gathered from the raw rows, metres to millimetres (the same product, value for
+        value, as one float times 1e3)."""
         pending = self._pending
         if pending:
+            width = self._raw_width
+            count = len(pending) // width
+            raw = np.zeros((count, width + 1))  # the last column: zeros
+            raw[:, :width] = np.fromiter(pending, np.float64, len(pending)).reshape(count, width)
             end = self.rows
-            self._data[:, end - len(pending):end] = np.array(pending, dtype=np.float64).T
+            self._data[:, end - count:end] = (raw[:, self._gather] * self._millimetres).T
             pending.clear()
 
     def save_npz(self, path: str) -> None:

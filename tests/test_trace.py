@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+from typing import cast
+
 import numpy as np
 import pytest
 
 import rig.trace as trace_module
 from controller_fw.firmware import Firmware
 from dbc import load_machine
+from drive_emulator.drive import ServoDrive
 from rig.trace import FLUSH_ROWS, Trace
 from transports.lockstep import LockstepBus
 
@@ -48,3 +52,35 @@ def test_rows_read_back_as_recorded_whatever_the_batches(
     assert list(batched.column("position_mm")) == [k * 0.5 for k in range(CAPACITY)]
     assert list(batched.column("t_s")) == [k * 1e-3 for k in range(CAPACITY)]
     assert not batched.column("lift_position_mm").any()  # no plant sampled: zeros
+
+
+def test_plant_samples_land_in_the_loop_and_axis_columns_in_millimetres(channel: str) -> None:
+    """Each axis's columns are its drive's plant at SYNC (metres times 1e3, as one float
+    product gives them); the loop's ram columns are the cutting axis's."""
+    bus = LockstepBus(channel=channel)
+    try:
+        firmware = Firmware(bus, bus.clock, load_machine())
+    finally:
+        bus.shutdown()
+    machine = firmware.machine
+    cut = (0.123456789, -0.0271828, 151.25, 80_123.5, -42.0)  # x, v, torque, force, speed
+    other = (0.5, 0.25, -3.0, 0.0, 1.0)
+    samples = {axis.name: cut if axis.cutting else other for axis in machine.axes}
+    drives = [SimpleNamespace(model=SimpleNamespace(trace_samples=lambda s=samples[a.name]: s))
+              for a in machine.axes]
+    trace = Trace(4, machine)
+    trace.sample_plant(cast(list[ServoDrive], drives))
+    trace.record(0.001, firmware)
+    row = {name: float(trace.column(name)[0]) for name in trace.columns}
+    references = firmware.sequencer.references
+    for axis in machine.axes:
+        x, v, torque, _, _ = samples[axis.name]
+        assert row[f"{axis.name}_position_mm"] == x * 1e3
+        assert row[f"{axis.name}_velocity_mm_s"] == v * 1e3
+        assert row[f"{axis.name}_motor_torque_nm"] == torque
+        assert row[f"{axis.name}_ref_position_mm"] == references[axis.name].position_m * 1e3
+    x, v, torque, force, speed = cut
+    assert (row["ram_position_mm"], row["ram_velocity_mm_s"]) == (x * 1e3, v * 1e3)
+    assert (row["motor_torque_nm"], row["cutting_force_n"], row["motor_speed_rad_s"]) == (
+        torque, force, speed)
+    assert row["t_s"] == 0.001
