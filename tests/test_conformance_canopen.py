@@ -39,6 +39,10 @@ MAIN, LIFT = 1, 2
 PRODUCT_CODES = {MAIN: MAIN_PRODUCT_CODE, LIFT: LIFT_PRODUCT_CODE}
 HEARTBEAT_MS = 100  # what the master writes to 0x1017 (factory: 0, none)
 NO_CHANGE_ON_ERROR = 1  # 0x1029:1 as the firmware writes it (factory: 0, pre-operational)
+SYNC_LOSS_FACTOR = 50.0
+"""The drives' SYNC watchdog, in SYNC periods: half a second, since the master, the drives and
+their plants share this process's threads in wall time, and a host busy with other work may
+hold one up for several periods (the watchdog itself is tested in lockstep)."""
 MASTER_NODE_ID = 0x7F
 MASTER_HEARTBEAT_ID = cob_id(FunctionCode.HEARTBEAT, MASTER_NODE_ID)
 OPERATIONAL_BEAT = bytes([NmtState.OPERATIONAL])
@@ -89,9 +93,10 @@ def master(parameter_dir: Path) -> Iterator[Master]:
              for node_id, code in PRODUCT_CODES.items()}
     for node in nodes.values():
         network.add_node(node)
-    configs = [replace(main_drive_config(), sync_loss_factor=10.0,
+    configs = [replace(main_drive_config(), sync_loss_factor=SYNC_LOSS_FACTOR,
                        parameter_file=parameter_dir / "node1.json"),
-               replace(lift_drive_config(), start_position_m=0.35, sync_loss_factor=10.0,
+               replace(lift_drive_config(), start_position_m=0.35,
+                       sync_loss_factor=SYNC_LOSS_FACTOR,
                        parameter_file=parameter_dir / "node2.json")]
     drives = DriveThreads(configs, "virtual", channel)
     heartbeat = network.send_periodic(MASTER_HEARTBEAT_ID, OPERATIONAL_BEAT, HEARTBEAT_PERIOD_S)

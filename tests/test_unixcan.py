@@ -440,7 +440,8 @@ def test_datagrams_with_impossible_fields_are_counted_as_malformed(
     open_bus: BusFactory, unixcan_dir: Path, channel: str
 ) -> None:
     """A timestamp that is NaN, infinite, absurd or negative, a dlc or id out of range, BRS
-    without FD, a remote frame with data: refused at decode, counted, never delivered."""
+    without FD, a remote frame with data: refused at decode, counted, never delivered (each
+    read as it is sent: more than ``net.unix.max_dgram_qlen`` unread would block the sender)."""
     receiver = open_bus()
     good = wire.encode(frame(9), sender_id=1, sequence=0, timestamp_s=1.0)
     timestamp_at, id_at, dlc_at, flags_at = 16, 24, 28, 3
@@ -457,9 +458,11 @@ def test_datagrams_with_impossible_fields_are_counted_as_malformed(
     ]
     (path,) = socket_files(unixcan_dir / channel)
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as raw:
-        for datagram in [*bad, good]:
-            assert wire.decode(datagram, channel) is None or datagram == good
+        for datagram in bad:
+            assert wire.decode(datagram, channel) is None
             raw.sendto(datagram, str(path))
+            assert receiver.recv(0.0) is None
+        raw.sendto(good, str(path))
     received = receiver.recv(RECV_TIMEOUT_S)
     assert counter_of(received) == 9
     assert received is not None and received.timestamp == 1.0
