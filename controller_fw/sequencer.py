@@ -11,7 +11,6 @@ hold), so the axes slow down along their paths instead of stopping dead.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import NamedTuple
 
 from controller_fw.trajectory import MotionLimits, Move, Segment
@@ -31,11 +30,13 @@ class Step:
     moves: dict[str, Segment] = field(default_factory=dict)
     clamp: bool | None = None
     dwell_s: float = 0.0
+    duration_s: float = field(init=False)
+    """Planned duration: the longest move or the dwell (a field, set once: the sequencer reads
+    it every cycle, and the compiled build's ``cached_property`` would not cache)."""
 
-    @cached_property
-    def duration_s(self) -> float:
-        """Planned duration: the longest move or the dwell."""
-        return max([self.dwell_s, *(move.duration_s for move in self.moves.values())])
+    def __post_init__(self) -> None:
+        duration_s = max([self.dwell_s, *(move.duration_s for move in self.moves.values())])
+        object.__setattr__(self, "duration_s", duration_s)
 
 
 class Reference(NamedTuple):
