@@ -190,6 +190,7 @@ def fused_reader(drive: LiveDrive
     an injected encoder error, and the inputs, which settle the clamp sensor, have side
     effects, each on state of its own: the order they are read in does not matter.)"""
     state = drive.model.live_state()
+    s_torque, s_speed = kn.S_TM, kn.S_OMEGA  # bound once: read twice a cycle
     device, motion, supervisor, dio = drive.device, drive.motion, drive.supervisor, drive.dio
 
     def build(keys: tuple[Key, ...], pack: Callable[..., bytes]) -> Callable[[], bytes] | None:
@@ -220,9 +221,9 @@ def fused_reader(drive: LiveDrive
                 else:
                     position = drive.position_increments()
             if need_torque:
-                torque = round(float(state[kn.S_TM]) * drive.permille_per_nm)
+                torque = round(float(state[s_torque]) * drive.permille_per_nm)
             if need_velocity:
-                velocity = round(float(state[kn.S_OMEGA]) * drive.inc_per_rad)
+                velocity = round(float(state[s_speed]) * drive.inc_per_rad)
             if need_inputs:
                 inputs = dio.inputs()
             values = (word, position, torque, velocity, inputs)

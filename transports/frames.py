@@ -2,14 +2,46 @@
 
 from __future__ import annotations
 
+from typing import Final
+
 import can
 
+MESSAGE_SLOTS: Final = frozenset({
+    "__weakref__", "arbitration_id", "bitrate_switch", "channel", "data", "dlc",
+    "error_state_indicator", "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame",
+    "is_rx", "timestamp"})
+"""The attributes of python-can's :class:`can.Message` that :func:`data_frame` sets itself."""
+SLOTS_KNOWN: Final = frozenset(can.Message.__slots__) == MESSAGE_SLOTS
+"""This python-can's Message has just those attributes: :func:`data_frame` fills them in
+directly (a third cheaper than ``Message.__init__``, which takes every argument and checks
+them); with any other it calls the constructor."""
 
-def data_frame(cob_id: int, data: bytes) -> can.Message:
-    """A classical data frame with an 11-bit ID (not checked: callers send known IDs)."""
-    # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
-    # is_error_frame, channel, dlc, data (a third faster than keywords)
-    return can.Message(0.0, cob_id, False, False, False, None, None, data)
+_new = object.__new__
+_Message = can.Message
+
+
+def data_frame(cob_id: int, data: bytes | bytearray) -> can.Message:
+    """A classical data frame with an 11-bit ID (not checked: callers send known IDs): the
+    same message, attribute for attribute, as ``can.Message(arbitration_id=cob_id,
+    is_extended_id=False, data=data)``."""
+    if not SLOTS_KNOWN:
+        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data (a third faster than keywords)
+        return can.Message(0.0, cob_id, False, False, False, None, None, data)
+    msg: can.Message = _new(_Message)
+    msg.timestamp = 0.0
+    msg.arbitration_id = cob_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = payload = data if type(data) is bytearray else bytearray(data)  # as __init__
+    msg.dlc = len(payload)
+    return msg
 
 
 def is_classical_data_frame(msg: can.Message) -> bool:
