@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-from typing import cast
-
 import numpy as np
 import pytest
 
 import rig.trace as trace_module
 from controller_fw.firmware import Firmware
 from dbc import load_machine
-from drive_emulator.drive import ServoDrive
+from rig.lockstep import BenchOptions, LockstepBench
 from rig.trace import FLUSH_ROWS, Trace
 from transports.lockstep import LockstepBus
 
 CAPACITY = 2 * FLUSH_ROWS + 37
 """Rows of the traces here: two whole batches and part of a third."""
+BOOT_CYCLES = 3000
+"""Lockstep cycles of the machine cycle after which its axes have homed and move."""
 
 
 def _recorded(firmware: Firmware, rows: int, read_at: int) -> tuple[Trace, list[float]]:
@@ -54,23 +53,21 @@ def test_rows_read_back_as_recorded_whatever_the_batches(
     assert not batched.column("lift_position_mm").any()  # no plant sampled: zeros
 
 
-def test_plant_samples_land_in_the_loop_and_axis_columns_in_millimetres(channel: str) -> None:
+def test_plant_samples_land_in_the_loop_and_axis_columns_in_millimetres() -> None:
     """Each axis's columns are its drive's plant at SYNC (metres times 1e3, as one float
     product gives them); the loop's ram columns are the cutting axis's."""
-    bus = LockstepBus(channel=channel)
+    bench = LockstepBench(BenchOptions(seed=1, machine_cycle=True))
     try:
-        firmware = Firmware(bus, bus.clock, load_machine())
+        for _ in range(BOOT_CYCLES):
+            bench.step()
+        firmware, machine = bench.firmware, bench.machine
+        trace = Trace(4, machine)
+        trace.sample_plant(bench.drives)
+        samples = {axis.name: drive.model.trace_samples()
+                   for axis, drive in zip(machine.axes, bench.drives, strict=True)}
+        trace.record(0.001, firmware)
     finally:
-        bus.shutdown()
-    machine = firmware.machine
-    cut = (0.123456789, -0.0271828, 151.25, 80_123.5, -42.0)  # x, v, torque, force, speed
-    other = (0.5, 0.25, -3.0, 0.0, 1.0)
-    samples = {axis.name: cut if axis.cutting else other for axis in machine.axes}
-    drives = [SimpleNamespace(model=SimpleNamespace(trace_samples=lambda s=samples[a.name]: s))
-              for a in machine.axes]
-    trace = Trace(4, machine)
-    trace.sample_plant(cast(list[ServoDrive], drives))
-    trace.record(0.001, firmware)
+        bench.close()
     row = {name: float(trace.column(name)[0]) for name in trace.columns}
     references = firmware.sequencer.references
     for axis in machine.axes:
@@ -79,7 +76,9 @@ def test_plant_samples_land_in_the_loop_and_axis_columns_in_millimetres(channel:
         assert row[f"{axis.name}_velocity_mm_s"] == v * 1e3
         assert row[f"{axis.name}_motor_torque_nm"] == torque
         assert row[f"{axis.name}_ref_position_mm"] == references[axis.name].position_m * 1e3
-    x, v, torque, force, speed = cut
+    cutting = next(axis.name for axis in machine.axes if axis.cutting)
+    x, v, torque, force, speed = samples[cutting]
+    assert len({x, v, torque, speed}) == 4  # the plant moved: a swapped column would show
     assert (row["ram_position_mm"], row["ram_velocity_mm_s"]) == (x * 1e3, v * 1e3)
     assert (row["motor_torque_nm"], row["cutting_force_n"], row["motor_speed_rad_s"]) == (
         torque, force, speed)
