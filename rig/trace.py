@@ -124,7 +124,7 @@ class Trace:
         self._axis_names = tuple(axis.name for axis in self.machine.axes)
         self._no_loop = (0.0,) * (len(_RAW_LOOP) - 2)
         self._raw_width = len(_RAW_LOOP) + len(_RAW_AXIS) * len(self._axis_names) + 1
-        self._gather, self._millimetres = self._raw_layout()
+        self._gather, self._factors = self._raw_layout()
 
     def _raw_layout(self) -> tuple[npt.NDArray[np.intp], Array]:
         """For every column, where it is in a raw row (one past the row: zeros, the loop's
@@ -219,7 +219,7 @@ class Trace:
             raw = np.zeros((count, width + 1))  # the last column: zeros
             raw[:, :width] = np.fromiter(pending, np.float64, len(pending)).reshape(count, width)
             end = self.rows
-            self._data[:, end - count:end] = (raw[:, self._gather] * self._millimetres).T
+            self._data[:, end - count:end] = (raw[:, self._gather] * self._factors).T
             pending.clear()
 
     def save_npz(self, path: str) -> None:
