@@ -13,8 +13,8 @@ MESSAGE_SLOTS: Final = frozenset({
 """The attributes of python-can's :class:`can.Message` that :func:`data_frame` sets itself."""
 SLOTS_KNOWN: Final = frozenset(can.Message.__slots__) == MESSAGE_SLOTS
 """This python-can's Message has just those attributes: :func:`data_frame` fills them in
-directly (a third cheaper than ``Message.__init__``, which takes every argument and checks
-them); with any other it calls the constructor."""
+directly, without the constructor's handling of every argument; with any other it calls the
+constructor."""
 
 _new = object.__new__
 _Message = can.Message
