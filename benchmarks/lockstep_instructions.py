@@ -4,9 +4,9 @@ Wall-time ratios (``lockstep_stroke.py``) swing by several per cent on a shared 
 count of instructions does not: the same code, inputs and build give the same count whatever
 else the machine is doing, so a hot-path change of 1 % shows. Two runs of the machine cycle of
 ``broach bench`` (every frame through python-can and the DBC codec, the trace recorded) go
-under ``valgrind --tool=callgrind``, side by side, each ``--warmup`` cycles and then
-``--cycles`` or ``2 × --cycles`` cycles; the difference over ``--cycles`` is the count per
-cycle, start-up and the warm-up cancelled. Instructions are not time: a cache miss costs none,
+under ``valgrind --tool=callgrind``, side by side, one ``--warmup`` + ``--cycles`` cycles
+long and one ``--cycles`` longer; the difference over ``--cycles`` is the count per cycle,
+start-up and the warm-up cancelled. Instructions are not time: a cache miss costs none,
 so it ranks changes of the same kind, and ``lockstep_stroke.py`` stays the speed figure. The
 first line says which build runs. Needs valgrind (Debian: ``apt install valgrind``); a few
 minutes, most of them valgrind starting Python.
@@ -22,22 +22,21 @@ import shutil
 import subprocess
 import sys
 
+from dbc import load_machine
 from rig.build import build_kind
 from rig.lockstep import BenchOptions, LockstepBench
 
 COLLECTED = re.compile(r"Collected : (\d+)")
 
 
-def run_cycles(seed: int, warmup: int, cycles: int) -> None:
-    """The counted part: ``warmup`` cycles of the machine cycle, then ``cycles`` more with
-    the trace recorded, as ``LockstepBench.run`` records it."""
-    bench = LockstepBench(BenchOptions(seed=seed, machine_cycle=True))
-    firmware, trace = bench.firmware, bench.trace
+def run_cycles(seed: int, cycles: int) -> None:
+    """The counted part: the first ``cycles`` cycles of the machine cycle, run as ``broach
+    bench`` runs them (:meth:`LockstepBench.run`, the trace recorded)."""
+    period_s = load_machine().bus.period_ns / 1e9
+    bench = LockstepBench(BenchOptions(seed=seed, machine_cycle=True,
+                                       duration_s=cycles * period_s))
     try:
-        for _ in range(warmup):
-            bench.step()
-        for _ in range(cycles):
-            trace.record(bench.step() / 1e9, firmware)
+        bench.run([])
     finally:
         bench.close()
 
@@ -46,7 +45,7 @@ def count_instructions(seed: int, warmup: int, cycle_counts: tuple[int, int]) ->
     """Instructions of a whole run for each number of cycles, the runs side by side."""
     runs = [subprocess.Popen(
         ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
-         __file__, "--seed", str(seed), "--warmup", str(warmup), "--child", str(cycles)],
+         __file__, "--seed", str(seed), "--child", str(warmup + cycles)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         for cycles in cycle_counts]
     counts: list[int] = []
@@ -72,7 +71,7 @@ def main() -> None:
     if args.warmup < 0 or args.cycles < 1:
         parser.error("--warmup must be >= 0 and --cycles >= 1")
     if args.child is not None:
-        run_cycles(args.seed, args.warmup, args.child)
+        run_cycles(args.seed, args.child)
         return
     if shutil.which("valgrind") is None:
         parser.error("valgrind is not on PATH (Debian: apt install valgrind)")

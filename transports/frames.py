@@ -17,7 +17,6 @@ directly, without the constructor's handling of every argument; with any other i
 constructor."""
 
 _new = object.__new__
-_Message = can.Message
 
 
 def data_frame(cob_id: int, data: bytes | bytearray) -> can.Message:
@@ -28,7 +27,7 @@ def data_frame(cob_id: int, data: bytes | bytearray) -> can.Message:
         # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
         # is_error_frame, channel, dlc, data (a third faster than keywords)
         return can.Message(0.0, cob_id, False, False, False, None, None, data)
-    msg: can.Message = _new(_Message)
+    msg: can.Message = _new(can.Message)
     msg.timestamp = 0.0
     msg.arbitration_id = cob_id
     msg.is_extended_id = False
