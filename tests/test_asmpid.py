@@ -130,6 +130,22 @@ def test_reset_restores_initial_gains() -> None:
     assert (ctl.kp, ctl.ki, ctl.kd, ctl.s_integral_mm) == (p.kp0, p.ki0, p.kd0, 0.0)
 
 
+def test_new_parameters_take_effect_as_a_new_law_s() -> None:
+    """Parameters set on a running law, then a reset: it runs as a law built with them."""
+    other = AsmpidParams(lambda_1_s=30.0, kp0=80.0, eta_permille=90.0, kp_bounds=(10.0, 900.0),
+                         derivative_filter_hz=None, torque_limit_permille=500.0)
+    ctl = Asmpid()
+    for _ in range(10):
+        ctl.update(_hold(0.1), 0.0, 0.0, DT_S)
+    ctl.params = other
+    ctl.reset(0.0)
+    fresh = Asmpid(other)
+    for k in range(50):
+        setpoint = _hold(0.05 * math.sin(k / 5.0))
+        assert ctl.update(setpoint, 0.0, 0.0, DT_S) == fresh.update(setpoint, 0.0, 0.0, DT_S)
+    assert ctl.params is other and ctl.internals() == fresh.internals()
+
+
 def test_closed_loop_holds_a_mass_against_a_constant_load() -> None:
     """A rigid axis (J reflected to mm) with gravity: the error settles to near zero."""
     ctl = Asmpid()
@@ -158,9 +174,24 @@ def test_bad_parameters_name_the_field(field: str, value: object) -> None:
         AsmpidParams(**{field: value})  # type: ignore[arg-type]
 
 
-class _ReferenceAsmpid(Asmpid):
-    """The law written with :func:`clamp` and :func:`low_pass`, as in the module docstring:
-    the reference the written-out limits and the kept filter weight must equal exactly."""
+class _ReferenceAsmpid:
+    """The law written with :func:`clamp` and :func:`low_pass`, as in the module docstring,
+    reading its parameters from the dataclass each cycle: the reference the written-out
+    limits, the kept filter weight and the law's copies of its parameters must equal exactly.
+    Its own class, not a subclass: the compiled build's law takes no Python subclasses."""
+
+    def __init__(self, params: AsmpidParams) -> None:
+        self.params = params
+        self.kp, self.ki, self.kd = params.kp0, params.ki0, params.kd0
+        self.s_mm_s = self.s_integral_mm = self.ds_dt_mm_s2 = 0.0
+        self.u_pid_permille = self.u_switch_permille = 0.0
+        self._s_prev_mm_s: float | None = None
+
+    def internals(self) -> dict[str, float]:
+        return {"s_mm_s": self.s_mm_s, "s_integral_mm": self.s_integral_mm,
+                "ds_dt_mm_s2": self.ds_dt_mm_s2, "kp": self.kp, "ki": self.ki, "kd": self.kd,
+                "u_pid_permille": self.u_pid_permille,
+                "u_switch_permille": self.u_switch_permille}
 
     def update(self, setpoint: Setpoint, position_mm: float, velocity_mm_s: float,
                dt_s: float) -> ControlOutput:

@@ -18,7 +18,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-NS_PER_S = 1_000_000_000
+from transports.virtual_clock import NS_PER_S as NS_PER_S
+from transports.virtual_clock import VirtualClock as VirtualClock
+
 LISTENER_PRIORITY = 10
 """SCHED_FIFO priority of a thread that only reads the bus (a recorder, a dashboard): above
 ordinary load, below the machine's processes (firmware 80, drives 70)."""
@@ -32,39 +34,6 @@ class Clock(Protocol):
     def now_ns(self) -> int:
         """Return the current time in nanoseconds."""
         ...
-
-
-class VirtualClock:
-    """Virtual time that moves only when told to; deterministic by construction."""
-
-    def __init__(self, start_ns: int = 0) -> None:
-        if start_ns < 0:
-            raise ValueError(f"start_ns must be >= 0, got {start_ns}")
-        self._now_ns = start_ns
-
-    def now_ns(self) -> int:
-        """Return the current virtual time in nanoseconds."""
-        return self._now_ns
-
-    def now_s(self) -> float:
-        """Return the current virtual time in seconds."""
-        return self._now_ns / NS_PER_S
-
-    def advance_ns(self, delta_ns: int) -> int:
-        """Move time forward by ``delta_ns`` and return the new time."""
-        if delta_ns < 0:
-            raise ValueError(f"virtual time cannot go backwards (delta_ns={delta_ns})")
-        self._now_ns += delta_ns
-        return self._now_ns
-
-    def advance_to_ns(self, deadline_ns: int) -> int:
-        """Move time forward to ``deadline_ns`` (never backwards) and return it."""
-        if deadline_ns < self._now_ns:
-            raise ValueError(
-                f"virtual time cannot go backwards (now {self._now_ns} ns, asked {deadline_ns} ns)"
-            )
-        self._now_ns = deadline_ns
-        return self._now_ns
 
 
 class WallClock:

@@ -16,19 +16,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from controller_fw.config_tables import build_dataclass
-from controller_fw.control.asmpid import Asmpid, AsmpidParams
+from controller_fw.control.asmpid import Asmpid, AsmpidPaper, AsmpidParams
 from controller_fw.control.base import ControlOutput, PositionController, Setpoint
 from controller_fw.control.cascade import Cascade, CascadeParams
 from controller_fw.control.pid import Pid, PidParams
 from controller_fw.errors import ConfigError
 
 ControllerParams = AsmpidParams | PidParams | CascadeParams
-
-
-class AsmpidPaper(Asmpid):
-    """ASMPID under its own name: the paper's plain law (``"asmpid-paper"``) by default."""
-
-    name = "asmpid-paper"
 
 
 def _paper_params() -> AsmpidParams:
