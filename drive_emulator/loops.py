@@ -70,6 +70,10 @@ class MotionLoops:
             self._kp_nm_s_rad, self._ki_nm_rad, position_gain_1_s)
         loop[lk.L_RAD_PER_INC], loop[lk.L_INC_PER_RAD] = self._rad_per_inc, inc_per_rad
         loop[lk.L_SUBSTEP_S], loop[lk.L_INERTIA] = substep_s, self.inertia_kgm2
+        # the kernels' machine code for this drive's arguments, bound at the first call of each
+        self._plant_kernel: Callable[..., None] = self._bind_plant_kernel
+        self._loops_kernel: Callable[..., tuple[float, float, float, float, float, float, bool]]
+        self._loops_kernel = self._bind_loops_kernel
         self.reset()
 
     def reset(self) -> None:
@@ -181,15 +185,25 @@ class MotionLoops:
         mode = self.mode
         if mode is _OFF or mode is _TORQUE:
             state, params, teeth, extra_n = self.model.step_inputs()
-            kn.advance_kernel(state, params, teeth, self.torque_command_nm, substeps,
-                              brake_engaged, extra_n)
+            self._plant_kernel(state, params, teeth, self.torque_command_nm, substeps,
+                               brake_engaged, extra_n)
             return
         offset_inc = self._offset_inc()
         state, params, teeth, extra_n = self.model.step_inputs()
         (self._integral_nm, self._torque_ff_nm, self.speed_reference_rad_s, self._elapsed_s,
-         self.demand_inc, self.torque_command_nm, self.torque_limited) = lk.loops_kernel(
+         self.demand_inc, self.torque_command_nm, self.torque_limited) = self._loops_kernel(
             self._loop, state, params, teeth, extra_n, substeps, brake_engaged,
             mode is _POSITION, offset_inc, self.limit_nm, self._demand_start_inc,
             self._velocity_ff_inc_s, self._horizon_s, self._clamp_direction, self._clamp_nm,
             self._speed_target_rad_s, self._ramp_rad_s2, self._integral_nm, self._torque_ff_nm,
             self.speed_reference_rad_s, self._elapsed_s, self.demand_inc)
+
+    def _bind_plant_kernel(self, *args: object) -> None:
+        self._plant_kernel = kn.specialised(kn.advance_kernel, args)
+        self._plant_kernel(*args)
+
+    def _bind_loops_kernel(self, *args: object
+                           ) -> tuple[float, float, float, float, float, float, bool]:
+        self._loops_kernel = kn.specialised(lk.loops_kernel, args)
+        result: tuple[float, float, float, float, float, float, bool] = self._loops_kernel(*args)
+        return result

@@ -388,6 +388,31 @@ def test_kernels_run_without_jit() -> None:
     np.testing.assert_array_equal(python_state, jit_state)
 
 
+def test_specialised_kernel_runs_the_dispatcher_s_code() -> None:
+    """The kernel called without its dispatcher (the drive's loops call it so) integrates bit
+    for bit as the dispatcher's call does, through a cut with its tooth forces."""
+    model = AxisModel(main_axis_params(), CuttingLoad(seed=3), position_m=0.145)
+    _moving(model, 0.1, 84.0)
+    state, params, teeth, extra_n = model.kernel_inputs()
+    by_dispatcher, direct = state.copy(), state.copy()
+    step = kn.specialised(kn.advance_kernel, (direct, params, teeth, 84.0, 10, False, extra_n))
+    assert step is not kn.advance_kernel
+    for i in range(30):
+        kn.advance_kernel(by_dispatcher, params, teeth, 84.0 + 0.5 * i, 10, False, extra_n)
+        step(direct, params, teeth, 84.0 + 0.5 * i, 10, False, extra_n)
+    assert by_dispatcher[kn.S_X] > 0.145 + 2e-3
+    np.testing.assert_array_equal(direct, by_dispatcher)
+
+
+def test_specialised_kernel_without_jit_is_the_python_function() -> None:
+    script = ("import numpy as np; from drive_emulator.plant import kernel as kn; "
+              "print(kn.specialised(kn.advance_kernel, (np.zeros(1),)) is kn.advance_kernel)")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    result = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                            text=True, check=True, timeout=120)
+    assert result.stdout.strip() == "True"
+
+
 @pytest.mark.parametrize(
     ("field_name", "value"),
     [

@@ -46,6 +46,25 @@ def jit(func: _F) -> _F:
     return cast(_F, numba.njit(cache=True)(func))
 
 
+def specialised(kernel: Callable[..., Any], args: tuple[object, ...]) -> Callable[..., Any]:
+    """The machine code of the :func:`jit` ``kernel`` for arguments of the types of ``args``
+    (compiled, or loaded from numba's disk cache, if it is not yet), to call directly.
+
+    It is the code the kernel's dispatcher calls for such arguments, without the dispatcher's
+    type resolution of every argument at every call: a call of the drive's loops (22
+    arguments) costs half as much. Arguments of other types are converted as numba converts
+    them into that code, so the caller passes the same types every call (the drive's loops
+    do: their own vectors, floats, ints and bools). With numba's JIT disabled, ``kernel``
+    itself.
+    """
+    dispatcher, typeof = cast(Any, kernel), cast(Callable[[object], Any], numba.typeof)
+    if not hasattr(dispatcher, "get_overload"):  # NUMBA_DISABLE_JIT: the Python function
+        return kernel
+    signature = tuple(typeof(arg) for arg in args)
+    dispatcher.compile(signature)
+    return cast(Callable[..., Any], dispatcher.get_overload(signature))
+
+
 # State vector: integrated states, then outputs written at the end of every advance.
 S_THETA = 0  # motor angle, rad
 S_OMEGA = 1  # motor speed, rad/s
