@@ -17,6 +17,7 @@ minutes, most of them valgrind starting Python.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -42,11 +43,18 @@ def run_cycles(seed: int, cycles: int) -> None:
 
 
 def count_instructions(seed: int, warmup: int, cycle_counts: tuple[int, int]) -> list[int]:
-    """Instructions of a whole run for each number of cycles, the runs side by side."""
+    """Instructions of a whole run for each number of cycles, the runs side by side.
+
+    Each run has one BLAS thread: the worker threads OpenBLAS starts with numpy spin-wait
+    for a while whenever they wake, and valgrind counts their spinning, as many instructions
+    as the scheduler happens to give them (up to 10^8 a run, a hundred thousand a cycle of
+    the difference), while the lockstep loop calls no BLAS routine.
+    """
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     runs = [subprocess.Popen(
         ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
          __file__, "--seed", str(seed), "--child", str(warmup + cycles)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
         for cycles in cycle_counts]
     counts: list[int] = []
     for run, cycles in zip(runs, cycle_counts, strict=True):
