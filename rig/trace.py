@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from controller_fw.control.asmpid import Asmpid
 from controller_fw.firmware import Firmware
 from dbc.machine import MachineDescription
 from drive_emulator.drive import ServoDrive
@@ -187,15 +188,20 @@ class Trace:
         pending = self._pending
         if loop is not None:
             ref = references[loop.name]
-            internals = loop.controller.internals() if loop.controller is not None else {}
+            controller = loop.controller
             output = loop.output
             command = output.torque_permille
-            get = internals.get
             pending += (
                 t_s, step, ref.position_m, ref.velocity_m_s, loop.position_mm,
                 loop.velocity_mm_s, output.error_mm, command,
-                loop.drive.scaling.permille_to_nm(command),
-                get("s_mm_s", 0.0), get("kp", 0.0), get("ki", 0.0), get("kd", 0.0))
+                loop.drive.scaling.permille_to_nm(command))
+            if isinstance(controller, Asmpid):  # its internals, read without their dict
+                pending += (controller.s_mm_s, controller.kp, controller.ki, controller.kd)
+            else:
+                internals = controller.internals() if controller is not None else {}
+                get = internals.get
+                pending += (get("s_mm_s", 0.0), get("kp", 0.0), get("ki", 0.0),
+                            get("kd", 0.0))
         else:
             pending.append(t_s)
             pending.append(step)

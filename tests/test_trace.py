@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 import rig.trace as trace_module
+from controller_fw.control import make_controller
+from controller_fw.control.base import Setpoint
 from controller_fw.firmware import Firmware
 from dbc import load_machine
 from rig.lockstep import BenchOptions, LockstepBench
@@ -83,3 +85,25 @@ def test_plant_samples_land_in_the_loop_and_axis_columns_in_millimetres() -> Non
     assert (row["motor_torque_nm"], row["cutting_force_n"], row["motor_speed_rad_s"]) == (
         torque, force, speed)
     assert row["t_s"] == 0.001
+
+
+@pytest.mark.parametrize("name", ["asmpid", "asmpid-paper", "pid", "cascade"])
+def test_the_law_columns_are_its_internals(channel: str, name: str) -> None:
+    """s, K̂P, K̂I and K̂D of an ASMPID law as its internals give them (read from the law
+    itself), zeros for a law without them."""
+    bus = LockstepBus(channel=channel)
+    try:
+        firmware = Firmware(bus, bus.clock, load_machine(), controller=make_controller(name))
+        loop = firmware.cutting
+        assert loop is not None and loop.controller is not None
+        loop.controller.update(Setpoint(0.3, 2.0, 0.0), 0.1, 0.5, 1e-3)  # s and the gains move
+        trace = Trace(2, firmware.machine)
+        trace.sample_plant([])
+        trace.record(0.0, firmware)
+        internals = loop.controller.internals()
+    finally:
+        bus.shutdown()
+    for key in ("s_mm_s", "kp", "ki", "kd"):
+        assert trace.column(key)[0] == internals.get(key, 0.0)
+    if name.startswith("asmpid"):
+        assert trace.column("kp")[0] != 0.0  # the law's K̂P, not the default
