@@ -126,9 +126,7 @@ class Telemetry:
             frames.append((self.status_codec.frame_id, data))
         controller = loop.controller if loop is not None else None
         if cycle % self.asmpid_every == 0 and isinstance(controller, Asmpid):  # plain law too
-            internals = controller.internals()
-            values = [internals.get("s_mm_s", 0.0), internals.get("kp", 0.0),
-                      internals.get("ki", 0.0), internals.get("kd", 0.0)]
+            values = list(controller.surface_and_gains())
             for index, (low, high) in enumerate(self._asmpid_ranges):
                 value = values[index]
                 values[index] = (0.0 if value != value

@@ -195,8 +195,8 @@ class Trace:
                 t_s, step, ref.position_m, ref.velocity_m_s, loop.position_mm,
                 loop.velocity_mm_s, output.error_mm, command,
                 loop.drive.scaling.permille_to_nm(command))
-            if isinstance(controller, Asmpid):  # its internals, read without their dict
-                pending += (controller.s_mm_s, controller.kp, controller.ki, controller.kd)
+            if isinstance(controller, Asmpid):
+                pending += controller.surface_and_gains()
             else:
                 internals = controller.internals() if controller is not None else {}
                 get = internals.get

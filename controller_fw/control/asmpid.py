@@ -170,6 +170,11 @@ class Asmpid:
         self.u_pid_permille, self.u_switch_permille = u_pid, switching
         return ControlOutput(u_out, saturated, error_mm)
 
+    def surface_and_gains(self) -> tuple[float, float, float, float]:
+        """s, K̂P, K̂I and K̂D of the last update: what the trace and the CTRL_ASMPID frame
+        carry, without :meth:`internals`' dictionary (they read it every cycle)."""
+        return self.s_mm_s, self.kp, self.ki, self.kd
+
     def internals(self) -> dict[str, float]:
         """s, ∫s, ds/dt, the three gains and the two parts of u."""
         return {
