@@ -369,17 +369,16 @@ class AxisModel:
     def cycle_samples(self) -> tuple[float, float, float, float]:
         """What a drive's control cycle samples, in one read: motor angle (rad), motor speed
         (rad/s), load position (m) and the I²t load (the four properties' values)."""
-        state = self._state
-        return (float(state[kn.S_THETA]), float(state[kn.S_OMEGA]), float(state[kn.S_X]),
-                float(state[kn.S_I2T]))
+        state: list[float] = self._state.tolist()  # one call, not a numpy scalar a value
+        return state[kn.S_THETA], state[kn.S_OMEGA], state[kn.S_X], state[kn.S_I2T]
 
     def trace_samples(self) -> tuple[float, float, float, float, float]:
         """What a bench trace keeps of the plant each cycle, in one read: load position (m)
         and velocity (m/s), motor torque (N·m), the last advance's peak cutting force (N) and
         motor speed (rad/s) (the five properties' values)."""
-        state = self._state
-        return (float(state[kn.S_X]), float(state[kn.S_V]), float(state[kn.S_TM]),
-                float(state[kn.S_FC_PEAK]), float(state[kn.S_OMEGA]))
+        state: list[float] = self._state.tolist()
+        return (state[kn.S_X], state[kn.S_V], state[kn.S_TM], state[kn.S_FC_PEAK],
+                state[kn.S_OMEGA])
 
     @property
     def motor_angle_rad(self) -> float:
