@@ -84,6 +84,10 @@ def main() -> None:
     if shutil.which("valgrind") is None:
         parser.error("valgrind is not on PATH (Debian: apt install valgrind)")
     print(f"build: {build_kind()} (python -m rig.build)")
+    # the same cycles once without valgrind first: numba's disk cache then holds every kernel
+    # the runs call, and no run compiles one (after a change to a kernel's source, the runs
+    # would compile it side by side, and the one that finds the other's cache counts less)
+    run_cycles(args.seed, args.warmup + args.cycles)
     short, long = count_instructions(args.seed, args.warmup, (args.cycles, 2 * args.cycles))
     per_cycle = (long - short) / args.cycles
     print(f"lockstep machine cycle, seed {args.seed}, cycles {args.warmup + args.cycles} to "
