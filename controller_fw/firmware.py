@@ -47,7 +47,7 @@ from dbc.machine import MachineDescription
 from transports.clock import Clock
 from transports.frames import data_frame
 
-GRAVITY_M_S2 = 9.80665
+GRAVITY_M_S2: Final = 9.80665
 COMMANDS = {name: value for value, name in CONTROLLER_COMMANDS}
 COMMAND_NAMES = dict(CONTROLLER_COMMANDS)
 
@@ -55,11 +55,14 @@ _BRINGUP_PHASES = {
     Step.BOOT: Phase.BOOT, Step.CONFIGURE: Phase.CONFIGURE, Step.START: Phase.START,
     Step.ENABLE: Phase.ENABLE, Step.HOMING: Phase.HOMING, Step.SET_MODE: Phase.HOMING,
 }
-_RUNNING = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
-_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+_RUNNING: Final = (Phase.RUN, Phase.DONE, Phase.HOMING, Phase.ENABLE)
+_OPERATION_ENABLED: Final = PowerState.OPERATION_ENABLED
 # the phases each cycle asks for, as module names: a global is read ten times faster than an
 # Enum member
-_RUN, _DONE, _FAULT, _ESTOP = Phase.RUN, Phase.DONE, Phase.FAULT, Phase.ESTOP
+_RUN: Final = Phase.RUN
+_DONE: Final = Phase.DONE
+_FAULT: Final = Phase.FAULT
+_ESTOP: Final = Phase.ESTOP
 
 FIRMWARE_PATH_ENV: Final = "BROACH_FIRMWARE_PATH"
 """``lean`` (the default) or ``reference``: the machine cycle's path (:func:`lean_path_enabled`)."""

@@ -11,12 +11,12 @@ hold), so the axes slow down along their paths instead of stopping dead.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from controller_fw.trajectory import MotionLimits, Move, Segment
 from dbc.machine import STEP_IDLE, AxisSpec, MachineDescription
 
-FEED_RAMP_S = 0.2
+FEED_RAMP_S: Final = 0.2
 START_TOLERANCE_M = 0.0005
 PREPARE = "prepare"
 

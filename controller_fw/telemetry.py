@@ -28,7 +28,10 @@ if TYPE_CHECKING:
     from controller_fw.sequencer import Sequencer
     from controller_fw.status import Status
 
-_RUN, _FAULT, _ESTOP, _HOMING = Phase.RUN, Phase.FAULT, Phase.ESTOP, Phase.HOMING
+_RUN: Final = Phase.RUN
+_FAULT: Final = Phase.FAULT
+_ESTOP: Final = Phase.ESTOP
+_HOMING: Final = Phase.HOMING
 """The phases :meth:`Telemetry.cycle_step` tells apart, as module names (read every cycle: a
 global is read ten times faster than an Enum member)."""
 

@@ -3,35 +3,36 @@
 from __future__ import annotations
 
 from enum import Enum, IntEnum
+from typing import Final
 
 # Statusword bits (6041h).
-SW_READY_TO_SWITCH_ON = 1 << 0
-SW_SWITCHED_ON = 1 << 1
-SW_OPERATION_ENABLED = 1 << 2
-SW_FAULT = 1 << 3
-SW_VOLTAGE_ENABLED = 1 << 4
-SW_QUICK_STOP = 1 << 5
-SW_SWITCH_ON_DISABLED = 1 << 6
-SW_WARNING = 1 << 7
-SW_REMOTE = 1 << 9
-SW_TARGET_REACHED = 1 << 10
-SW_INTERNAL_LIMIT = 1 << 11
-SW_OP_MODE_12 = 1 << 12
-SW_OP_MODE_13 = 1 << 13
+SW_READY_TO_SWITCH_ON: Final = 1 << 0
+SW_SWITCHED_ON: Final = 1 << 1
+SW_OPERATION_ENABLED: Final = 1 << 2
+SW_FAULT: Final = 1 << 3
+SW_VOLTAGE_ENABLED: Final = 1 << 4
+SW_QUICK_STOP: Final = 1 << 5
+SW_SWITCH_ON_DISABLED: Final = 1 << 6
+SW_WARNING: Final = 1 << 7
+SW_REMOTE: Final = 1 << 9
+SW_TARGET_REACHED: Final = 1 << 10
+SW_INTERNAL_LIMIT: Final = 1 << 11
+SW_OP_MODE_12: Final = 1 << 12
+SW_OP_MODE_13: Final = 1 << 13
 
 # Controlword bits (6040h) and the device-control commands built from them.
-CW_SWITCH_ON = 1 << 0
-CW_ENABLE_VOLTAGE = 1 << 1
-CW_QUICK_STOP = 1 << 2
-CW_ENABLE_OPERATION = 1 << 3
-CW_FAULT_RESET = 1 << 7
-CW_HALT = 1 << 8
-CMD_SHUTDOWN = 0x0006
-CMD_SWITCH_ON = 0x0007
-CMD_ENABLE_OPERATION = 0x000F
-CMD_DISABLE_VOLTAGE = 0x0000
-CMD_QUICK_STOP = 0x0002
-CMD_FAULT_RESET = 0x0080
+CW_SWITCH_ON: Final = 1 << 0
+CW_ENABLE_VOLTAGE: Final = 1 << 1
+CW_QUICK_STOP: Final = 1 << 2
+CW_ENABLE_OPERATION: Final = 1 << 3
+CW_FAULT_RESET: Final = 1 << 7
+CW_HALT: Final = 1 << 8
+CMD_SHUTDOWN: Final = 0x0006
+CMD_SWITCH_ON: Final = 0x0007
+CMD_ENABLE_OPERATION: Final = 0x000F
+CMD_DISABLE_VOLTAGE: Final = 0x0000
+CMD_QUICK_STOP: Final = 0x0002
+CMD_FAULT_RESET: Final = 0x0080
 
 
 
@@ -63,10 +64,10 @@ def decode_command(controlword: int) -> Command:
 
 
 # Modes of operation (6060h).
-MODE_HOMING = 6
-MODE_CSP = 8
-MODE_CSV = 9
-MODE_CST = 10
+MODE_HOMING: Final = 6
+MODE_CSP: Final = 8
+MODE_CSV: Final = 9
+MODE_CST: Final = 10
 
 
 class PowerState(Enum):
@@ -82,7 +83,7 @@ class PowerState(Enum):
     FAULT = "fault"
 
 
-STATE_BITS: dict[PowerState, int] = {
+STATE_BITS: Final[dict[PowerState, int]] = {
     PowerState.NOT_READY_TO_SWITCH_ON: 0,
     PowerState.SWITCH_ON_DISABLED: SW_SWITCH_ON_DISABLED,
     PowerState.READY_TO_SWITCH_ON: SW_READY_TO_SWITCH_ON | SW_QUICK_STOP | SW_VOLTAGE_ENABLED,

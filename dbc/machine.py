@@ -19,7 +19,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
+from typing import Final, Literal
 
 from dbc.cia301 import (
     COB_ID_MASK,
@@ -67,7 +67,11 @@ MODE_TARGETS: dict[str, str] = {"csp": "target_position", "csv": "target_velocit
 FIRMWARE_RPDO_OBJECTS = frozenset({"controlword", "target_position", "target_velocity",
                                    "target_torque", "digital_outputs", "modes_of_operation"})
 """What the firmware can fill in an RPDO."""
-STEP_IDLE, STEP_HOMING, STEP_FAULT, STEP_PAUSED, STEP_ESTOP = 0, 1, 10, 11, 12
+STEP_IDLE: Final = 0
+STEP_HOMING: Final = 1
+STEP_FAULT: Final = 10
+STEP_PAUSED: Final = 11
+STEP_ESTOP: Final = 12
 RESERVED_STEP_CODES: dict[int, str] = {STEP_IDLE: "idle", STEP_HOMING: "homing",
                                        STEP_FAULT: "fault", STEP_PAUSED: "paused",
                                        STEP_ESTOP: "estop"}

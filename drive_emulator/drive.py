@@ -15,6 +15,7 @@ import math
 import os
 from collections.abc import Callable
 from functools import partial
+from typing import Final
 
 import can
 
@@ -56,13 +57,13 @@ from transports.frames import data_frame
 __all__ = ["DRIVE_PATH_ENV", "ERROR_CODES", "FrameHandler", "NmtState", "ServiceHook",
            "ServoDrive", "compile_drive_kernels", "lean_path_enabled"]
 
-CW_HOMING_START = 1 << 4
-GRID_PULL_DIVISOR = 8  # at a SYNC, the substeps' grid moves 1/8 of the way to its time
+CW_HOMING_START: Final = 1 << 4
+GRID_PULL_DIVISOR: Final = 8  # at a SYNC, the substeps' grid moves 1/8 of the way to its time
 DRIVE_PATH_ENV = "BROACH_DRIVE_PATH"
 FrameHandler = Callable[[bytearray], None]
 # read every cycle: a global is read ten times faster than an Enum member
-_OE = PowerState.OPERATION_ENABLED
-_OPERATIONAL = NmtState.OPERATIONAL
+_OE: Final = PowerState.OPERATION_ENABLED
+_OPERATIONAL: Final = NmtState.OPERATIONAL
 
 
 def lean_path_enabled() -> bool:

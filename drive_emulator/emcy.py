@@ -16,6 +16,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
 from dbc.cia301 import SdoAbortCode
 from drive_emulator.objects import (
@@ -29,19 +30,19 @@ from drive_emulator.objects import (
 ERR_REG_GENERIC, ERR_REG_CURRENT, ERR_REG_VOLTAGE, ERR_REG_TEMPERATURE = 0x01, 0x02, 0x04, 0x08
 ERR_REG_COMMUNICATION, ERR_REG_PROFILE, ERR_REG_MANUFACTURER = 0x10, 0x20, 0x80
 
-EMCY_ERROR_RESET = 0x0000
-EMCY_I2T = 0x2310
-EMCY_MOTOR_BLOCKED = 0x7121
-EMCY_ENCODER = 0x7305
-EMCY_CAN_ERROR_PASSIVE = 0x8120
-EMCY_HEARTBEAT = 0x8130
-EMCY_BUS_OFF_RECOVERED = 0x8140
-EMCY_PDO_LENGTH = 0x8210
-EMCY_SYNC_LENGTH = 0x8240
-EMCY_RPDO_TIMEOUT = 0x8250
-EMCY_OVERSPEED = 0x8400
-EMCY_FOLLOWING_ERROR = 0x8611
-EMCY_SYNC_LOST = 0x8700
+EMCY_ERROR_RESET: Final = 0x0000
+EMCY_I2T: Final = 0x2310
+EMCY_MOTOR_BLOCKED: Final = 0x7121
+EMCY_ENCODER: Final = 0x7305
+EMCY_CAN_ERROR_PASSIVE: Final = 0x8120
+EMCY_HEARTBEAT: Final = 0x8130
+EMCY_BUS_OFF_RECOVERED: Final = 0x8140
+EMCY_PDO_LENGTH: Final = 0x8210
+EMCY_SYNC_LENGTH: Final = 0x8240
+EMCY_RPDO_TIMEOUT: Final = 0x8250
+EMCY_OVERSPEED: Final = 0x8400
+EMCY_FOLLOWING_ERROR: Final = 0x8611
+EMCY_SYNC_LOST: Final = 0x8700
 
 ERROR_CODES: dict[int, tuple[str, int]] = {
     EMCY_ERROR_RESET: ("error reset or no error", 0),

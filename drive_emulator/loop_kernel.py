@@ -12,24 +12,26 @@ plant kernel in: a change to :mod:`drive_emulator.plant.kernel` must come with a
 
 from __future__ import annotations
 
+from typing import Final
+
 import numpy as np
 
 from drive_emulator.plant import kernel as kn
 from drive_emulator.plant.kernel import FloatArray, jit
 
-SPEED_LOOP_SUBSTEPS = 2
-PLANT_KERNEL_REVISION = 2  # 2: stiffness K(x) of the nut position, I²t on the S1 torque
+SPEED_LOOP_SUBSTEPS: Final = 2
+PLANT_KERNEL_REVISION: Final = 2  # 2: stiffness K(x) of the nut position, I²t on the S1 torque
 
 # Loop vector: the loops' constants, then the one state only the kernel keeps.
-L_KP = 0  # speed-loop gain, N·m·s/rad
-L_KI = 1  # speed-loop integral gain, N·m/rad
-L_KPOS = 2  # position-loop gain, 1/s
-L_RAD_PER_INC = 3
-L_INC_PER_RAD = 4
-L_SUBSTEP_S = 5
-L_INERTIA = 6  # for the ramp's torque feed-forward, kg·m²
-L_TORQUE = 7  # state: last torque command, N·m
-LOOP_SIZE = 8
+L_KP: Final = 0  # speed-loop gain, N·m·s/rad
+L_KI: Final = 1  # speed-loop integral gain, N·m/rad
+L_KPOS: Final = 2  # position-loop gain, 1/s
+L_RAD_PER_INC: Final = 3
+L_INC_PER_RAD: Final = 4
+L_SUBSTEP_S: Final = 5
+L_INERTIA: Final = 6  # for the ramp's torque feed-forward, kg·m²
+L_TORQUE: Final = 7  # state: last torque command, N·m
+LOOP_SIZE: Final = 8
 
 
 def new_loop_vector() -> FloatArray:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from enum import Enum
+from typing import Final
 
 from drive_emulator import loop_kernel as lk
 from drive_emulator.plant import AxisModel
@@ -30,9 +31,12 @@ class LoopMode(Enum):
     POSITION = "position"
 
 
-# the members as module names: a global is read ten times faster than an Enum member (3.11)
-_OFF, _TORQUE, _SPEED, _POSITION = (LoopMode.OFF, LoopMode.TORQUE, LoopMode.SPEED,
-                                    LoopMode.POSITION)
+# the members as module names: a global is read ten times faster than an Enum member (3.11),
+# and Final ones are constants to the compiled build
+_OFF: Final = LoopMode.OFF
+_TORQUE: Final = LoopMode.TORQUE
+_SPEED: Final = LoopMode.SPEED
+_POSITION: Final = LoopMode.POSITION
 
 
 class MotionLoops:

@@ -18,7 +18,7 @@ the brake's engage delay (:mod:`drive_emulator.brake`).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Final, Protocol
 
 from dbc.cia402 import (
     CW_HALT,
@@ -45,17 +45,25 @@ if TYPE_CHECKING:
     from drive_emulator.homing import Homing
     from drive_emulator.supervision import Supervisor
 
-LIMIT_BAND_M = 0.0005  # CST: leaves a limit once this far back from it
-MAX_SETPOINT_INTERVAL_NS = 100_000_000  # CSP without SYNC: slower setpoints hold between
+LIMIT_BAND_M: Final = 0.0005  # CST: leaves a limit once this far back from it
+MAX_SETPOINT_INTERVAL_NS: Final = 100_000_000  # CSP without SYNC: slower setpoints hold between
 CYCLIC_MODES = (MODE_CSP, MODE_CSV, MODE_CST)
 SUPPORTED_MODES = frozenset((0, MODE_HOMING, *CYCLIC_MODES))
-_QS, _FRA, _OE = (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE,
-                  PowerState.OPERATION_ENABLED)
-_ON, _OFF = Stage.ON, Stage.OFF
-_LOOP_SPEED, _LOOP_POSITION = LoopMode.SPEED, LoopMode.POSITION  # globals: read faster
-_MODE, _MAX_TORQUE = (0x6060, 0), (0x6072, 0)
-_TARGET_TORQUE, _TORQUE_OFFSET = (0x6071, 0), (0x60B2, 0)
-_TARGET_POSITION, _TARGET_VELOCITY, _VELOCITY_OFFSET = (0x607A, 0), (0x60FF, 0), (0x60B1, 0)
+# Final: read as globals in the interpreter (faster than an Enum member), as constants compiled
+_QS: Final = PowerState.QUICK_STOP_ACTIVE
+_FRA: Final = PowerState.FAULT_REACTION_ACTIVE
+_OE: Final = PowerState.OPERATION_ENABLED
+_ON: Final = Stage.ON
+_OFF: Final = Stage.OFF
+_LOOP_SPEED: Final = LoopMode.SPEED
+_LOOP_POSITION: Final = LoopMode.POSITION
+_MODE: Final = (0x6060, 0)
+_MAX_TORQUE: Final = (0x6072, 0)
+_TARGET_TORQUE: Final = (0x6071, 0)
+_TORQUE_OFFSET: Final = (0x60B2, 0)
+_TARGET_POSITION: Final = (0x607A, 0)
+_TARGET_VELOCITY: Final = (0x60FF, 0)
+_VELOCITY_OFFSET: Final = (0x60B1, 0)
 
 
 class MotionDrive(AxisDrive, Protocol):
@@ -101,6 +109,8 @@ class MotionControl:
         self._values: dict[Key, Any] = drive.store.values
         self._loops = drive.loops
         self._stage = drive.stage
+        self._device = drive.device
+        self._dio = drive.dio
         self._motor = drive.config.axis.motor
         self._corner_rad_s = self._motor.corner_speed_rad_s
         self._inertia_kgm2 = drive.loops.inertia_kgm2  # motor side and load, as tuned
@@ -207,7 +217,7 @@ class MotionControl:
         values, stage = self._values, self._stage
         mode = values[_MODE]
         if (mode != self.active_mode or (mode != MODE_CST and mode != MODE_CSP)
-                or drive.device.state is not _OE or stage.stage is not _ON
+                or self._device.state is not _OE or stage.stage is not _ON
                 or drive.controlword & CW_HALT or drive.supervisor.foldback):
             return False
         if mode == MODE_CST:
@@ -222,7 +232,7 @@ class MotionControl:
             limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed_rad_s))
         loops.limit_nm = limit_nm
         self.slow_down = False
-        drive.brake_engaged = stage.brake_applied or drive.dio.brake_forced
+        drive.brake_engaged = stage.brake_applied or self._dio.brake_forced
         self.target_reached = False
         bits = SW_OP_MODE_12
         if mode == MODE_CST:

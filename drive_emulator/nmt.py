@@ -9,9 +9,11 @@
 
 from __future__ import annotations
 
+from typing import Final
+
 from dbc.cia301 import MAX_NODE_ID
 
-NEVER_NS = 1 << 62
+NEVER_NS: Final = 1 << 62
 
 
 class Watchdogs:

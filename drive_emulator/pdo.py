@@ -17,6 +17,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
 from canopen.objectdictionary.datatypes import SIGNED_TYPES
 
@@ -30,7 +31,7 @@ from drive_emulator.objects import (
 )
 
 _FORMATS = {8: "b", 16: "h", 32: "i", 64: "q"}
-NEVER_NS = 1 << 62
+NEVER_NS: Final = 1 << 62
 RPDO_COMM, RPDO_MAP = PdoObject.RPDO_COMMUNICATION.value, PdoObject.RPDO_MAPPING.value
 TPDO_COMM, TPDO_MAP = PdoObject.TPDO_COMMUNICATION.value, PdoObject.TPDO_MAPPING.value
 ReaderFactory = Callable[[tuple[Key, ...], Callable[..., bytes]], Callable[[], bytes] | None]

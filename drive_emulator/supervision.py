@@ -18,7 +18,7 @@ Each one raises a fault (EMCY, 0x603F, 0x1001, 0x1003 and the fault reaction of 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Final, Protocol
 
 from dbc.cia402 import MODE_CSP
 from drive_emulator.axis_drive import AxisDrive
@@ -36,10 +36,10 @@ if TYPE_CHECKING:
     from drive_emulator.config import DriveConfig
     from drive_emulator.emcy import ErrorHandler
 
-STALL_SPEED_FRACTION = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
-FOLLOWING_ERROR_OFF = 0xFFFF_FFFF
-ENCODER_JUMP_MARGIN_INC = 1000.0
-_STAGE_ON = Stage.ON  # read every cycle: a global is read ten times faster than an Enum member
+STALL_SPEED_FRACTION: Final = 0.02  # at the torque limit and slower than 2 % of 0x6080: blocked
+FOLLOWING_ERROR_OFF: Final = 0xFFFF_FFFF
+ENCODER_JUMP_MARGIN_INC: Final = 1000.0
+_STAGE_ON: Final = Stage.ON  # read every cycle: a global is read faster than an Enum member
 
 
 class SupervisedMotion(Protocol):
@@ -79,6 +79,8 @@ class Supervisor:
 
     def __init__(self, drive: SupervisedDrive) -> None:
         self.drive = drive
+        self._stage = drive.stage
+        self._loops = drive.loops
         config = drive.config
         self._i2t_warning = config.i2t_warning
         self._i2t_fault = config.i2t_fault
@@ -179,9 +181,9 @@ class Supervisor:
         if step > allowed or step < -allowed or i2t_load > self._i2t_warning or self.warning:
             return False
         drive = self.drive
-        powered = drive.stage.stage is _STAGE_ON
+        powered = self._stage.stage is _STAGE_ON
         stall = self._stall_rad_s
-        if powered and drive.loops.torque_limited and -stall < speed_rad_s < stall:
+        if powered and self._loops.torque_limited and -stall < speed_rad_s < stall:
             return False
         following = powered and drive.motion.active_mode == MODE_CSP
         if following:

@@ -7,7 +7,9 @@ compiled build compiles it with the lockstep hot path, which reads it several ti
 
 from __future__ import annotations
 
-NS_PER_S = 1_000_000_000
+from typing import Final
+
+NS_PER_S: Final = 1_000_000_000
 
 
 class VirtualClock:

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any, Final, TypeVar, cast
 
 import numba
 import numpy as np
@@ -66,58 +66,58 @@ def specialised(kernel: Callable[..., Any], args: tuple[object, ...]) -> Callabl
 
 
 # State vector: integrated states, then outputs written at the end of every advance.
-S_THETA = 0  # motor angle, rad
-S_OMEGA = 1  # motor speed, rad/s
-S_X = 2  # load (ram) position, m, up positive
-S_V = 3  # load velocity, m/s
-S_TM = 4  # motor air-gap torque (current-loop lag state), N·m
-S_I2T = 5  # filtered (T / T_rated)²
-S_FS = 6  # screw force on the load, N (output)
-S_FC = 7  # cutting force at the final state, N (output)
-S_FC_PEAK = 8  # peak cutting force over the last advance, N (output)
-S_POWER = 9  # motor mechanical power Tm·θ', W (output)
-STATE_SIZE = 10
+S_THETA: Final = 0  # motor angle, rad
+S_OMEGA: Final = 1  # motor speed, rad/s
+S_X: Final = 2  # load (ram) position, m, up positive
+S_V: Final = 3  # load velocity, m/s
+S_TM: Final = 4  # motor air-gap torque (current-loop lag state), N·m
+S_I2T: Final = 5  # filtered (T / T_rated)²
+S_FS: Final = 6  # screw force on the load, N (output)
+S_FC: Final = 7  # cutting force at the final state, N (output)
+S_FC_PEAK: Final = 8  # peak cutting force over the last advance, N (output)
+S_POWER: Final = 9  # motor mechanical power Tm·θ', W (output)
+STATE_SIZE: Final = 10
 
 # Parameter vector, packed by ``axis.pack_params``.
-P_DT = 0  # substep, s
-P_J1 = 1  # motor-side inertia, kg·m²
-P_R = 2  # screw ratio, m/rad
-P_ETA_MEAN = 3  # (1/η + η_b) / 2
-P_ETA_DELTA = 4  # (1/η − η_b) / 2
-P_K = 5  # screw stiffness, N/m
-P_C = 6  # screw damping, N·s/m
-P_HALF_BACKLASH = 7  # half the dead-zone, m
-P_MASS = 8  # moving mass, kg
-P_WEIGHT = 9  # m·g, N
-P_TC = 10  # Coulomb torque, N·m
-P_TS = 11  # static torque, N·m
-P_WS = 12  # Stribeck speed, rad/s
-P_B = 13  # viscous torque, N·m·s/rad
-P_GUIDE = 14  # guide Coulomb force, N
-P_X_MIN = 15  # lower end stop, m
-P_X_MAX = 16  # upper end stop, m
-P_K_END = 17  # end-stop stiffness, N/m
-P_C_END = 18  # end-stop damping, N·s/m
-P_T_PEAK = 19  # envelope peak torque, N·m
-P_W_CORNER = 20  # envelope corner speed, rad/s
-P_T_AT_MAX = 21  # envelope torque at max speed, N·m
-P_W_MAX = 22  # max speed, rad/s
-P_LAG_DECAY = 23  # exp(−(dt/2)/τi), over a half step
-P_LAG_MEAN = 24  # (2τi/dt)·(1 − exp(−(dt/2)/τi)): start-torque weight of the half-step mean
-P_BRAKE = 25  # brake capacity, N·m
-P_T_RATED = 26  # rated torque, N·m
-P_I2T_DECAY = 27  # exp(−dt/τ_thermal)
-P_CUT_X0 = 28  # first-tooth engagement position, m
-P_CUT_PITCH = 29  # tooth pitch, m
-P_CUT_LENGTH = 30  # length of cut, m
-P_CUT_RAMP = 31  # engagement ramp, m
-P_CUT_ONSET = 32  # onset speed, m/s
-P_INV_K = 33  # compliance of the axial chain without the shaft, 1/P_K, m/N
-P_SHAFT_COMPLIANCE = 34  # shaft compliance per metre of free length, 1/(E·A), 1/N (0: none)
-P_FIXED_X = 35  # load position of the screw's fixed bearing, m
-P_W_RATED = 36  # S1 envelope: rated speed, rad/s (inf: the rated torque at every speed)
-P_P_RATED = 37  # S1 envelope: rated power above the rated speed, W
-PARAM_SIZE = 38
+P_DT: Final = 0  # substep, s
+P_J1: Final = 1  # motor-side inertia, kg·m²
+P_R: Final = 2  # screw ratio, m/rad
+P_ETA_MEAN: Final = 3  # (1/η + η_b) / 2
+P_ETA_DELTA: Final = 4  # (1/η − η_b) / 2
+P_K: Final = 5  # screw stiffness, N/m
+P_C: Final = 6  # screw damping, N·s/m
+P_HALF_BACKLASH: Final = 7  # half the dead-zone, m
+P_MASS: Final = 8  # moving mass, kg
+P_WEIGHT: Final = 9  # m·g, N
+P_TC: Final = 10  # Coulomb torque, N·m
+P_TS: Final = 11  # static torque, N·m
+P_WS: Final = 12  # Stribeck speed, rad/s
+P_B: Final = 13  # viscous torque, N·m·s/rad
+P_GUIDE: Final = 14  # guide Coulomb force, N
+P_X_MIN: Final = 15  # lower end stop, m
+P_X_MAX: Final = 16  # upper end stop, m
+P_K_END: Final = 17  # end-stop stiffness, N/m
+P_C_END: Final = 18  # end-stop damping, N·s/m
+P_T_PEAK: Final = 19  # envelope peak torque, N·m
+P_W_CORNER: Final = 20  # envelope corner speed, rad/s
+P_T_AT_MAX: Final = 21  # envelope torque at max speed, N·m
+P_W_MAX: Final = 22  # max speed, rad/s
+P_LAG_DECAY: Final = 23  # exp(−(dt/2)/τi), over a half step
+P_LAG_MEAN: Final = 24  # (2τi/dt)·(1 − exp(−(dt/2)/τi)): start-torque weight of the half-step mean
+P_BRAKE: Final = 25  # brake capacity, N·m
+P_T_RATED: Final = 26  # rated torque, N·m
+P_I2T_DECAY: Final = 27  # exp(−dt/τ_thermal)
+P_CUT_X0: Final = 28  # first-tooth engagement position, m
+P_CUT_PITCH: Final = 29  # tooth pitch, m
+P_CUT_LENGTH: Final = 30  # length of cut, m
+P_CUT_RAMP: Final = 31  # engagement ramp, m
+P_CUT_ONSET: Final = 32  # onset speed, m/s
+P_INV_K: Final = 33  # compliance of the axial chain without the shaft, 1/P_K, m/N
+P_SHAFT_COMPLIANCE: Final = 34  # shaft compliance per metre of free length, 1/(E·A), 1/N (0: none)
+P_FIXED_X: Final = 35  # load position of the screw's fixed bearing, m
+P_W_RATED: Final = 36  # S1 envelope: rated speed, rad/s (inf: the rated torque at every speed)
+P_P_RATED: Final = 37  # S1 envelope: rated power above the rated speed, W
+PARAM_SIZE: Final = 38
 
 
 @jit
