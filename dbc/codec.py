@@ -285,23 +285,38 @@ def _generate(layout: _Layout, fields: type[tuple[Any, ...]]
         encode.append(f"            return _pack({converted})")
         decode = _struct_decode_source(specs)
     encode += ["    except _errors:", "        pass", "    return _checked(values)"]
-    names = getattr(fields, "_fields", ())
-    stores = [f"    obj.{name} = v{i}" for i, name in enumerate(names)] or ["    pass"]
-    into = ["def decode_into(obj, data):",
-            f"    ({''.join(f'v{i}, ' for i in range(len(names)))}) = decode_raw(data)"
-            if names else "    decode_raw(data)", *stores]
-    source = "\n".join(encode + decode + into) + "\n"
+    source = "\n".join(encode + decode + _decode_into_source(layout, fields)) + "\n"
     exec(compile(source, f"<FrameCodec {layout.name}>", "exec"), namespace)
     return (cast(Encoder, namespace["encode"]), cast(Decoder, namespace["decode"]),
             cast(Decoder, namespace["decode_raw"]), cast(DecoderInto, namespace["decode_into"]))
 
 
+def _decode_into_source(layout: _Layout, fields: type[tuple[Any, ...]]) -> list[str]:
+    """Source of `decode_into`: the raw values read as `decode_raw` reads them, each physical
+    value (the same expression as in `decode`'s tuple) stored as its field, in one call."""
+    specs = layout.specs
+    names: tuple[str, ...] = getattr(fields, "_fields", ())
+    if not names:
+        return ["def decode_into(obj, data):", "    decode_raw(data)"]
+    if layout.packer is None:
+        read = _bit_raw_values(specs, layout.length)
+    else:
+        read = ["    try:",
+                f"        ({''.join(f'r{i}, ' for i in range(len(specs)))}) = _unpack_from(data)",
+                "    except _struct_error:", "        raise _short(data) from None"]
+    return ["def decode_into(obj, data):", *read, *(
+        f"    obj.{name} = {_physical_value(i, spec)}"
+        for i, (name, spec) in enumerate(zip(names, specs, strict=True)))]
+
+
+def _physical_value(i: int, spec: _SignalSpec) -> str:
+    """Source of the physical value of raw value `r{i}`, as cantools scales."""
+    return f"r{i}" if spec.is_identity else f"r{i} * _scale{i} + _offset{i}"
+
+
 def _physical_tuple(specs: Sequence[_SignalSpec]) -> str:
     """Source of the tuple of physical values from raw values `r{i}`, as cantools scales."""
-    items = (
-        f"r{i}" if s.is_identity else f"r{i} * _scale{i} + _offset{i}" for i, s in enumerate(specs)
-    )
-    return "(" + "".join(f"{item}, " for item in items) + ")"
+    return "(" + "".join(f"{_physical_value(i, s)}, " for i, s in enumerate(specs)) + ")"
 
 
 def _struct_decode_source(specs: Sequence[_SignalSpec]) -> list[str]:
@@ -352,8 +367,13 @@ def _bit_decode_source(specs: Sequence[_SignalSpec], length: int) -> list[str]:
 
 def _bit_decode_function(name: str, wrap: str, specs: Sequence[_SignalSpec],
                          length: int) -> list[str]:
+    return [f"def {name}(data):", *_bit_raw_values(specs, length),
+            f"    return {wrap.format(_physical_tuple(specs))}"]
+
+
+def _bit_raw_values(specs: Sequence[_SignalSpec], length: int) -> list[str]:
+    """Source that checks the length of `data` and extracts every raw value `r{i}`."""
     lines = [
-        f"def {name}(data):",
         f"    if len(data) < {length}:",
         "        raise _short(data)",
         f"    little = _from_bytes(data[:{length}], 'little')",
@@ -367,7 +387,6 @@ def _bit_decode_function(name: str, wrap: str, specs: Sequence[_SignalSpec],
             lines.append(f"    r{i} = _spec{i}.from_bits(r{i})")
         elif spec.is_signed:
             lines.append(f"    r{i} -= (r{i} >> {spec.length_bits - 1}) << {spec.length_bits}")
-    lines.append(f"    return {wrap.format(_physical_tuple(specs))}")
     return lines
 
 

@@ -178,6 +178,10 @@ def test_random_bytes_decode_like_cantools(name: str, data: st.DataObject) -> No
     decoded = codec.decode(payload)
     assert _same(decoded, _cantools_decode(message, payload))
     assert _same(decoded, tuple(codec.decode_dict(bytearray(payload)).values()))
+    target = SimpleNamespace()
+    codec.decode_into(target, bytearray(payload))
+    assert tuple(vars(target)) == codec.field_names
+    assert _same(tuple(vars(target).values()), decoded)
     try:  # decoded bytes may hold values outside [minimum, maximum]
         expected: bytes | None = message.encode(dict(zip(codec.signal_names, decoded, strict=True)))
     except cantools.database.EncodeError:
@@ -302,6 +306,15 @@ def test_short_data_names_frame_and_lengths() -> None:
     for name in ("TPDO1_N1", "EMCY_N1"):
         with pytest.raises(CodecError, match=rf"frame {name}: 7 data bytes, expected 8"):
             contract.codec(name).decode(bytes(7))
+        target = SimpleNamespace()
+        with pytest.raises(CodecError, match=rf"frame {name}: 7 data bytes, expected 8"):
+            contract.codec(name).decode_into(target, bytes(7))
+        assert not vars(target)  # nothing stored from a frame cut short
+    for message in ODD_DB.messages:  # the bit path
+        codec = FrameCodec(message)
+        short = codec.length - 1
+        with pytest.raises(CodecError, match=rf"frame {codec.name}: {short} data bytes"):
+            codec.decode_into(SimpleNamespace(), bytes(short))
 
 
 def test_encode_dict_rejects_missing_and_unknown_signals() -> None:
