@@ -387,12 +387,12 @@ class ServoDrive:
         pdos.latch()
         dt_ns = now_ns - self.cycle_ns
         self.cycle_ns = now_ns
-        self.cycle_sample_ns = self._plant_ns
+        sample_ns = self.cycle_sample_ns = self._plant_ns
         angle_rad, speed_rad_s, load_m, i2t_load = self.model.cycle_samples()
         self.cycle_speed_rad_s = speed_rad_s
         self.cycle_load_m = load_m
         position_inc = self.cycle_position_inc = angle_rad * self.inc_per_rad + self._offset_inc
-        lean = self.supervisor.quiet_cycle(dt_ns, speed_rad_s, position_inc, i2t_load)
+        lean = self.supervisor.quiet_cycle(dt_ns, sample_ns, speed_rad_s, position_inc, i2t_load)
         if not lean:
             self.supervisor.cycle(dt_ns)
         if self.motion.cyclic_cycle(now_ns, dt_ns, speed_rad_s, position_inc, load_m):

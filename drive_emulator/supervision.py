@@ -81,6 +81,7 @@ class Supervisor:
         self.drive = drive
         self._stage = drive.stage
         self._loops = drive.loops
+        self._motion = drive.motion
         config = drive.config
         self._i2t_warning = config.i2t_warning
         self._i2t_fault = config.i2t_fault
@@ -164,32 +165,30 @@ class Supervisor:
             if not drive.faulted:  # bit 13 stays up while the fault it caused does
                 self.following_error = False
 
-    def quiet_cycle(self, dt_ns: int, speed_rad_s: float, position_inc: float,
+    def quiet_cycle(self, dt_ns: int, sample_ns: int, speed_rad_s: float, position_inc: float,
                     i2t_load: float) -> bool:
-        """:meth:`cycle` on the drive's samples when no check has anything to do (the lean
-        cyclic path): True when so, and done; False, with nothing changed, when one might
-        and :meth:`cycle` must run instead."""
+        """:meth:`cycle` on the drive's samples (taken at the plant's time ``sample_ns``) when
+        no check has anything to do (the lean cyclic path): True when so, and done; False,
+        with nothing changed, when one might and :meth:`cycle` must run instead."""
         if speed_rad_s > self._overspeed_rad_s or speed_rad_s < -self._overspeed_rad_s:
             return False
         last = self._last_position_inc
         if last is None:
             return False
         step = position_inc - last
-        sample_ns = self.drive.cycle_sample_ns
         allowed = (self._jump_inc_per_ns * (sample_ns - self._last_sample_ns + self._substep_ns)
                    + ENCODER_JUMP_MARGIN_INC)
         if step > allowed or step < -allowed or i2t_load > self._i2t_warning or self.warning:
             return False
-        drive = self.drive
         powered = self._stage.stage is _STAGE_ON
         stall = self._stall_rad_s
         if powered and self._loops.torque_limited and -stall < speed_rad_s < stall:
             return False
-        following = powered and drive.motion.active_mode == MODE_CSP
+        motion = self._motion
+        following = powered and motion.active_mode == MODE_CSP
         if following:
             window = self._window_inc
-            if (window != FOLLOWING_ERROR_OFF
-                    and abs(drive.motion.following_error_inc) > window):
+            if window != FOLLOWING_ERROR_OFF and abs(motion.following_error_inc) > window:
                 return False
         elif self._following_ns or self.following_error:
             return False

@@ -206,9 +206,10 @@ class Trace:
             pending.append(t_s)
             pending.append(step)
             pending += self._no_loop
-        for name, sample in zip(self._axis_names, self._samples, strict=True):
+        samples = self._samples  # one per axis name, from the start
+        for i, name in enumerate(self._axis_names):  # compiled: native (zip(strict=) is not)
             pending.append(references[name].position_m)
-            pending += sample
+            pending += samples[i]
         pending.append(seq.cycles_completed)
         self.rows += 1
         if len(pending) >= FLUSH_ROWS * self._raw_width:
