@@ -113,7 +113,7 @@ class MotionControl:
         self._dio = drive.dio
         self._motor = drive.config.axis.motor
         self._corner_rad_s = self._motor.corner_speed_rad_s
-        self._inertia_kgm2 = drive.loops.inertia_kgm2  # motor side and load, as tuned
+        self._inertia_kgm2 = self._loops.inertia_kgm2  # motor side and load, as tuned
         self._negative_switch_m = drive.config.negative_limit_switch_m
         self._positive_switch_m = drive.config.positive_limit_switch_m
         self.refresh()
@@ -163,7 +163,7 @@ class MotionControl:
         if drive.supervisor.foldback:  # I²t: held to the continuous (S1) torque
             limit_nm = min(limit_nm, self._motor.continuous_torque_nm(speed))
         loops.limit_nm = limit_nm
-        device = drive.device
+        device = self._device
         state = device.state
         if state is _OE:
             self.slow_down = False
@@ -177,7 +177,7 @@ class MotionControl:
                 stopping = state is _QS or state is _FRA
             stage.update(state is _OE or self.slow_down or (stopping and stage.energised),
                          now_ns)
-        drive.brake_engaged = stage.brake_applied or drive.dio.brake_forced
+        drive.brake_engaged = stage.brake_applied or self._dio.brake_forced
         bits = 0
         if stage.stage is _ON:
             if state is _OE:
@@ -258,8 +258,7 @@ class MotionControl:
 
     def _stop_reaction(self, state: PowerState) -> None:
         """Quick stop or fault reaction: stop as the option code says, then complete."""
-        drive = self.drive
-        device, loops = drive.device, self._loops
+        device, loops = self._device, self._loops
         quick_stop = state is _QS
         option = self._values[(0x605A, 0) if quick_stop else (0x605E, 0)]
         device.quick_stop_stays = quick_stop and option in (5, 6, 7, 8)

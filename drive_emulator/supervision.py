@@ -150,15 +150,15 @@ class Supervisor:
             self.warning = self.foldback = False
             if drive.errors.is_present(EMCY_I2T):
                 drive.errors.cause_gone(EMCY_I2T)
-        powered = drive.stage.follows
+        powered = self._stage.follows
         stall = self._stall_rad_s
-        if powered and drive.loops.torque_limited and -stall < speed < stall:
+        if powered and self._loops.torque_limited and -stall < speed < stall:
             self._stalled_ns += dt_ns
             if self._stalled_ns > self._stall_ns:
                 drive.fault(EMCY_MOTOR_BLOCKED, "at the torque limit without moving")
         elif self._stalled_ns:
             self._stalled_ns = 0
-        if powered and drive.motion.active_mode == MODE_CSP:
+        if powered and self._motion.active_mode == MODE_CSP:
             self._check_following_error(dt_ns)
         elif self._following_ns or self.following_error:
             self._following_ns = 0
@@ -202,7 +202,7 @@ class Supervisor:
 
     def _check_following_error(self, dt_ns: int) -> None:
         window = self._window_inc
-        error = abs(self.drive.motion.following_error_inc)
+        error = abs(self._motion.following_error_inc)
         if window == FOLLOWING_ERROR_OFF or error <= window:
             self._following_ns = 0
             self.following_error = False
