@@ -301,9 +301,8 @@ def _decode_into_source(layout: _Layout, fields: type[tuple[Any, ...]]) -> list[
     if layout.packer is None:
         read = _bit_raw_values(specs, layout.length)
     else:
-        read = ["    try:",
-                f"        ({''.join(f'r{i}, ' for i in range(len(specs)))}) = _unpack_from(data)",
-                "    except _struct_error:", "        raise _short(data) from None"]
+        raws = "".join(f"r{i}, " for i in range(len(specs)))
+        read = _struct_unpack(f"({raws}) = _unpack_from(data)")
     return ["def decode_into(obj, data):", *read, *(
         f"    obj.{name} = {_physical_value(i, spec)}"
         for i, (name, spec) in enumerate(zip(names, specs, strict=True)))]
@@ -326,15 +325,15 @@ def _struct_decode_source(specs: Sequence[_SignalSpec]) -> list[str]:
     for name, wrap in (("decode", "_new(_fields, {})"), ("decode_raw", "{}")):
         unpack = (f"return {wrap.format('_unpack_from(data)')}" if identity
                   else f"({raws}) = _unpack_from(data)")
-        lines += [
-            f"def {name}(data):",
-            "    try:",
-            f"        {unpack}",
-            "    except _struct_error:",
-            "        raise _short(data) from None",
-            f"    return {wrap.format(_physical_tuple(specs))}",
-        ]
+        lines += [f"def {name}(data):", *_struct_unpack(unpack),
+                  f"    return {wrap.format(_physical_tuple(specs))}"]
     return lines
+
+
+def _struct_unpack(statement: str) -> list[str]:
+    """Source that runs `statement` (one that unpacks `data`), a frame cut short raising."""
+    return ["    try:", f"        {statement}", "    except _struct_error:",
+            "        raise _short(data) from None"]
 
 
 def _bit_encode_body(specs: Sequence[_SignalSpec], length: int) -> list[str]:
