@@ -38,6 +38,23 @@ from transports.errors import LockstepError
 DEFAULT_MAX_QUEUE_FRAMES = 1_000_000
 
 
+class _Port:
+    """What a frame touches of one bus: its receive queue, the routes of the IDs it sends, its
+    channel. A class of its own so that the compiled build reaches it natively each frame
+    (:class:`LockstepBus` derives from python-can's ``BusABC``, whose attributes compiled
+    code looks up by name)."""
+
+    def __init__(self, medium: _Channel, max_queue_frames: int) -> None:
+        self.medium = medium
+        self.channel_name = medium.name
+        self.queue: deque[can.Message] = deque()
+        self.max_queue_frames = max_queue_frames
+        self.frames_dropped = 0
+        self.routes: dict[int, tuple[_Port, ...]] = {}
+        """The receivers of each standard ID this bus sent, while the channel is unchanged."""
+        self.is_open = True
+
+
 class _Channel:
     """The shared medium of one lockstep channel: its buses and its virtual clock."""
 
@@ -51,7 +68,7 @@ class _Channel:
         """A bus joined or left the channel or changed its filters: every sender's routes
         are recomputed on its next frame."""
         for bus in self.buses:
-            bus._routes.clear()
+            bus._port.routes.clear()
 
 
 _channels: dict[str, _Channel] = {}
@@ -109,19 +126,15 @@ class LockstepBus(can.BusABC):
         if max_queue_frames < 1:
             raise ValueError(f"max_queue_frames must be >= 1, got {max_queue_frames}")
         self.channel_info = f"lockstep channel {channel!r}"
-        self._channel_name = channel
         medium = _channels.get(channel)
         if medium is None:
             medium = _channels[channel] = _Channel(channel)
         self._medium: _Channel = medium
-        self._queue: deque[can.Message] = deque()
+        self._port = _Port(medium, max_queue_frames)
         self._acceptance: AcceptanceFilter | None = None
         self._receive_own = receive_own_messages
-        self._max_queue = max_queue_frames
-        self.frames_dropped = 0
-        self._routes: dict[int, tuple[LockstepBus, ...]] = {}
-        self._medium.buses.append(self)
-        self._medium.routes_changed()
+        medium.buses.append(self)
+        medium.routes_changed()
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     @property
@@ -132,39 +145,46 @@ class LockstepBus(can.BusABC):
     @property
     def pending(self) -> int:
         """Frames queued for this bus and not yet received."""
-        return len(self._queue)
+        return len(self._port.queue)
+
+    @property
+    def frames_dropped(self) -> int:
+        """Frames discarded because this bus's queue held ``max_queue_frames`` already."""
+        return self._port.frames_dropped
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Stamp ``msg`` with the channel's virtual time and queue it to every other bus."""
-        if self._is_shutdown:
+        port = self._port
+        if not port.is_open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
-        medium = self._medium
+        medium = port.medium
         msg.timestamp = medium.clock._now_ns / NS_PER_S
-        msg.channel = self._channel_name
+        msg.channel = port.channel_name
         medium.frames_sent += 1
-        receivers: tuple[LockstepBus, ...] | None
+        receivers: tuple[_Port, ...] | None
         if msg.is_extended_id or msg.is_error_frame:
             receivers = self._receivers(msg)
         else:  # a standard ID: the filters' answer depends on the ID alone
-            receivers = self._routes.get(msg.arbitration_id)
+            receivers = port.routes.get(msg.arbitration_id)
             if receivers is None:
                 receivers = self._route(msg)
-        for bus in receivers:
-            queue = bus._queue
-            if len(queue) < bus._max_queue:
+        for receiver in receivers:
+            queue = receiver.queue
+            if len(queue) < receiver.max_queue_frames:
                 queue.append(msg)
             else:
-                bus.frames_dropped += 1
+                receiver.frames_dropped += 1
 
-    def _receivers(self, msg: can.Message) -> tuple[LockstepBus, ...]:
-        """The buses whose filters take ``msg``, in the order they joined the channel."""
-        return tuple(bus for bus in self._medium.buses
+    def _receivers(self, msg: can.Message) -> tuple[_Port, ...]:
+        """The ports of the buses whose filters take ``msg``, in the order they joined the
+        channel."""
+        return tuple(bus._port for bus in self._medium.buses
                      if (bus is not self or self._receive_own)
                      and (bus._acceptance is None or bus._acceptance.accepts(msg)))
 
-    def _route(self, msg: can.Message) -> tuple[LockstepBus, ...]:
+    def _route(self, msg: can.Message) -> tuple[_Port, ...]:
         """The receivers of ``msg``'s standard ID, kept for the next frame with that ID."""
-        receivers = self._routes[msg.arbitration_id] = self._receivers(msg)
+        receivers = self._port.routes[msg.arbitration_id] = self._receivers(msg)
         return receivers
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -174,14 +194,14 @@ class LockstepBus(can.BusABC):
         receive here ever waits): a ``timeout`` of None on an empty queue raises
         :class:`LockstepError`, since nothing else can run while this thread waits.
         """
-        queue = self._queue
+        queue = self._port.queue
         if queue:
             return queue.popleft()
         msg, _ = self._recv_internal(timeout)
         return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        queue = self._queue
+        queue = self._port.queue
         if queue:
             return queue.popleft(), True
         if timeout is None:
@@ -194,7 +214,7 @@ class LockstepBus(can.BusABC):
     def drain(self) -> list[can.Message]:
         """Every queued frame at once, oldest first; the queue is left empty (for the one
         who drives a lockstep run, where ``recv`` per frame costs a call each)."""
-        queue = self._queue
+        queue = self._port.queue
         frames = list(queue)
         queue.clear()
         return frames
@@ -202,8 +222,9 @@ class LockstepBus(can.BusABC):
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         """Filters set: frames they refuse are no longer queued, nor kept if queued."""
         acceptance = self._acceptance = AcceptanceFilter(self, filters) if filters else None
-        if acceptance is not None and self._queue:
-            self._queue = deque(msg for msg in self._queue if acceptance.accepts(msg))
+        port = self._port
+        if acceptance is not None and port.queue:
+            port.queue = deque(msg for msg in port.queue if acceptance.accepts(msg))
         self._medium.routes_changed()
 
     def shutdown(self) -> None:
@@ -211,12 +232,13 @@ class LockstepBus(can.BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
+        self._port.is_open = False
         medium = self._medium
         medium.buses.remove(self)
         medium.routes_changed()
         if not medium.buses and _channels.get(medium.name) is medium:
             del _channels[medium.name]
-        self._queue.clear()
+        self._port.queue.clear()
 
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
