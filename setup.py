@@ -44,7 +44,8 @@ def ext_modules() -> list[object]:
         raise SystemExit(f"{COMPILE_ENV}=1 builds without isolation, with this environment's "
                          f"setuptools {setuptools.__version__}: it needs {MIN_SETUPTOOLS} or "
                          f"later (pip install 'setuptools>={MIN_SETUPTOOLS}' wheel)")
-    return list(mypycify(compiled_modules(), opt_level="3"))
+    # NATIVE is dbc/rounding.py's switch: always true when compiled (its docstring says why)
+    return list(mypycify(["--always-true", "NATIVE", *compiled_modules()], opt_level="3"))
 
 
 setup(ext_modules=ext_modules())

@@ -12,6 +12,7 @@ from controller_fw.control.base import ControlOutput, PositionController, Setpoi
 from controller_fw.node import RemoteDrive
 from controller_fw.sequencer import Reference
 from dbc.cia402 import CMD_ENABLE_OPERATION
+from dbc.rounding import round_int
 
 
 class AxisLoop:
@@ -83,7 +84,7 @@ class AxisLoop:
         if self.target_inc is not None:
             self.error_m = scaling.increments_to_m(self.target_inc) - position_m
         self.target_inc = scaling.m_to_increments(reference.position_m)
-        self.velocity_inc_s = round(reference.velocity_m_s / scaling.metres_per_increment)
+        self.velocity_inc_s = round_int(reference.velocity_m_s / scaling.metres_per_increment)
 
     def hold_target(self) -> int:
         """What to command while holding: torque 0, the last or the measured position,
@@ -99,7 +100,7 @@ class AxisLoop:
         """What to command this cycle in the machine cycle."""
         mode = self.spec.mode
         if mode == "cst":
-            return round(self.output.torque_permille)
+            return round_int(self.output.torque_permille)
         if mode == "csv":
             return self.velocity_inc_s
         target = self.target_inc

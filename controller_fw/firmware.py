@@ -44,6 +44,7 @@ from dbc.cia301 import SYNC_COB_ID, FunctionCode, NmtState, cob_id
 from dbc.cia402 import CMD_ENABLE_OPERATION, CMD_QUICK_STOP, PowerState
 from dbc.dbc_file import CONTROLLER_COMMANDS
 from dbc.machine import MachineDescription
+from dbc.rounding import round_int
 from transports.clock import Clock
 from transports.frames import data_frame
 
@@ -512,9 +513,9 @@ class Firmware:
                 target_inc = loop.target_inc
                 if target_inc is not None:
                     loop.error_m = target_inc * metres_per_increment - position_m
-                loop.target_inc = round(reference.position_m / metres_per_increment)
+                loop.target_inc = round_int(reference.position_m / metres_per_increment)
                 if la.velocity_mode:  # the one that commands it
-                    loop.velocity_inc_s = round(reference.velocity_m_s / metres_per_increment)
+                    loop.velocity_inc_s = round_int(reference.velocity_m_s / metres_per_increment)
                 velocity_m_s = la.feedback.velocity_actual * metres_per_increment
                 error_m = loop.error_m
             limit = la.max_speed_m_s  # abs(v) > limit, the limits being > 0
@@ -551,7 +552,7 @@ class Firmware:
         for la in axes:  # AxisLoop.command_enabled, RemoteDrive.write
             loop = la.loop
             if la.torque_mode:
-                target = round(loop.output.torque_permille)
+                target = round_int(loop.output.torque_permille)
             elif la.velocity_mode:
                 target = loop.velocity_inc_s
             else:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import SdoAbortCode
 from dbc.cia402 import STATE_BITS, SW_REMOTE, SW_WARNING
+from dbc.rounding import round_int
 from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.homing import SUPPORTED_METHODS
 from drive_emulator.loops import LoopMode
@@ -217,13 +218,13 @@ def fused_reader(drive: LiveDrive
             position = torque = velocity = inputs = 0
             if need_position:
                 if drive.cycle_ns == drive.service_ns:
-                    position = _int32(round(drive.cycle_position_inc))
+                    position = _int32(round_int(drive.cycle_position_inc))
                 else:
                     position = drive.position_increments()
             if need_torque:
-                torque = round(float(state[s_torque]) * drive.permille_per_nm)
+                torque = round_int(float(state[s_torque]) * drive.permille_per_nm)
             if need_velocity:
-                velocity = round(float(state[s_speed]) * drive.inc_per_rad)
+                velocity = round_int(float(state[s_speed]) * drive.inc_per_rad)
             if need_inputs:
                 inputs = dio.inputs()
             values = (word, position, torque, velocity, inputs)

@@ -32,6 +32,7 @@ from dbc.cia402 import (
     SW_TARGET_REACHED,
     PowerState,
 )
+from dbc.rounding import round_int
 from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.brake import Stage
 from drive_emulator.loops import LoopMode
@@ -368,7 +369,7 @@ class MotionControl:
         target: int = self._values[_TARGET_POSITION]
         measured = drive.cycle_position_inc
         if loops.mode is _LOOP_POSITION:
-            self.following_error_inc = round(loops.demand_inc - measured)
+            self.following_error_inc = round_int(loops.demand_inc - measured)
         changed = target != self._last_target
         if not (synced or changed or not self._csp_primed):
             return  # between setpoints: the loops follow the extrapolated demand
