@@ -11,7 +11,7 @@ hold), so the axes slow down along their paths instead of stopping dead.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Final, NamedTuple
+from typing import Final
 
 from controller_fw.trajectory import MotionLimits, Move, Segment
 from dbc.machine import STEP_IDLE, AxisSpec, MachineDescription
@@ -39,13 +39,25 @@ class Step:
         object.__setattr__(self, "duration_s", duration_s)
 
 
-class Reference(NamedTuple):
-    """Position m, velocity m/s, acceleration m/s² of one axis at one instant (a named tuple:
-    immutable, and built every cycle at a third of a frozen dataclass's cost)."""
+class Reference:
+    """Position m, velocity m/s, acceleration m/s² of one axis at one instant.
 
-    position_m: float
-    velocity_m_s: float
-    acceleration_m_s2: float
+    Never changed once made (its fields are ``Final``): the sequencer makes a new one whenever a
+    value changes, every cycle of a move. A class with slots, not a named tuple: built and read
+    faster in Python, and native in the compiled build.
+    """
+
+    __slots__ = ("acceleration_m_s2", "position_m", "velocity_m_s")
+
+    def __init__(self, position_m: float, velocity_m_s: float,
+                 acceleration_m_s2: float) -> None:
+        self.position_m: Final = position_m
+        self.velocity_m_s: Final = velocity_m_s
+        self.acceleration_m_s2: Final = acceleration_m_s2
+
+    def __repr__(self) -> str:
+        return (f"Reference(position_m={self.position_m!r}, velocity_m_s={self.velocity_m_s!r}, "
+                f"acceleration_m_s2={self.acceleration_m_s2!r})")
 
 
 def limits(machine: MachineDescription, profile: str) -> MotionLimits:
