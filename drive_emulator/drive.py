@@ -22,6 +22,7 @@ import can
 from dbc.cia301 import COB_ID_INVALID, COB_ID_MASK, FunctionCode, NmtState, cob_id
 from dbc.cia402 import MODE_HOMING, SW_REMOTE, SW_WARNING, PowerState
 from dbc.eds import eds_path
+from drive_emulator.axis_drive import CycleValues
 from drive_emulator.brake import PowerStage
 from drive_emulator.cia402 import Cia402Device
 from drive_emulator.config import DriveConfig
@@ -90,7 +91,7 @@ def compile_drive_kernels(config: DriveConfig) -> None:
                 config.speed_loop_bandwidth_hz, config.position_loop_gain_1_s).compile_ahead()
 
 
-class ServoDrive:
+class ServoDrive(CycleValues):
     """An emulated servo drive on a python-can bus, with its axis plant."""
 
     def __init__(self, bus: can.BusABC, clock: Clock, config: DriveConfig) -> None:
@@ -152,6 +153,11 @@ class ServoDrive:
                            self.rebuild_dispatch, fused_reader(self))
         self.refresh()
         self.nmt.boot()
+
+    @property
+    def cycle_values(self) -> CycleValues:
+        """The drive itself, as its parts read it every cycle."""
+        return self
 
     # ------------------------------------------------------------------------------ position
     def measured_inc(self) -> float:

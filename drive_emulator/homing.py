@@ -69,8 +69,6 @@ class HomingDrive(AxisDrive, Protocol):
 
     @property
     def dio(self) -> DigitalIo: ...
-    @property
-    def standstill_rad_s(self) -> float: ...
 
     def quick_stop_rad_s2(self) -> float: ...
 
@@ -82,6 +80,7 @@ class Homing:
 
     def __init__(self, drive: HomingDrive) -> None:
         self.drive = drive
+        self._cycle = drive.cycle_values
         self.phase = HomingPhase.IDLE
         self.homed = False
         self.error = ""
@@ -123,10 +122,10 @@ class Homing:
     # ------------------------------------------------------------------------------ cycle
     def cycle(self) -> None:
         """One control cycle in homing mode with the power stage following."""
-        drive = self.drive
+        drive, cycle = self.drive, self._cycle
         loops = drive.loops
         phase = self.phase
-        accel = drive.store.get(0x609A, 0) / drive.inc_per_rad
+        accel = drive.store.get(0x609A, 0) / cycle.inc_per_rad
         if phase in _SEEKING:
             signal, direction, state_a = SWITCH_METHODS[self._method]
             in_a = self._signal(signal) == state_a
@@ -146,7 +145,7 @@ class Homing:
             moving = direction if phase in (HomingPhase.FAST_APPROACH,
                                             HomingPhase.APPROACH) else -direction
             fast = phase in (HomingPhase.SEARCH, HomingPhase.FAST_APPROACH)
-            speed = drive.store.get(0x6099, 1 if fast else 2) / drive.inc_per_rad
+            speed = drive.store.get(0x6099, 1 if fast else 2) / cycle.inc_per_rad
             if self._blocked(moving, signal):
                 self._fail(f"limit switch reached moving {'+' if moving > 0 else '-'} "
                            f"before the {signal} signal of method {self._method}")
@@ -181,7 +180,7 @@ class Homing:
 
     def _stopped(self) -> bool:
         loops = self.drive.loops
-        return (abs(self.drive.model.motor_speed_rad_s) < self.drive.standstill_rad_s
+        return (abs(self.drive.model.motor_speed_rad_s) < self._cycle.standstill_rad_s
                 and (loops.speed_settled or loops.speed_reference_rad_s == 0.0))
 
     # ----------------------------------------------------------------------------- status
@@ -193,7 +192,7 @@ class Homing:
         if phase is HomingPhase.STOPPING:
             return SW_OP_MODE_12
         if phase is HomingPhase.ERROR:
-            standstill = abs(self.drive.model.motor_speed_rad_s) < self.drive.standstill_rad_s
+            standstill = abs(self.drive.model.motor_speed_rad_s) < self._cycle.standstill_rad_s
             return SW_OP_MODE_13 | (SW_TARGET_REACHED if standstill else 0)
         if phase is HomingPhase.IDLE or phase is HomingPhase.INTERRUPTED:
             return SW_TARGET_REACHED

@@ -26,28 +26,14 @@ if TYPE_CHECKING:
     from drive_emulator.cia402 import Cia402Device
     from drive_emulator.dio import DigitalIo
     from drive_emulator.emcy import ErrorHandler
+    from drive_emulator.motion import MotionControl
     from drive_emulator.nmt import Watchdogs
     from drive_emulator.sdo import SdoServer
-
-from drive_emulator.supervision import SupervisedMotion
+    from drive_emulator.supervision import Supervisor
 
 
 def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
-
-
-class LiveMotion(SupervisedMotion, Protocol):
-    """What the live objects read of the drive's motion functions."""
-
-    @property
-    def status(self) -> int: ...
-
-
-class LiveSupervisor(Protocol):
-    """What the live objects read of the drive's protections."""
-
-    @property
-    def warning(self) -> bool: ...
 
 
 class LiveDrive(AxisDrive, Protocol):
@@ -57,27 +43,17 @@ class LiveDrive(AxisDrive, Protocol):
     @property
     def dio(self) -> DigitalIo: ...
     @property
-    def motion(self) -> LiveMotion: ...
+    def motion(self) -> MotionControl: ...
     @property
     def device(self) -> Cia402Device: ...
     @property
-    def supervisor(self) -> LiveSupervisor: ...
-    @property
-    def error_passive(self) -> bool: ...
+    def supervisor(self) -> Supervisor: ...
     @property
     def errors(self) -> ErrorHandler: ...
     @property
     def sdo(self) -> SdoServer: ...
     @property
     def watchdogs(self) -> Watchdogs: ...
-    @property
-    def permille_per_nm(self) -> float: ...
-    @property
-    def cycle_ns(self) -> int: ...
-    @property
-    def service_ns(self) -> int: ...
-    @property
-    def cycle_position_inc(self) -> float: ...
 
     frames_ignored: int
 
@@ -94,10 +70,11 @@ def install_live_objects(drive: LiveDrive) -> None:
     """Install the readers and writers of ``drive``'s live objects."""
     store, model, dio, motion, errors = (drive.store, drive.model, drive.dio, drive.motion,
                                          drive.errors)
+    cycle = drive.cycle_values
 
     def position_actual() -> int:  # at a control cycle the position it sampled
-        if drive.cycle_ns == drive.service_ns:
-            return _int32(round(drive.cycle_position_inc))
+        if cycle.cycle_ns == cycle.service_ns:
+            return _int32(round(cycle.cycle_position_inc))
         return drive.position_increments()
 
     def position_demand() -> int:
@@ -110,8 +87,8 @@ def install_live_objects(drive: LiveDrive) -> None:
         (0x6064, 0): position_actual,
         (0x6063, 0): position_actual,
         (0x6062, 0): position_demand,
-        (0x606C, 0): lambda: round(model.motor_speed_rad_s * drive.inc_per_rad),
-        (0x6077, 0): lambda: round(model.motor_torque_nm * drive.permille_per_nm),
+        (0x606C, 0): lambda: round(model.motor_speed_rad_s * cycle.inc_per_rad),
+        (0x6077, 0): lambda: round(model.motor_torque_nm * cycle.permille_per_nm),
         (0x6061, 0): lambda: motion.active_mode,
         (0x60F4, 0): lambda: motion.following_error_inc,
         (0x60FD, 0): dio.inputs,
@@ -170,7 +147,7 @@ def install_live_objects(drive: LiveDrive) -> None:
         (0x1014, 0): write_emcy_cob_id,
         (0x1016, 1): write_consumer,
         (0x1017, 0): lambda value: drive.watchdogs.configure_producer(as_int(value),
-                                                                      drive.service_ns),
+                                                                      cycle.service_ns),
         (0x1019, 0): write_sync_counter_overflow,
         (0x2103, 0): reset_counters,
     })
@@ -193,6 +170,7 @@ def fused_reader(drive: LiveDrive
     state = drive.model.live_state()
     s_torque, s_speed = kn.S_TM, kn.S_OMEGA  # bound once: read twice a cycle
     device, motion, supervisor, dio = drive.device, drive.motion, drive.supervisor, drive.dio
+    cycle = drive.cycle_values
 
     def build(keys: tuple[Key, ...], pack: Callable[..., bytes]) -> Callable[[], bytes] | None:
         if not keys or not all(key in _CYCLIC_OBJECTS for key in keys):
@@ -213,18 +191,18 @@ def fused_reader(drive: LiveDrive
                 bits_state = power_state
                 bits = STATE_BITS[power_state]
             word = bits | SW_REMOTE | motion.status
-            if supervisor.warning or drive.error_passive:
+            if supervisor.warning or cycle.error_passive:
                 word |= SW_WARNING
             position = torque = velocity = inputs = 0
             if need_position:
-                if drive.cycle_ns == drive.service_ns:
-                    position = _int32(round_int(drive.cycle_position_inc))
+                if cycle.cycle_ns == cycle.service_ns:
+                    position = _int32(round_int(cycle.cycle_position_inc))
                 else:
                     position = drive.position_increments()
             if need_torque:
-                torque = round_int(float(state[s_torque]) * drive.permille_per_nm)
+                torque = round_int(float(state[s_torque]) * cycle.permille_per_nm)
             if need_velocity:
-                velocity = round_int(float(state[s_speed]) * drive.inc_per_rad)
+                velocity = round_int(float(state[s_speed]) * cycle.inc_per_rad)
             if need_inputs:
                 inputs = dio.inputs()
             values = (word, position, torque, velocity, inputs)

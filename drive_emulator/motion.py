@@ -68,7 +68,8 @@ _VELOCITY_OFFSET: Final = (0x60B1, 0)
 
 
 class MotionDrive(AxisDrive, Protocol):
-    """What the motion functions read of their drive; ``brake_engaged`` they set."""
+    """What the motion functions read of their drive (of its cycle's values, they set
+    ``brake_engaged``)."""
 
     @property
     def config(self) -> DriveConfig: ...
@@ -82,24 +83,6 @@ class MotionDrive(AxisDrive, Protocol):
     def homing(self) -> Homing: ...
     @property
     def supervisor(self) -> Supervisor: ...
-    @property
-    def standstill_rad_s(self) -> float: ...
-    @property
-    def sync_period_s(self) -> float: ...
-    @property
-    def control_cycle_ns(self) -> int: ...
-    @property
-    def controlword(self) -> int: ...
-    @property
-    def cycle_ns(self) -> int: ...
-    @property
-    def cycle_position_inc(self) -> float: ...
-    @property
-    def cycle_speed_rad_s(self) -> float: ...
-    @property
-    def cycle_load_m(self) -> float: ...
-
-    brake_engaged: bool
 
 
 class MotionControl:
@@ -107,6 +90,7 @@ class MotionControl:
 
     def __init__(self, drive: MotionDrive) -> None:
         self.drive = drive
+        self._cycle = drive.cycle_values
         self._values: dict[Key, Any] = drive.store.values
         self._loops = drive.loops
         self._stage = drive.stage
@@ -128,7 +112,7 @@ class MotionControl:
         self._low_inc = float(store.get(0x607D, 1))  # the limits' increments, as positions
         self._high_inc = float(store.get(0x607D, 2))
         self._soft_limits = self._low_inc < self._high_inc
-        inc_per_rad = self.drive.inc_per_rad
+        inc_per_rad = self._cycle.inc_per_rad
         self._slow_down_rad_s2 = store.get(0x6084, 0) / inc_per_rad
         self._quick_stop_rad_s2 = store.get(0x6085, 0) / inc_per_rad
         self._quick_stop_inc_s2 = store.get(0x6085, 0)
@@ -152,12 +136,12 @@ class MotionControl:
     # ------------------------------------------------------------------------ the cycle
     def cycle(self, now_ns: int, synced: bool, dt_ns: int) -> None:
         """Choose the command until the next cycle from the state and the mode."""
-        drive = self.drive
+        drive, cycle = self.drive, self._cycle
         values, loops, stage = self._values, self._loops, self._stage
         mode = values[_MODE]
         if mode != self.active_mode:
             self._enter_mode(mode)
-        speed = drive.cycle_speed_rad_s
+        speed = cycle.cycle_speed_rad_s
         limit_nm = values[_MAX_TORQUE] * self._nm_per_permille
         if speed > self._corner_rad_s or speed < -self._corner_rad_s:
             limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed))
@@ -178,7 +162,7 @@ class MotionControl:
                 stopping = state is _QS or state is _FRA
             stage.update(state is _OE or self.slow_down or (stopping and stage.energised),
                          now_ns)
-        drive.brake_engaged = stage.brake_applied or self._dio.brake_forced
+        cycle.brake_engaged = stage.brake_applied or self._dio.brake_forced
         bits = 0
         if stage.stage is _ON:
             if state is _OE:
@@ -214,12 +198,12 @@ class MotionControl:
         """:meth:`cycle` after a SYNC in CST or CSP, operation enabled and the brake open,
         without halt, I²t fold-back or a limit in the way (the lean cyclic path): True when
         so, and done; False, with nothing changed, when :meth:`cycle` must run instead."""
-        drive = self.drive
+        drive, cycle = self.drive, self._cycle
         values, stage = self._values, self._stage
         mode = values[_MODE]
         if (mode != self.active_mode or (mode != MODE_CST and mode != MODE_CSP)
                 or self._device.state is not _OE or stage.stage is not _ON
-                or drive.controlword & CW_HALT or drive.supervisor.foldback):
+                or cycle.controlword & CW_HALT or drive.supervisor.foldback):
             return False
         if mode == MODE_CST:
             if self._override:
@@ -233,7 +217,7 @@ class MotionControl:
             limit_nm = min(limit_nm, self._motor.torque_limit_nm(speed_rad_s))
         loops.limit_nm = limit_nm
         self.slow_down = False
-        drive.brake_engaged = stage.brake_applied or self._dio.brake_forced
+        cycle.brake_engaged = stage.brake_applied or self._dio.brake_forced
         self.target_reached = False
         bits = SW_OP_MODE_12
         if mode == MODE_CST:
@@ -279,10 +263,10 @@ class MotionControl:
 
     def _operate(self, synced: bool, dt_ns: int) -> int:
         """Operation enabled, brake open: run the mode; return statusword bit 12/13."""
-        drive = self.drive
+        drive, cycle = self.drive, self._cycle
         loops = self._loops
         mode = self.active_mode
-        if drive.controlword & CW_HALT:
+        if cycle.controlword & CW_HALT:
             if mode == MODE_HOMING:
                 drive.homing.interrupt()
             if self._stopped():
@@ -311,7 +295,7 @@ class MotionControl:
     # ---------------------------------------------------------------------------- modes
     def _blocked(self, position_inc: float) -> tuple[bool, bool]:
         """Motion blocked in the positive / negative direction (switch or software limit)."""
-        load_m = self.drive.cycle_load_m
+        load_m = self._cycle.cycle_load_m
         positive = load_m >= self._positive_switch_m
         negative = load_m <= self._negative_switch_m
         if self._soft_limits:
@@ -322,7 +306,7 @@ class MotionControl:
     def _cst(self) -> None:
         values, loops = self._values, self._loops
         torque_nm = (values[_TARGET_TORQUE] + values[_TORQUE_OFFSET]) * self._nm_per_permille
-        position = self.drive.cycle_position_inc
+        position = self._cycle.cycle_position_inc
         block_positive, block_negative = self._blocked(position)
         if self._override and not (block_positive or block_negative):
             # stay at the limit until the command has moved the axis clearly away from it
@@ -346,10 +330,10 @@ class MotionControl:
         loops.torque(torque_nm)
 
     def _csv(self) -> None:
-        drive = self.drive
+        cycle = self._cycle
         values = self._values
         velocity: float = values[_TARGET_VELOCITY] + values[_VELOCITY_OFFSET]
-        position = drive.cycle_position_inc
+        position = cycle.cycle_position_inc
         block_positive, block_negative = self._blocked(position)
         wanted = velocity
         if self._soft_limits:
@@ -361,23 +345,23 @@ class MotionControl:
         if block_negative:
             velocity = max(velocity, 0.0)
         self.position_limited = velocity != wanted
-        self._loops.speed(velocity / drive.inc_per_rad, 0.0)
+        self._loops.speed(velocity / cycle.inc_per_rad, 0.0)
 
     def _csp(self, synced: bool, dt_ns: int) -> None:
-        drive = self.drive
+        cycle = self._cycle
         loops = self._loops
         target: int = self._values[_TARGET_POSITION]
-        measured = drive.cycle_position_inc
+        measured = cycle.cycle_position_inc
         if loops.mode is _LOOP_POSITION:
             self.following_error_inc = round_int(loops.demand_inc - measured)
         changed = target != self._last_target
         if not (synced or changed or not self._csp_primed):
             return  # between setpoints: the loops follow the extrapolated demand
-        now_ns = drive.cycle_ns
-        if synced and drive.sync_period_s > 0:
-            period_s = drive.sync_period_s
+        now_ns = cycle.cycle_ns
+        if synced and cycle.sync_period_s > 0:
+            period_s = cycle.sync_period_s
         else:  # a target without SYNC: the interval since the last change, within reason
-            period_s = min(max(now_ns - self._target_ns, drive.control_cycle_ns),
+            period_s = min(max(now_ns - self._target_ns, cycle.control_cycle_ns),
                            MAX_SETPOINT_INTERVAL_NS) / 1e9
         if changed:
             self._target_ns = now_ns
@@ -399,13 +383,13 @@ class MotionControl:
         if block_negative and demand < measured:
             demand, velocity_ff, accel_ff = max(measured, loops.demand_inc), 0.0, 0.0
         self.position_limited = demand != target
-        torque_ff_nm = self._inertia_kgm2 * accel_ff / drive.inc_per_rad
+        torque_ff_nm = self._inertia_kgm2 * accel_ff / cycle.inc_per_rad
         loops.position(demand, velocity_ff, period_s, torque_ff_nm)
 
     # --------------------------------------------------------------------------- helpers
     def _stopped(self) -> bool:
         loops = self._loops
-        if abs(self.drive.model.motor_speed_rad_s) >= self.drive.standstill_rad_s:
+        if abs(self.drive.model.motor_speed_rad_s) >= self._cycle.standstill_rad_s:
             return False
         return loops.mode is not _LOOP_SPEED or (
             loops.speed_settled and loops.speed_reference_rad_s == 0.0)

@@ -63,12 +63,6 @@ class SupervisedDrive(AxisDrive, Protocol):
     @property
     def motion(self) -> SupervisedMotion: ...
     @property
-    def cycle_position_inc(self) -> float: ...
-    @property
-    def cycle_sample_ns(self) -> int: ...
-    @property
-    def cycle_speed_rad_s(self) -> float: ...
-    @property
     def faulted(self) -> bool: ...
 
     def fault(self, code: int, reason: str, present: bool = False) -> None: ...
@@ -79,6 +73,7 @@ class Supervisor:
 
     def __init__(self, drive: SupervisedDrive) -> None:
         self.drive = drive
+        self._cycle = drive.cycle_values
         self._stage = drive.stage
         self._loops = drive.loops
         self._motion = drive.motion
@@ -95,11 +90,11 @@ class Supervisor:
 
     def refresh(self) -> None:
         """Re-read the parameters cached between cycles (after a configuration write)."""
-        drive = self.drive
+        drive, cycle = self.drive, self._cycle
         store = drive.store
         max_rad_s = store.get(0x6080, 0) * (math.pi / 30.0)
         self._overspeed_rad_s = self._overspeed_factor * max_rad_s
-        self._jump_inc_per_ns = self._jump_factor * max_rad_s * drive.inc_per_rad / 1e9
+        self._jump_inc_per_ns = self._jump_factor * max_rad_s * cycle.inc_per_rad / 1e9
         self._window_inc = store.get(0x6065, 0)
         self._following_timeout_ns = store.get(0x6066, 0) * 1_000_000
         self._stall_rad_s = STALL_SPEED_FRACTION * max_rad_s
@@ -120,15 +115,15 @@ class Supervisor:
 
     def cycle(self, dt_ns: int) -> None:
         """Run every check over the ``dt_ns`` since the last cycle."""
-        drive = self.drive
-        speed = drive.cycle_speed_rad_s
+        drive, cycle = self.drive, self._cycle
+        speed = cycle.cycle_speed_rad_s
         if speed > self._overspeed_rad_s or speed < -self._overspeed_rad_s:
             drive.fault(EMCY_OVERSPEED, f"motor speed {speed:.0f} rad/s above "
                         f"{self._overspeed_factor:g} x 0x6080")
-        position = drive.cycle_position_inc
+        position = cycle.cycle_position_inc
         last = self._last_position_inc
         self._last_position_inc = position
-        sample_ns = drive.cycle_sample_ns
+        sample_ns = cycle.cycle_sample_ns
         last_ns, self._last_sample_ns = self._last_sample_ns, sample_ns
         if last is not None:
             step = position - last
