@@ -33,7 +33,7 @@ class CycleValues:
     brake_engaged: bool
     """The holding brake holds the axis (the motion functions set it)."""
     error_passive: bool
-    """The CAN controller is error passive (statusword warning)."""
+    """The CAN controller is error passive (the statusword's warning bit)."""
     service_ns: int
     """The time of the present service of the bus, ns."""
     cycle_ns: int
@@ -41,7 +41,7 @@ class CycleValues:
     cycle_sample_ns: int
     """The plant's time at that cycle's samples, ns."""
     sync_period_s: float
-    """The SYNC period the drive measured (0 before two SYNCs), s."""
+    """The communication cycle period 0x1006 (0: SYNC not monitored), s."""
     cycle_position_inc: float
     """Position actual sampled at that cycle, increments (not rounded)."""
     cycle_speed_rad_s: float

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import sys
 from collections.abc import Sequence
 from types import FrameType
 
@@ -35,7 +34,10 @@ def available() -> str | None:
 
 
 def _stop(signum: int, frame: FrameType | None) -> None:
-    sys.exit(0)
+    # at once, without the interpreter's shutdown: at SCHED_IDLE on a CPU kept busy by other
+    # work the spinner gets a few ms of CPU a second, too little for a whole shutdown before
+    # the session's SIGKILL (it has nothing to flush: its one line went out at start)
+    os._exit(0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
