@@ -1,4 +1,5 @@
-"""``round`` of a float to an int, the one the cycle calls to put a value on the bus.
+"""``round`` of a float to an int, the one the cycle calls to put a value on the bus, and the
+wrap of an int to a signed 32-bit object's range.
 
 In pure Python :func:`round_int` is the builtin ``round``. Compiled code calls a builtin by
 looking it up on the ``builtins`` module and making a generic call, and ``round`` then looks up
@@ -24,6 +25,11 @@ def round_int(value: float) -> int:
     if rest > 0.5 or (rest == 0.5 and floor & 1):
         return floor + 1
     return floor
+
+
+def int32(value: int) -> int:
+    """``value`` as a signed 32-bit object holds it (INTEGER32: wrapped, not clamped)."""
+    return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
 ROUND_INT_WRITTEN_OUT: Final = round_int

@@ -22,6 +22,7 @@ import can
 from dbc.cia301 import COB_ID_INVALID, COB_ID_MASK, FunctionCode, NmtState, cob_id
 from dbc.cia402 import MODE_HOMING, SW_REMOTE, SW_WARNING, PowerState
 from dbc.eds import eds_path
+from dbc.rounding import int32, round_int
 from drive_emulator.axis_drive import CycleValues
 from drive_emulator.brake import PowerStage
 from drive_emulator.cia402 import Cia402Device
@@ -173,7 +174,7 @@ class ServoDrive(CycleValues):
 
     def position_increments(self) -> int:
         """Position actual value (0x6064) as a signed 32-bit."""
-        return (round(self.measured_inc()) + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+        return int32(round_int(self.measured_inc()))
 
     def set_position_actual(self, position_inc: int) -> None:
         """Re-reference: the position actual value is ``position_inc`` here (homing)."""

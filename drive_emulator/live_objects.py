@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from dbc.cia301 import SdoAbortCode
 from dbc.cia402 import STATE_BITS, SW_REMOTE, SW_WARNING
-from dbc.rounding import round_int
+from dbc.rounding import int32, round_int
 from drive_emulator.axis_drive import AxisDrive
 from drive_emulator.homing import SUPPORTED_METHODS
 from drive_emulator.loops import LoopMode
@@ -30,10 +30,6 @@ if TYPE_CHECKING:
     from drive_emulator.nmt import Watchdogs
     from drive_emulator.sdo import SdoServer
     from drive_emulator.supervision import Supervisor
-
-
-def _int32(value: int) -> int:
-    return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
 class LiveDrive(AxisDrive, Protocol):
@@ -74,12 +70,12 @@ def install_live_objects(drive: LiveDrive) -> None:
 
     def position_actual() -> int:  # at a control cycle the position it sampled
         if cycle.cycle_ns == cycle.service_ns:
-            return _int32(round(cycle.cycle_position_inc))
+            return int32(round_int(cycle.cycle_position_inc))
         return drive.position_increments()
 
     def position_demand() -> int:
         if drive.loops.mode is LoopMode.POSITION:
-            return _int32(round(drive.loops.demand_inc))
+            return int32(round_int(drive.loops.demand_inc))
         return drive.position_increments()
 
     store.readers.update({
@@ -87,13 +83,13 @@ def install_live_objects(drive: LiveDrive) -> None:
         (0x6064, 0): position_actual,
         (0x6063, 0): position_actual,
         (0x6062, 0): position_demand,
-        (0x606C, 0): lambda: round(model.motor_speed_rad_s * cycle.inc_per_rad),
-        (0x6077, 0): lambda: round(model.motor_torque_nm * cycle.permille_per_nm),
+        (0x606C, 0): lambda: round_int(model.motor_speed_rad_s * cycle.inc_per_rad),
+        (0x6077, 0): lambda: round_int(model.motor_torque_nm * cycle.permille_per_nm),
         (0x6061, 0): lambda: motion.active_mode,
         (0x60F4, 0): lambda: motion.following_error_inc,
         (0x60FD, 0): dio.inputs,
         (0x60FE, 1): dio.outputs,
-        (0x2100, 0): lambda: min(round(model.i2t_load * 100), 255),
+        (0x2100, 0): lambda: min(round_int(model.i2t_load * 100), 255),
         (0x603F, 0): lambda: errors.error_code,
         (0x1001, 0): lambda: errors.register,
         (0x2101, 0): lambda: drive.frames_ignored & 0xFFFF_FFFF,
@@ -196,7 +192,7 @@ def fused_reader(drive: LiveDrive
             position = torque = velocity = inputs = 0
             if need_position:
                 if cycle.cycle_ns == cycle.service_ns:
-                    position = _int32(round_int(cycle.cycle_position_inc))
+                    position = int32(round_int(cycle.cycle_position_inc))
                 else:
                     position = drive.position_increments()
             if need_torque:

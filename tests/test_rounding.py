@@ -8,7 +8,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from dbc.rounding import ROUND_INT_WRITTEN_OUT, round_int
+from dbc.rounding import ROUND_INT_WRITTEN_OUT, int32, round_int
 
 ROUNDERS = pytest.mark.parametrize("rounder", [ROUND_INT_WRITTEN_OUT, round_int],
                                    ids=["written-out", "round_int"])
@@ -50,3 +50,10 @@ def test_non_finite_raises_as_round_does(rounder: object, value: float,
         round(value)
     with pytest.raises(error):
         rounder(value)
+
+
+@pytest.mark.parametrize(("value", "wrapped"), [
+    (0, 0), (2**31 - 1, 2**31 - 1), (2**31, -(2**31)), (-(2**31), -(2**31)),
+    (-(2**31) - 1, 2**31 - 1), (2**32 + 5, 5), (-1, -1)])
+def test_int32_wraps_as_a_signed_32_bit_object(value: int, wrapped: int) -> None:
+    assert int32(value) == wrapped
